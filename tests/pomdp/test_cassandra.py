@@ -720,3 +720,51 @@ def test_written_text_uses_only_standard_syntax(model: TabularPOMDP) -> None:
             if not word or word == "*" or word in labels or word in RESERVED_WORDS:
                 continue
             assert re.fullmatch(r"-?\d+\.\d+(e[+-]\d+)?", word), (word, line)
+
+
+# -- sizes and huge numbers: the reader's own errors, before any allocation ------------------
+
+
+def _preamble(states: str, actions: str = "2", observations: str = "2") -> str:
+    return (
+        f"discount: 0.9\nvalues: reward\nstates: {states}\nactions: {actions}\n"
+        f"observations: {observations}\n"
+    )
+
+
+@pytest.mark.parametrize("field", ["states", "actions", "observations"])
+def test_a_count_of_thousands_of_digits_is_the_readers_error(field: str) -> None:
+    sizes = {"states": "2", "actions": "2", "observations": "2", field: "9" * 5000}
+    text = _preamble(sizes["states"], sizes["actions"], sizes["observations"])
+    with pytest.raises(PomdpFormatError, match="is too large") as info:
+        parse_pomdp(text, origin="huge.pomdp")
+    assert info.value.line == 3 + ["states", "actions", "observations"].index(field)
+    assert len(str(info.value)) < 300  # the message does not repeat the 5000 digits
+
+
+def test_an_index_of_thousands_of_digits_is_out_of_range() -> None:
+    text = _preamble("3") + "T: 0 : " + "1" * 5000 + " : 0 1.0\n"
+    with pytest.raises(PomdpFormatError, match="out of range 0..2") as info:
+        parse_pomdp(text, origin="huge.pomdp")
+    assert info.value.line == 6
+
+
+@pytest.mark.parametrize("states, actions", [("100000", "2"), ("3000", "3")])
+def test_declared_sizes_over_the_limit_are_refused_before_allocating(states: str, actions: str) -> None:
+    with pytest.raises(PomdpFormatError, match="more than the reader's limit") as info:
+        parse_pomdp(_preamble(states, actions), origin="big.pomdp")
+    assert info.value.line == 3 and "T array" in info.value.reason
+
+
+def test_the_size_limit_can_be_raised_and_counts_the_reward_axes_the_file_uses() -> None:
+    body = "T: * uniform\nO: * uniform\nR: * : * : * : * 1.0\n"
+    text = _preamble("40", "2", "30") + body
+    # T needs 2 x 40 x 40 = 3,200 entries; R is kept as (A, S) because it depends on neither
+    model = parse_pomdp(text, max_entries=3_200)
+    assert model.R_as.shape == (2, 40) and np.all(model.R == 1.0)
+    # an entry that depends on the observation needs R over (A, S, S', O) = 96,000 entries
+    with pytest.raises(PomdpFormatError, match="R array of 2 x 40 x 40 x 30") as info:
+        parse_pomdp(text + "R: 0 : 1 : 2 : 3 5.0\n", max_entries=3_200)
+    assert info.value.line == 9
+    model = parse_pomdp(text + "R: 0 : 1 : 2 : 3 5.0\n", max_entries=96_000)
+    assert model.R[0, 1, 2, 3] == 5.0 and model.R[0, 1, 2, 4] == 1.0

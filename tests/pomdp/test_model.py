@@ -417,3 +417,16 @@ def test_allclose_detects_each_difference() -> None:
     assert model.allclose(make(R=arrays["R"]), atol=1e-8)
     assert not model.allclose(make(discount=0.8))
     assert not model.allclose(make(states=("x", "y", "z")))
+
+
+def test_a_reward_without_end_state_or_observation_axes_is_not_materialised() -> None:
+    rng = np.random.default_rng(0)
+    T = rng.dirichlet(np.ones(50), size=(2, 50))
+    O = rng.dirichlet(np.ones(40), size=(2, 50))
+    R = rng.normal(size=(2, 50))
+    model = TabularPOMDP(T=T, O=O, R=R, b0=np.full(50, 1 / 50), discount=0.9)
+    assert model.R.shape == (2, 50, 50, 40) and model.R.strides[2:] == (0, 0)
+    assert np.array_equal(model.R_as, R)
+    rebuilt = model.with_initial_belief(np.eye(50)[3])
+    assert rebuilt.R.strides[2:] == (0, 0) and np.array_equal(rebuilt.R_as, R)
+    np.testing.assert_allclose(rebuilt.R_ass, np.broadcast_to(R[:, :, None], (2, 50, 50)))

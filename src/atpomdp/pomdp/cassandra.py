@@ -22,6 +22,12 @@ within 1e-5 is rescaled to sum to 1 and a :class:`PomdpPrecisionWarning` says wh
 changed. Every other departure from the format is a :class:`PomdpFormatError` that names the
 file, the line and the offending token.
 
+The sizes a file declares are checked before any array is built: the largest array the reader
+would fill (T with A x S x S entries, O with A x S x O, R with as many axes as the file's
+``R:`` entries need: (A, S), (A, S, S') or (A, S, S', O)) may have at most ``max_entries``
+entries (:data:`DEFAULT_MAX_ENTRIES` unless the caller passes another limit), so a short file
+cannot ask for gigabytes. Larger sparse models belong in the factored ``.pomdpx`` format.
+
 The writer produces standard syntax only, with names for states, actions and observations and
 every number written by ``repr(float)``, so that ``parse_pomdp(format_pomdp(m))`` reproduces
 ``m`` bit for bit.
@@ -42,6 +48,7 @@ import numpy as np
 from atpomdp.pomdp.model import PROBABILITY_TOLERANCE, ModelValidationError, TabularPOMDP
 
 __all__ = [
+    "DEFAULT_MAX_ENTRIES",
     "PomdpFormatError",
     "PomdpPrecisionWarning",
     "format_pomdp",
@@ -57,6 +64,11 @@ RESERVED_WORDS = frozenset(
 )
 #: How far a probability row may be from summing to 1 in a file (pomdp-solve's own tolerance).
 FORMAT_TOLERANCE = 1e-5
+#: Most entries any one array the reader fills may have (80 MB of floats); see the module notes.
+DEFAULT_MAX_ENTRIES = 10_000_000
+#: Longest count or index, in digits, the reader converts to an int (far above any real size,
+#: far below Python's 4,300-digit conversion limit).
+_MAX_DIGITS = 18
 
 _PREAMBLE_KEYS = ("discount", "values", "states", "actions", "observations")
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*\Z")
@@ -103,7 +115,11 @@ class _Token:
 
     @property
     def shown(self) -> str:
-        return "end of file" if self.kind == "eof" else repr(self.text)
+        if self.kind == "eof":
+            return "end of file"
+        if len(self.text) > 40:
+            return f"{self.text[:20]!r}... ({len(self.text)} characters)"
+        return repr(self.text)
 
 
 def _tokenize(text: str) -> list[_Token]:
@@ -136,8 +152,9 @@ def _is_number(token: _Token) -> bool:
 class _Parser:
     """One pass over the token stream, filling dense arrays as the entries come."""
 
-    def __init__(self, text: str, origin: str):
+    def __init__(self, text: str, origin: str, max_entries: int = DEFAULT_MAX_ENTRIES):
         self.origin = origin
+        self.max_entries = max_entries
         self.tokens = _tokenize(text)
         self.pos = 0
         self.preamble: dict[str, object] = {}
@@ -244,7 +261,7 @@ class _Parser:
         if token.kind == "star":
             return slice(None)
         if token.kind == "word" and _INT.match(token.text):
-            index = int(token.text)
+            index = n if len(token.text) > _MAX_DIGITS else int(token.text)
             if index >= n:
                 raise self.fail(
                     f"{kind} index {token.shown} is out of range 0..{n - 1} in {entry} entry", token
@@ -300,6 +317,8 @@ class _Parser:
             token = self.peek()
             if token.kind == "word" and _INT.match(token.text):
                 self.advance()
+                if len(token.text) > _MAX_DIGITS:
+                    raise self.fail(f"'{key}:' count {token.shown} is too large", token)
                 count = int(token.text)
                 if count < 1:
                     raise self.fail(
@@ -471,6 +490,7 @@ class _Parser:
                 f"state {self.shown('state', s)}"
             )
             self.reject_keyword(self.peek(), what)
+            self.need_reward_axes(end_state=True, observation=True)
             values, _ = self.numbers(n * n_obs, what, signed=True)
             self.R[a, s, :, :] = values.reshape(n, n_obs)
             return
@@ -481,11 +501,27 @@ class _Parser:
                 f"end state {self.shown('state', s2)}"
             )
             self.reject_keyword(self.peek(), what)
+            self.need_reward_axes(end_state=not isinstance(s2, slice), observation=True)
             values, _ = self.numbers(n_obs, what, signed=True)
             self.R[a, s, s2, :] = values
             return
         o = self.reference("observation", "R:")
+        self.need_reward_axes(end_state=not isinstance(s2, slice), observation=not isinstance(o, slice))
         self.R[a, s, s2, o], _ = self.number("R: entry")
+
+    def need_reward_axes(self, end_state: bool, observation: bool) -> None:
+        """Give R the end-state and/or observation axis (kept at size 1 until an entry
+        depends on it), refusing an R larger than the reader's limit."""
+        n, n_obs = self.sizes["state"], self.sizes["observation"]
+        shape = (
+            self.R.shape[0],
+            self.R.shape[1],
+            n if end_state else self.R.shape[2],
+            n_obs if observation else self.R.shape[3],
+        )
+        if shape != self.R.shape:
+            self.check_size("R", shape, self.tokens[self.pos - 1])
+            self.R = np.array(np.broadcast_to(self.R, shape))
 
     def reject_keyword(self, token: _Token, what: str) -> None:
         """Name the keywords the format allows only elsewhere, rather than a generic miss."""
@@ -594,11 +630,26 @@ class _Parser:
             raise self.fail(f"unexpected {token.shown}; expected a T:, O: or R: entry", token)
         return self.build()
 
+    def check_size(self, name: str, shape: tuple[int, ...], token: _Token | None = None) -> None:
+        entries = int(np.prod(shape, dtype=object))
+        if entries > self.max_entries:
+            dims = " x ".join(str(d) for d in shape)
+            raise self.fail(
+                f"the sizes this file declares need a {name} array of {dims} = {entries:,} "
+                f"entries, more than the reader's limit of {self.max_entries:,} "
+                "(pass a larger max_entries to read it anyway, or use the .pomdpx format, "
+                "which is stored sparsely)",
+                token,
+            )
+
     def allocate(self) -> None:
         n, n_a, n_obs = self.sizes["state"], self.sizes["action"], self.sizes["observation"]
+        states_token = self.preamble_tokens["states"]
+        self.check_size("T", (n_a, n, n), states_token)
+        self.check_size("O", (n_a, n, n_obs), states_token)
         self.T = np.zeros((n_a, n, n))
         self.O = np.zeros((n_a, n, n_obs))
-        self.R = np.zeros((n_a, n, n, n_obs))
+        self.R = np.zeros((n_a, n, 1, 1))
         self.T_set = np.full((n_a, n), -1, dtype=np.intp)
         self.O_set = np.full((n_a, n), -1, dtype=np.intp)
         self.b0 = np.full(n, 1.0 / n)
@@ -624,7 +675,9 @@ class _Parser:
             raise self.fail(f"the file does not describe a valid POMDP: {error}") from error
 
 
-def parse_pomdp(text: str, origin: str = "<string>") -> TabularPOMDP:
+def parse_pomdp(
+    text: str, origin: str = "<string>", max_entries: int = DEFAULT_MAX_ENTRIES
+) -> TabularPOMDP:
     """The POMDP that a ``.pomdp`` text describes.
 
     Parameters
@@ -633,6 +686,8 @@ def parse_pomdp(text: str, origin: str = "<string>") -> TabularPOMDP:
         The whole file.
     origin : str
         What to call the text in error messages (usually its file name).
+    max_entries : int
+        Largest array the file may ask for (see the module notes), checked before allocating.
 
     Raises
     ------
@@ -640,13 +695,17 @@ def parse_pomdp(text: str, origin: str = "<string>") -> TabularPOMDP:
         The text is not a valid ``.pomdp`` file; the message names ``origin``, the line and the
         offending token.
     """
-    return _Parser(text, origin).parse()
+    return _Parser(text, origin, max_entries).parse()
 
 
-def read_pomdp(path: str | PathLike[str]) -> TabularPOMDP:
+def read_pomdp(
+    path: str | PathLike[str], max_entries: int = DEFAULT_MAX_ENTRIES
+) -> TabularPOMDP:
     """The POMDP in the ``.pomdp`` file at ``path``; errors name the path as given."""
     data = Path(path).read_bytes()
-    return parse_pomdp(data.decode("utf-8", errors="replace"), origin=str(path))
+    return parse_pomdp(
+        data.decode("utf-8", errors="replace"), origin=str(path), max_entries=max_entries
+    )
 
 
 def write_pomdp(model: TabularPOMDP, path: str | PathLike[str]) -> None:

@@ -28,7 +28,8 @@ class TabularPOMDP:
         ``O[a, s', o]`` = Pr(o | s', a).
     R : ndarray, shape (A, S, S, O)
         ``R[a, s, s', o]``, the reward of one step. A 2-D ``(A, S)`` or 3-D ``(A, S, S)``
-        array may be given; it is broadcast over the missing trailing axes.
+        array may be given; it is broadcast over the missing trailing axes as a read-only
+        view, so a reward that does not depend on s' or o costs no (A, S, S, O) array.
     b0 : ndarray, shape (S,)
         The initial belief.
     discount : float
@@ -45,6 +46,7 @@ class TabularPOMDP:
     states: tuple[str, ...] = field(default=())
     actions: tuple[str, ...] = field(default=())
     observations: tuple[str, ...] = field(default=())
+    _R_compact: np.ndarray = field(init=False, repr=False)  # R before broadcasting
 
     def __post_init__(self) -> None:
         T = _float_array("T", self.T, ndim=3)
@@ -57,7 +59,7 @@ class TabularPOMDP:
                 f"O must have shape (A={n_actions}, S={n_states}, O) with O >= 1; got {O.shape}."
             )
         n_obs = O.shape[2]
-        R = _float_array("R", self.R, ndim=None)
+        R = _float_array("R", _compact_reward(self.R), ndim=None)
         if R.ndim == 2:
             R = R[:, :, None, None]
         elif R.ndim == 3:
@@ -67,7 +69,8 @@ class TabularPOMDP:
             raise ModelValidationError(
                 f"R must have shape (A, S), (A, S, S) or (A, S, S, O) = {expected_r}; got {np.shape(self.R)}."
             )
-        R = np.ascontiguousarray(np.broadcast_to(R, expected_r), dtype=float)
+        compact_r = R
+        R = np.broadcast_to(R, expected_r)  # a read-only view: no copy along the missing axes
         b0 = _float_array("b0", self.b0, ndim=1)
         if b0.shape != (n_states,):
             raise ModelValidationError(f"b0 must have shape (S={n_states},); got {b0.shape}.")
@@ -86,6 +89,8 @@ class TabularPOMDP:
         for name, value in (("T", T), ("O", O), ("R", R), ("b0", b0)):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
+        compact_r.setflags(write=False)
+        object.__setattr__(self, "_R_compact", compact_r)
         object.__setattr__(self, "discount", discount)
         object.__setattr__(self, "states", states)
         object.__setattr__(self, "actions", actions)
@@ -106,14 +111,24 @@ class TabularPOMDP:
     @cached_property
     def R_as(self) -> np.ndarray:
         """Expected immediate reward, shape (A, S): sum over s', o of T * O * R."""
-        out = np.einsum("ast,ato,asto->as", self.T, self.O, self.R)
+        R = self._R_compact
+        if R.shape[2] == 1 and R.shape[3] == 1:
+            out = np.array(R[:, :, 0, 0])
+        elif R.shape[3] == 1:
+            out = np.einsum("ast,ast->as", self.T, R[:, :, :, 0])
+        else:
+            out = np.einsum("ast,ato,asto->as", self.T, self.O, R)
         out.setflags(write=False)
         return out
 
     @cached_property
     def R_ass(self) -> np.ndarray:
         """Reward averaged over observations, shape (A, S, S'): sum over o of O[a, s', o] R."""
-        out = np.einsum("ato,asto->ast", self.O, self.R)
+        R = self._R_compact
+        if R.shape[3] == 1:
+            out = np.array(np.broadcast_to(R[:, :, :, 0], self.T.shape))
+        else:
+            out = np.einsum("ato,asto->ast", self.O, R)
         out.setflags(write=False)
         return out
 
@@ -164,6 +179,16 @@ def _float_array(name: str, value: object, ndim: int | None) -> np.ndarray:
         raise ModelValidationError(f"{name} must be {ndim}-dimensional; got shape {array.shape}.")
     _check_finite(name, array)
     return array
+
+
+def _compact_reward(value: object) -> object:
+    """``value`` without the axes a broadcast view repeats (stride 0), so a model rebuilt from
+    another model's ``R`` does not materialise the (A, S, S, O) array."""
+    if isinstance(value, np.ndarray) and value.ndim == 4:
+        for axis in (2, 3):
+            if value.strides[axis] == 0 and value.shape[axis] > 1:
+                value = value[(slice(None),) * axis + (slice(0, 1),)]
+    return value
 
 
 def _index_text(idx: tuple[int, ...]) -> str:
