@@ -19,7 +19,8 @@ from sqlalchemy import URL, Engine, create_engine, make_url
 from sqlalchemy.exc import SQLAlchemyError
 
 from atpomdp.domain import build_model, load_params
-from atpomdp.domain.solved import solve_cached
+from atpomdp.domain.solved import cached_policy_path
+from atpomdp.pomdp.policy import AlphaVectorPolicy
 
 
 @pytest.fixture(scope="session")
@@ -40,10 +41,22 @@ def paper_model(paper_params):
     return build_model(paper_params)
 
 
+#: The paper's model solved briefly (``atpomdp solve --params paper --time-limit 3``), frozen in
+#: a file so that no test depends on how fast the machine solves.
+PAPER_POLICY_FILE = Path(__file__).parent / "data" / "paper-policy.json"
+#: The solver time limit the tests give the tutor, the web app and the study runner.
+TEST_SOLVER_TIME_LIMIT = 3.0
+
+
 @pytest.fixture(scope="session")
 def paper_policy(paper_model, policy_cache):
-    """The paper's model solved briefly (a few seconds), cached for the run."""
-    policy, _ = solve_cached(paper_model, time_limit=3.0, directory=policy_cache)
+    """The committed policy of the paper's model, also placed in this run's policy cache under
+    the tests' solver settings, so servers and CLIs started by the tests load it too."""
+    policy = AlphaVectorPolicy.load(PAPER_POLICY_FILE)
+    policy.check_model(paper_model)
+    path = cached_policy_path(paper_model, time_limit=TEST_SOLVER_TIME_LIMIT, directory=policy_cache)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    policy.save(path)
     return policy
 
 

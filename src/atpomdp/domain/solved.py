@@ -39,6 +39,18 @@ def model_digest(model: TabularPOMDP) -> str:
     return h.hexdigest()[:16]
 
 
+def cached_policy_path(
+    model: TabularPOMDP,
+    *,
+    time_limit: float = DEFAULT_TIME_LIMIT,
+    gap: float = DEFAULT_GAP,
+    directory: Path | None = None,
+) -> Path:
+    """Where :func:`solve_cached` keeps the policy for ``model`` solved with these settings."""
+    directory = cache_dir() if directory is None else directory
+    return directory / f"policy-{model_digest(model)}-gap{gap:g}-t{time_limit:g}.json"
+
+
 def solve_cached(
     model: TabularPOMDP,
     *,
@@ -48,8 +60,8 @@ def solve_cached(
     progress: Callable[[BoundsSnapshot], None] | None = None,
 ) -> tuple[AlphaVectorPolicy, bool]:
     """The point-based policy for ``model``; returns (policy, whether it came from the cache)."""
-    directory = cache_dir() if directory is None else directory
-    path = directory / f"policy-{model_digest(model)}-gap{gap:g}-t{time_limit:g}.json"
+    path = cached_policy_path(model, time_limit=time_limit, gap=gap, directory=directory)
+    directory = path.parent
     if path.is_file():
         try:
             policy = AlphaVectorPolicy.load(path)
