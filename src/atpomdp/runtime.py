@@ -16,6 +16,7 @@ from atpomdp.pomdp.policy import AlphaVectorPolicy
 from atpomdp.pomdp.solvers import BoundsSnapshot
 from atpomdp.storage import SqlStore, default_sqlite_url, make_engine, upgrade
 from atpomdp.tutoring.content.bank import ProblemBank
+from atpomdp.tutoring.params_fit import check_tutor_params
 from atpomdp.tutoring.session import Clock, SessionSettings, TutorEngine
 
 DEFAULT_DB = "atpomdp.db"
@@ -62,6 +63,7 @@ def build_runtime(
 ) -> Runtime:
     """Migrate the database, load or solve the policy, and build the engine."""
     p = load_params(params)
+    check_tutor_params(p, str(params))
     model = build_model(p)
     policy = load_policy(model, policy_file, time_limit, progress)
     sql = make_engine(database_url(db))

@@ -160,7 +160,7 @@ def error_for(tmp_path: Path, values: dict | str) -> tuple[str, Path]:
     with pytest.raises(ParamsError) as info:
         load_params(path)
     message = str(info.value)
-    assert message.startswith(f"{path}: ")
+    assert message.startswith((f"{path}: ", f"{path}, line "))
     return message, path
 
 
@@ -325,7 +325,7 @@ def test_missing_file_names_it_and_the_presets(tmp_path: Path) -> None:
 def test_unreadable_bytes_are_a_params_error(tmp_path: Path) -> None:
     path = tmp_path / "latin1.json"
     path.write_bytes(b'{"discount": 0.85, "name": "\xe9l\xe8ve"}')
-    with pytest.raises(ParamsError, match="^" + re.escape(f"{path}: cannot read parameter file")):
+    with pytest.raises(ParamsError, match="^" + re.escape(f"{path}, line 1: the parameter file is not UTF-8 text")):
         load_params(path)
 
 

@@ -3,17 +3,26 @@
 from __future__ import annotations
 
 import json
+import re
 from importlib import resources
 from pathlib import Path
 from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from atpomdp.pomdp.cassandra import is_name
+from atpomdp.readers import parse_json, read_text, shown
+
 Probability = Annotated[float, Field(ge=0.0, le=1.0)]
 NonNegative = Annotated[float, Field(ge=0.0)]
 
 #: Names of the parameter sets shipped inside the package.
 PRESETS = {"paper": "paper.json", "variant": "variant.json"}
+
+
+_LABEL = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*")
+#: The fields that label states, actions and observations.
+_LABEL_FIELDS = ("knowledge_states", "engagement_states", "attempt_states", "actions", "correctness_obs", "speed_obs")
 
 
 class ParamsError(ValueError):
@@ -50,6 +59,23 @@ class ATPOMDPParams(BaseModel):
     end_state_remain_reward: float
     action_rewards: list[float]
     reward_for_first_attempt_actions: float
+
+    @model_validator(mode="after")
+    def _usable_labels(self) -> ATPOMDPParams:
+        # States (K0-E1-A0r), actions and observations (R-slow) are named by these labels in the
+        # model, its .pomdp file and the event log: each must be a name there, none may repeat.
+        for name in _LABEL_FIELDS:
+            seen: dict[str, int] = {}
+            for i, label in enumerate(getattr(self, name)):
+                if not _LABEL.fullmatch(label) or (name == "actions" and not is_name(label)):
+                    raise ValueError(
+                        f"field '{name}.{i}' is {shown(label)}: a label must start with a letter and hold "
+                        "only letters, digits, '-' and '_'" + (" (and not be a .pomdp keyword)" if name == "actions" else "")
+                    )
+                if label in seen:
+                    raise ValueError(f"field '{name}.{i}' repeats {label!r} (already {name}.{seen[label]})")
+                seen[label] = i
+        return self
 
     @model_validator(mode="after")
     def _consistent_lengths(self) -> ATPOMDPParams:
@@ -112,10 +138,7 @@ def load_params(source: str | Path) -> ATPOMDPParams:
             raise ParamsError(
                 f"{source}: no such parameter file (presets: {', '.join(PRESETS)})"
             )
-        try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ParamsError(f"{path}: cannot read parameter file: {exc}") from None
+        text = read_text(path, ParamsError, "parameter file")
         origin = str(path)
     return parse_params(text, origin)
 
@@ -126,10 +149,7 @@ def parse_params(text: str, origin: str = "<string>") -> ATPOMDPParams:
     Validation is strict: a number written as a string or a boolean is a wrong type, not a
     value to convert (JSON integers are accepted where a float is expected).
     """
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ParamsError(f"{origin}: line {exc.lineno}, column {exc.colno}: not valid JSON: {exc.msg}") from None
+    data = parse_json(text, origin, ParamsError)
     try:
         return ATPOMDPParams.model_validate(data, strict=True)
     except ValidationError as exc:
@@ -145,5 +165,5 @@ def _describe(err: dict) -> str:
             return str(err["ctx"]["error"])
         return f"the file must hold one JSON object with the parameter fields: {err['msg']} (got {type(err.get('input')).__name__})"
     field = ".".join(str(p) for p in err["loc"])
-    got = "" if err["type"] in ("missing", "value_error") else f" (got {err.get('input')!r})"
+    got = "" if err["type"] in ("missing", "value_error") else f" (got {shown(err.get('input'))})"
     return f"field '{field}': {err['msg']}{got}"

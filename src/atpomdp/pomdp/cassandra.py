@@ -725,9 +725,14 @@ def _num(value: float) -> str:
     return text
 
 
+def is_name(label: str) -> bool:
+    """Whether ``label`` can name a state, action or observation in a .pomdp file."""
+    return bool(_NAME.match(label)) and label not in RESERVED_WORDS
+
+
 def _check_names(kind: str, labels: Sequence[str]) -> None:
     for i, label in enumerate(labels):
-        if not _NAME.match(label) or label in RESERVED_WORDS:
+        if not is_name(label):
             raise ValueError(
                 f"The {kind} label {label!r} (index {i}) cannot be written to a .pomdp file: a "
                 "name must start with a letter, contain only letters, digits, '-' and '_', and "

@@ -55,6 +55,7 @@ from atpomdp.tutoring.assessment import (
 )
 from atpomdp.tutoring.content.bank import ProblemBank
 from atpomdp.tutoring.events import Event, EventType, write_csv, write_jsonl
+from atpomdp.tutoring.params_fit import check_tutor_params
 from atpomdp.tutoring.session import ManualClock, SessionSettings, TutorEngine, TutorSession
 from atpomdp.tutoring.store import InMemoryStore, StudentRecord, TutorStore
 
@@ -300,9 +301,13 @@ class StudyContext:
     bank: ProblemBank
 
 
-def _load(name: str, field_name: str) -> ATPOMDPParams:
+def _load(name: str, field_name: str, *, tutor: bool = False) -> ATPOMDPParams:
+    """The parameters ``name``; with ``tutor``, also checked for what the tutor needs."""
     try:
-        return load_params(name)
+        params = load_params(name)
+        if tutor:
+            check_tutor_params(params, name)
+        return params
     except ParamsError as exc:
         raise StudyConfigError(field_name, f"The '{field_name}' study setting: {exc}") from None
 
@@ -314,7 +319,7 @@ def build_context(
     solver_progress: Callable[[BoundsSnapshot], None] | None = None,
 ) -> StudyContext:
     """Load both parameter sets, build the planner's model and solve it (cached) unless given."""
-    planner_params = _load(config.planner_params, "planner_params")
+    planner_params = _load(config.planner_params, "planner_params", tutor=True)
     student_params = _load(config.student_params, "student_params")
     for name, params in (("planner_params", planner_params), ("student_params", student_params)):
         if len(params.knowledge_states) != 4:

@@ -4,6 +4,10 @@ An answer is a whole-number quotient with an optional remainder, written after `
 ``rem`` or ``remainder`` (a full stop or comma may follow the quotient or the word). Spaces
 anywhere and leading zeros are fine; ``16 R 0`` is the same answer as ``16``. Anything else is
 not an answer, and :class:`NotAnAnswer` says, in words a child can follow, how to type one.
+
+Typed text longer than :data:`MAX_ANSWER_CHARS` is refused before any pattern runs, and every
+pattern matches in time linear in its input (no two adjacent repeats can share characters, and
+searches start only at the beginning of a digit run), so no input makes the parser slow.
 """
 
 from __future__ import annotations
@@ -13,14 +17,25 @@ from dataclasses import dataclass
 
 from atpomdp.tutoring.content.division import DivisionProblem
 
+#: The longest text read as an answer ("123456 remainder 11" has 19 characters).
+MAX_ANSWER_CHARS = 40
+
 _REMAINDER_WORD = r"(?:remainder|rem|r)"
-_ANSWER = re.compile(rf"([0-9]+)\s*,?\s*(?:{_REMAINDER_WORD}\s*[.:]?\s*([0-9]+))?", re.IGNORECASE)
-_REMAINDER_WITHOUT_NUMBER = re.compile(rf"[0-9]+\s*,?\s*{_REMAINDER_WORD}\s*[.:]?", re.IGNORECASE)
-_REMAINDER_WITHOUT_QUOTIENT = re.compile(rf"{_REMAINDER_WORD}\s*[.:]?\s*[0-9]+", re.IGNORECASE)
+# "\s*(?:,\s*)?" rather than "\s*,?\s*": two adjacent space runs would backtrack quadratically.
+_AFTER_QUOTIENT = r"\s*(?:,\s*)?"
+_AFTER_WORD = r"\s*(?:[.:]\s*)?"
+_ANSWER = re.compile(
+    rf"([0-9]+){_AFTER_QUOTIENT}(?:{_REMAINDER_WORD}{_AFTER_WORD}([0-9]+))?", re.IGNORECASE
+)
+_REMAINDER_WITHOUT_NUMBER = re.compile(
+    rf"[0-9]+{_AFTER_QUOTIENT}{_REMAINDER_WORD}\s*[.:]?", re.IGNORECASE
+)
+_REMAINDER_WITHOUT_QUOTIENT = re.compile(rf"{_REMAINDER_WORD}{_AFTER_WORD}[0-9]+", re.IGNORECASE)
 _NEGATIVE = re.compile(r"-\s*[0-9]")
 _THOUSANDS = re.compile(r"[0-9]{1,3}(?:,[0-9]{3})+")
 _DECIMAL = re.compile(r"[0-9]*[.,][0-9]+")
-_FRACTION = re.compile(r"[0-9]+\s*/\s*[0-9]+")
+# The look-behind starts a search only at the first digit of a run (linear, not quadratic).
+_FRACTION = re.compile(r"(?<![0-9])[0-9]+\s*/\s*[0-9]")
 
 EXAMPLE = "for example 16 or 16 R 1"
 
@@ -45,6 +60,8 @@ def parse_answer(text: str) -> ParsedAnswer:
     if not isinstance(text, str):
         raise NotAnAnswer(f"Type your answer as a number, {EXAMPLE}.")
     cleaned = text.strip()
+    if len(cleaned) > MAX_ANSWER_CHARS:
+        raise NotAnAnswer(f"That is too long for an answer. Type just the number, {EXAMPLE}.")
     match = _ANSWER.fullmatch(cleaned)
     if match is not None:
         return ParsedAnswer(int(match.group(1)), int(match.group(2) or 0))

@@ -9,7 +9,7 @@ sequence; a teacher's bank is read from a JSON or CSV file and cycles through it
 from __future__ import annotations
 
 import csv
-import json
+import io
 import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -19,6 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from atpomdp.readers import parse_json, read_text, shown
 from atpomdp.tutoring.content.division import DivisionProblem, long_division_steps
 from atpomdp.tutoring.content.levels import (
     LEVELS,
@@ -366,22 +367,30 @@ def comparable_problem(
 # --- teachers' problem files -------------------------------------------------------------
 
 
+#: The longest problem id and word problem text a teacher's file may hold.
+MAX_ID_CHARS = 64
+MAX_WORD_TEXT_CHARS = 2000
+
+
 class ProblemRecord(BaseModel):
     """One problem as a teacher writes it in a JSON or CSV file."""
 
     model_config = ConfigDict(extra="forbid", str_strip_whitespace=True)
 
-    id: str = Field(min_length=1)
-    dividend: int = Field(gt=0)
+    id: str = Field(min_length=1, max_length=MAX_ID_CHARS)
+    # The help activities build comparable problems, which need int64 arithmetic.
+    dividend: int = Field(gt=0, lt=10**_MAX_DIVIDEND_DIGITS)
     divisor: int = Field(ge=1, le=12)
     level: int = Field(ge=1, le=5)
-    word_text: str | None = None
+    word_text: str | None = Field(None, max_length=MAX_WORD_TEXT_CHARS)
 
     @field_validator("dividend", "divisor", "level", mode="before")
     @classmethod
     def _no_booleans(cls, value: Any) -> Any:
         if isinstance(value, bool):
             raise ValueError("must be a whole number, not true/false")
+        if isinstance(value, str) and len(value.strip()) > _MAX_DIVIDEND_DIGITS:
+            raise ValueError(f"must be a whole number of at most {_MAX_DIVIDEND_DIGITS} digits")
         return value
 
     @field_validator("word_text", mode="before")
@@ -398,16 +407,15 @@ class ProblemRecord(BaseModel):
 def _record_error(path: Path, where: str, error: ValidationError) -> ProblemFileError:
     first = error.errors()[0]
     field = ".".join(str(part) for part in first["loc"]) or "(row)"
-    given = first.get("input")
-    got = "nothing" if first["type"] == "missing" else repr(given)
+    got = "nothing" if first["type"] == "missing" else shown(first.get("input"))
     return ProblemFileError(
         f"{path}, {where}: the field '{field}' is not valid: {first['msg']}. Got {got} instead."
     )
 
 
 def _read_csv_rows(path: Path) -> list[tuple[str, dict[str, Any]]]:
-    with path.open(newline="", encoding="utf-8-sig") as handle:
-        reader = csv.DictReader(handle)
+    reader = csv.DictReader(io.StringIO(read_text(path, ProblemFileError, "problem file"), newline=""))
+    try:
         header = [name.strip() for name in (reader.fieldnames or [])]
         if not header:
             raise ProblemFileError(
@@ -418,7 +426,7 @@ def _read_csv_rows(path: Path) -> list[tuple[str, dict[str, Any]]]:
         if unknown or missing:
             raise ProblemFileError(
                 f"{path}, line 1: the header must name the columns {', '.join(REQUIRED_FILE_FIELDS)} "
-                f"(and optionally word_text). Got {header} instead."
+                f"(and optionally word_text). Got {shown(header)} instead."
             )
         reader.fieldnames = header
         rows = []
@@ -431,13 +439,12 @@ def _read_csv_rows(path: Path) -> list[tuple[str, dict[str, Any]]]:
                 (f"line {reader.line_num}", {k: v for k, v in row.items() if v is not None})
             )
         return rows
+    except csv.Error as exc:  # a field over csv.field_size_limit(), a stray NUL...
+        raise ProblemFileError(f"{path}, line {reader.line_num + 1}: not valid CSV ({exc}).") from None
 
 
 def _read_json_rows(path: Path) -> list[tuple[str, dict[str, Any]]]:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise ProblemFileError(f"{path}, line {exc.lineno}: not valid JSON ({exc.msg}).") from None
+    data = parse_json(read_text(path, ProblemFileError, "problem file"), str(path), ProblemFileError)
     if isinstance(data, dict) and set(data) == {"problems"}:
         data = data["problems"]
     if not isinstance(data, list):
@@ -448,7 +455,7 @@ def _read_json_rows(path: Path) -> list[tuple[str, dict[str, Any]]]:
     for number, entry in enumerate(data, start=1):
         if not isinstance(entry, dict):
             raise ProblemFileError(
-                f"{path}, problem {number}: each problem must be a JSON object. Got {entry!r} instead."
+                f"{path}, problem {number}: each problem must be a JSON object. Got {shown(entry)} instead."
             )
         rows.append((f"problem {number}", entry))
     return rows
