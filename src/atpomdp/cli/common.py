@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from pathlib import Path
 
 import typer
@@ -19,6 +21,38 @@ err_console = Console(stderr=True)
 def fail(message: str) -> typer.Exit:
     err_console.print(f"[bold red]error:[/] {message}", highlight=False)
     return typer.Exit(code=2)
+
+
+#: Upper bounds of the CLI's numeric options: a solve of at most a week, sessions of at most a day.
+MAX_TIME_LIMIT_S = 7 * 24 * 3600.0
+MAX_SESSION_MINUTES = 24 * 60.0
+
+
+def positive(upper: float = math.inf) -> Callable[[float | None], float | None]:
+    """A typer callback accepting a finite number in (0, ``upper``] (``nan`` and ``inf`` are not)."""
+
+    def check(value: float | None) -> float | None:
+        if value is not None and not (math.isfinite(value) and 0 < value <= upper):
+            bound = "" if math.isinf(upper) else f" and at most {upper:g}"
+            raise typer.BadParameter(f"must be a finite number above 0{bound}; got {value}")
+        return value
+
+    return check
+
+
+def writable_file(path: Path) -> None:
+    """Fail now, before any long work, when ``path`` cannot be written (its folder is missing or
+    read-only, or it is a folder); leaves no file behind when it did not exist."""
+    if path.is_dir():
+        raise fail(f"--out {path} is a folder; give a file name")
+    existed = path.exists()
+    try:
+        with path.open("ab"):
+            pass
+    except OSError as exc:
+        raise fail(f"--out {path} cannot be written: {exc.strerror or exc}") from None
+    if not existed:
+        path.unlink()
 
 
 def load_model(params: str | None, pomdp: Path | None) -> TabularPOMDP:

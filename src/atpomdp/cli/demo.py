@@ -9,7 +9,7 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from atpomdp.cli.common import SolveProgress, console, fail
+from atpomdp.cli.common import MAX_SESSION_MINUTES, MAX_TIME_LIMIT_S, SolveProgress, console, fail, positive
 from atpomdp.domain import ParamsError, build_model, load_params
 from atpomdp.domain.model import A0R, A0W, A1, A2
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, solve_cached
@@ -35,7 +35,7 @@ def belief_table(belief: np.ndarray, knowledge: list[str], engagement: list[str]
 def demo(
     params: str = typer.Option("paper", "--params", help="Parameter preset (paper, variant) or JSON file."),
     policy_file: Path = typer.Option(None, "--policy", help="A saved policy (.json or .alpha); solved if omitted."),
-    time_limit: float = typer.Option(DEFAULT_TIME_LIMIT, "--time-limit", help="Solver time limit when solving."),
+    time_limit: float = typer.Option(DEFAULT_TIME_LIMIT, "--time-limit", help="Solver time limit when solving.", callback=positive(MAX_TIME_LIMIT_S)),
 ) -> None:
     """Interactive demo: type observations, see the belief and the tutor's next action.
 

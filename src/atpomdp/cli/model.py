@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from atpomdp.cli.common import console, load_model
+from atpomdp.cli.common import console, fail, load_model, writable_file
 from atpomdp.pomdp.model import TabularPOMDP
 
 app = typer.Typer(help="Export the AT-POMDP (or any .pomdp model) to files other tools read.", no_args_is_help=True)
@@ -42,7 +42,11 @@ def export(
     pomdp: Path = typer.Option(None, "--pomdp", help="A Cassandra .pomdp file instead of parameters."),
     fmt: ExportFormat = typer.Option(ExportFormat.pomdp, "--format", help="pomdp (Cassandra) or npz (numpy)."),
 ) -> None:
-    """Write the model as a Cassandra .pomdp file or a numpy .npz archive."""
+    """Write the model as a Cassandra .pomdp file or a numpy .npz archive (the file is --out
+    exactly; an .npz name must end in .npz)."""
+    if fmt is ExportFormat.npz and out.suffix != ".npz":
+        raise fail(f"--format npz needs an --out ending in .npz; got {out.name!r}")
+    writable_file(out)
     model = load_model(params, pomdp)
     if fmt is ExportFormat.pomdp:
         from atpomdp.pomdp.cassandra import write_pomdp
@@ -50,6 +54,4 @@ def export(
         write_pomdp(model, out)
     else:
         write_npz(model, out)
-        if out.suffix != ".npz":
-            out = out.with_name(out.name + ".npz")
     console.print(f"wrote {out} ({model.n_states} states, {model.n_actions} actions, {model.n_observations} observations)")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from atpomdp.cli.common import SolveProgress, console, fail
+from atpomdp.cli.common import MAX_SESSION_MINUTES, MAX_TIME_LIMIT_S, SolveProgress, console, fail, positive
 
 #: Largest websocket frame uvicorn accepts, as a multiple of the app's message limit: frames a
 #: little over the limit still reach the app, which answers them with a clear error.
@@ -19,8 +19,8 @@ def serve(
     db: str | None = typer.Option(None, "--db", help="Database URL (postgresql+psycopg://...) or SQLite file (env ATPOMDP_DB, default atpomdp.db)."),
     params: str | None = typer.Option(None, "--params", help="Parameter preset (paper, variant) or JSON file (env ATPOMDP_PARAMS, default paper)."),
     policy_file: Path | None = typer.Option(None, "--policy", help="A saved policy (.json or .alpha); solved and cached if omitted (env ATPOMDP_POLICY_FILE)."),
-    session_minutes: float | None = typer.Option(None, "--session-minutes", help="Session length (env ATPOMDP_SESSION_MINUTES, default 15)."),
-    time_limit: float | None = typer.Option(None, "--time-limit", help="Solver time limit at start-up (env ATPOMDP_SOLVER_TIME_LIMIT, default 20)."),
+    session_minutes: float | None = typer.Option(None, "--session-minutes", help="Session length (env ATPOMDP_SESSION_MINUTES, default 15).", callback=positive(MAX_SESSION_MINUTES)),
+    time_limit: float | None = typer.Option(None, "--time-limit", help="Solver time limit at start-up (env ATPOMDP_SOLVER_TIME_LIMIT, default 20).", callback=positive(MAX_TIME_LIMIT_S)),
 ) -> None:
     """Start the tutor's web server (tablet pages, robot channel, dashboard).
 

@@ -12,7 +12,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from atpomdp.cli.common import SolveProgress, console, err_console, fail
+from atpomdp.cli.common import MAX_SESSION_MINUTES, MAX_TIME_LIMIT_S, SolveProgress, console, err_console, fail, positive
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT
 from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
 from atpomdp.study.simulate import (
@@ -69,7 +69,7 @@ def simulate(
     seed: int = typer.Option(..., "--seed", help="Seed of everything random (same seed, same logs)."),
     out: Path = typer.Option(..., "--out", help="Directory for events.csv, events.jsonl, students.csv and the report."),
     sessions: int = typer.Option(5, "--sessions", help="Tutoring sessions per child."),
-    minutes: float = typer.Option(15.0, "--minutes", help="Length of a session in minutes."),
+    minutes: float = typer.Option(15.0, "--minutes", help="Length of a session in minutes.", callback=positive(MAX_SESSION_MINUTES)),
     conditions: str = typer.Option("pomdp,fixed", "--conditions", help="Comma-separated conditions: pomdp, fixed."),
     planner_params: str = typer.Option("paper", "--planner-params", help="The tutor's model: preset (paper, variant) or JSON file."),
     student_params: str = typer.Option("variant", "--student-params", help="The children's model: preset or JSON file."),
@@ -79,7 +79,7 @@ def simulate(
     workers: int = typer.Option(None, "--workers", help="Worker processes (default: one per core when it pays)."),
     db: str = typer.Option(None, "--db", help="Run the reference path against this database (SQLite path or URL)."),
     policy_file: Path = typer.Option(None, "--policy", help="The planner's saved policy (.json or .alpha); solved if omitted."),
-    time_limit: float = typer.Option(DEFAULT_TIME_LIMIT, "--time-limit", help="Solver time limit when solving the planner's model."),
+    time_limit: float = typer.Option(DEFAULT_TIME_LIMIT, "--time-limit", help="Solver time limit when solving the planner's model.", callback=positive(MAX_TIME_LIMIT_S)),
     report: bool = typer.Option(True, "--report/--no-report", help="Write the analysis report after the logs."),
 ) -> None:
     """Simulate the paper's study: balanced random assignment, pretest, sessions, posttest.

@@ -21,16 +21,47 @@ import typer
 from rich.table import Table
 from rich.text import Text
 
-from atpomdp.cli.common import SolveProgress, console, fail
+from atpomdp.cli.common import (
+    MAX_SESSION_MINUTES,
+    MAX_TIME_LIMIT_S,
+    SolveProgress,
+    console,
+    fail,
+    positive,
+)
 from atpomdp.domain import ParamsError
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT
 from atpomdp.pomdp.policy import PolicyFileError
 from atpomdp.runtime import build_runtime
 from atpomdp.tutoring.actions import Utterance
 from atpomdp.tutoring.session import ManualClock, Reply, SessionSettings, SystemClock, TutorSession
+from atpomdp.tutoring.speed import MAX_ATTEMPT_SECONDS, checked_attempt_seconds
 from atpomdp.tutoring.store import StudentRecord
 
-_TIMED = re.compile(r"^(?P<answer>.*?)\s*@\s*(?P<seconds>\d+(?:\.\d+)?)\s*$")
+#: The longest input line read; longer lines are refused before being parsed.
+MAX_LINE_CHARS = 200
+_TIMED = re.compile(r"(?P<answer>[^@]*)@\s*(?P<seconds>[0-9]+(?:\.[0-9]+)?)\s*")
+
+
+class BadLine(ValueError):
+    """An input line the terminal tutor cannot take; the message says how to type it."""
+
+
+def parse_answer_line(line: str) -> tuple[str, float | None]:
+    """The answer text and, when the line ends in ``@ SECONDS``, the attempt's seconds
+    (checked against the tutor's bound on attempt times)."""
+    if len(line) > MAX_LINE_CHARS:
+        raise BadLine(f"That line is too long (over {MAX_LINE_CHARS} characters).")
+    if "@" not in line:
+        return line.strip(), None
+    timed = _TIMED.fullmatch(line.strip())
+    if timed is None:
+        raise BadLine("After '@' give the attempt's seconds as a number, for example 16 R 1 @ 12.5.")
+    try:
+        seconds = checked_attempt_seconds(float(timed.group("seconds")))
+    except ValueError as exc:
+        raise BadLine(str(exc)) from None
+    return timed.group("answer").strip(), seconds
 
 
 class Voice:
@@ -113,12 +144,12 @@ def tutor(
     group: str = typer.Option("easy", "--group", help="Difficulty group easy or hard (new student)."),
     params: str = typer.Option("paper", "--params", help="Parameter preset or JSON file."),
     policy_file: Path = typer.Option(None, "--policy", help="A saved policy; solved (and cached) if omitted."),
-    minutes: float = typer.Option(15.0, "--minutes", help="Session length in minutes."),
+    minutes: float = typer.Option(15.0, "--minutes", help="Session length in minutes.", callback=positive(MAX_SESSION_MINUTES)),
     simulated_time: bool = typer.Option(
         False, "--simulated-time", help="Time moves only by the seconds given with answers (for scripts)."
     ),
     voice: bool = typer.Option(False, "--voice", help="Speak the robot's lines with espeak-ng."),
-    time_limit: float = typer.Option(DEFAULT_TIME_LIMIT, "--solve-time", help="Solver time limit if solving."),
+    time_limit: float = typer.Option(DEFAULT_TIME_LIMIT, "--solve-time", help="Solver time limit if solving.", callback=positive(MAX_TIME_LIMIT_S)),
 ) -> None:
     """Run a tutoring session in the terminal (answers and moves from standard input)."""
     if condition not in ("pomdp", "fixed"):
@@ -170,8 +201,8 @@ def run_session(session: TutorSession, speaker: Voice, clock: ManualClock | Syst
     while session.phase != "ended":
         prompt = "answer> " if session.phase == "answer" else "help> "
         console.print(prompt, end="")
-        line = sys.stdin.readline()
-        if not line:
+        line = _read_line()
+        if line is None:
             console.print("\n[dim]input ended; the session stays open and resumes next time[/]")
             return
         text = line.strip()
@@ -183,10 +214,12 @@ def run_session(session: TutorSession, speaker: Voice, clock: ManualClock | Syst
             say(reply.utterances, speaker)
             break
         if session.phase == "answer":
-            seconds = time.monotonic() - asked
-            timed = _TIMED.match(text)
-            if timed:
-                text, seconds = timed.group("answer"), float(timed.group("seconds"))
+            try:
+                text, given = parse_answer_line(text)
+            except BadLine as exc:
+                console.print(f"[yellow]{exc}[/]", highlight=False)
+                continue
+            seconds = min(time.monotonic() - asked, MAX_ATTEMPT_SECONDS) if given is None else given
             if isinstance(clock, ManualClock):
                 clock.advance(seconds)
             reply = session.submit_answer(text, seconds)
@@ -197,6 +230,18 @@ def run_session(session: TutorSession, speaker: Voice, clock: ManualClock | Syst
             _show_question(session)
             asked = time.monotonic()
     console.rule("session over")
+
+
+def _read_line() -> str | None:
+    """The next input line (``None`` at the end), read in bounded memory: of a line longer than
+    :data:`MAX_LINE_CHARS` only the start is kept (and then refused), the rest skipped."""
+    line = sys.stdin.readline(MAX_LINE_CHARS + 1)
+    if not line:
+        return None
+    if len(line) > MAX_LINE_CHARS and not line.endswith("\n"):
+        while (rest := sys.stdin.readline(1 << 16)) and not rest.endswith("\n"):
+            pass
+    return line
 
 
 def _report(reply: Reply, speaker: Voice) -> None:

@@ -95,6 +95,21 @@ class SpeedSettings:
 DEFAULT_SETTINGS = SpeedSettings()
 
 
+#: The longest an attempt may take (an hour; a session is 15 minutes). A longer report is an
+#: error, not a time: one absurd time would skew the child's z-scores for every later attempt.
+MAX_ATTEMPT_SECONDS = 3600.0
+
+
+def checked_attempt_seconds(seconds: float) -> float:
+    """``seconds`` as the time of a new attempt, or :class:`ValueError` saying the bounds."""
+    value = _checked_seconds(seconds)
+    if value > MAX_ATTEMPT_SECONDS:
+        raise ValueError(
+            f"The 'seconds' of an attempt must be at most {MAX_ATTEMPT_SECONDS:g}. Got {seconds!r} instead."
+        )
+    return value
+
+
 def _checked_seconds(seconds: float, field: str = "seconds") -> float:
     if isinstance(seconds, bool) or not isinstance(seconds, (int, float, np.integer, np.floating)):
         raise ValueError(
@@ -203,7 +218,7 @@ class SpeedClassifier:
 
     def record(self, seconds: float) -> Speed:
         """Classify an attempt against the earlier times, then add it to them."""
-        speed = self.classify(seconds)
+        speed = self.classify(checked_attempt_seconds(seconds))
         self._times.append(float(seconds))
         return speed
 

@@ -19,6 +19,7 @@ from sqlalchemy import make_url
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT
 from atpomdp.runtime import database_url
 from atpomdp.tutoring.session import SessionSettings
+from atpomdp.tutoring.speed import MAX_ATTEMPT_SECONDS
 
 #: Where the generated secret key goes when the database is not a SQLite file.
 SERVER_SECRET_FILE = "atpomdp.secret"
@@ -56,7 +57,8 @@ class Settings(BaseSettings):
     max_message_bytes
         Largest websocket message a tablet may send (an error reply beyond; nothing changes).
     max_attempt_seconds
-        Longest time one attempt may report; longer reports are refused as implausible.
+        Longest time one attempt may report; longer reports are refused as implausible (at
+        most the tutor's own bound, an hour).
     time_check_seconds
         How often the server looks for sessions whose time is up.
     caption_ms_per_char, caption_min_ms
@@ -83,7 +85,7 @@ class Settings(BaseSettings):
     secret_key_file: Path | None = None
     max_request_bytes: int = Field(64 * 1024, ge=1024)
     max_message_bytes: int = Field(4 * 1024, ge=256)
-    max_attempt_seconds: float = Field(3600.0, gt=0)
+    max_attempt_seconds: float = Field(MAX_ATTEMPT_SECONDS, gt=0, le=MAX_ATTEMPT_SECONDS)
     time_check_seconds: float = Field(1.0, gt=0)
     caption_ms_per_char: float = Field(55.0, ge=0)
     caption_min_ms: int = Field(1200, ge=0)
