@@ -25,7 +25,8 @@ from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.assessment import knowledge_level_for_score, normalized_learning_gain
 from atpomdp.tutoring.content.bank import ProblemBank
 from atpomdp.tutoring.events import EventType, read_events, to_csv_text
-from atpomdp.tutoring.policies import carry_over_belief
+from atpomdp.domain.model import LAYOUT
+from atpomdp.tutoring.rules import carry_over_beliefs
 from atpomdp.tutoring.store import InMemoryStore
 
 SMALL = dict(per_arm=3, sessions=2, minutes=4.0, seed=5, solver_time_limit=3.0, engine="reference")
@@ -160,7 +161,7 @@ def test_the_belief_is_carried_across_sessions(small_run) -> None:
         starts = [e for e in log if e.type is EventType.SESSION_START]
         np.testing.assert_allclose(
             starts[1].data["belief"],
-            carry_over_belief(np.array(ends[0].data["belief"])),
+            carry_over_beliefs(np.array([ends[0].data["belief"]]), LAYOUT)[0],
             atol=1e-15,
         )
 

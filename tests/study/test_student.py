@@ -20,7 +20,6 @@ from atpomdp.study.student import (
     next_state_probabilities,
     plausible_wrong_answer,
     sample_next_states,
-    start_session_attempt,
 )
 from atpomdp.study.timing import (
     TimingSettings,
@@ -28,6 +27,7 @@ from atpomdp.study.timing import (
     draw_help_seconds,
     engaged_median,
 )
+from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.assessment import knowledge_level_for_score
 from atpomdp.tutoring.content.answers import check_answer, parse_answer
@@ -221,7 +221,7 @@ def test_disengagement_cuts_accuracy_by_the_drop_factor() -> None:
 
 def test_a_new_session_starts_a_new_problem() -> None:
     np.testing.assert_array_equal(
-        start_session_attempt(np.array([A0R, A0W, A1, A2])), [A0R, A0W, A0W, A0W]
+        rules.carry_over_attempts(np.array([A0R, A0W, A1, A2])), [A0R, A0W, A0W, A0W]
     )
     child = SimulatedStudent(StudentPopulation(VARIANT), seed=8)
     child.reset()

@@ -24,12 +24,15 @@ from atpomdp.study.simulate import (
     run_study,
     session_start_ms,
 )
-from atpomdp.study.vectorized import LookaheadTable, _classify, _insert_sorted, run_vectorized
+from atpomdp.domain.model import LAYOUT
+from atpomdp.study.vectorized import LookaheadTable, run_vectorized
+from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.content.division import DivisionProblem
 from atpomdp.tutoring.events import Event, EventType, to_csv_text
 from atpomdp.tutoring.session import ManualClock, TutorEngine
-from atpomdp.tutoring.speed import SpeedSettings, classify_time
+from atpomdp.tutoring.rules import SpeedSettings
+from atpomdp.tutoring.speed import classify_time
 from atpomdp.tutoring.store import InMemoryStore, StudentRecord
 
 ATTEMPTS = (EventType.ATTEMPT_RIGHT, EventType.ATTEMPT_WRONG)
@@ -52,7 +55,7 @@ def context(paper_policy):
 
 @pytest.fixture(scope="module")
 def table(context) -> LookaheadTable:
-    return LookaheadTable.build(context.planner_model, context.policy, 4, 3)
+    return LookaheadTable.build(context.planner_model, context.policy, LAYOUT, 3)
 
 
 def belief_on(kind: int, weights: list[float]) -> np.ndarray:
@@ -98,12 +101,12 @@ def test_vectorised_speed_rule_is_the_engines(
         H[i, : len(h)] = np.sort(h)
     counts = np.array([len(h) for h in histories])
     seconds = np.array(new[: len(histories)])
-    got = _classify(H, counts, seconds, rule)
+    got = rules.classify_speeds(H, counts, seconds, rule)
     expected = [
         classify_time(np.array(h), t, rule).index for h, t in zip(histories, seconds, strict=False)
     ]
     assert got.tolist() == expected
-    inserted = _insert_sorted(H, seconds)
+    inserted = rules.insert_times(H, seconds)
     for i, h in enumerate(histories):
         np.testing.assert_array_equal(inserted[i, : len(h) + 1], np.sort([*h, seconds[i]]))
         assert np.isinf(inserted[i, len(h) + 1 :]).all()

@@ -7,16 +7,18 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from atpomdp.domain.model import A0R, A0W, A1, A2
+from atpomdp.domain.model import A0R, A0W, A1, A2, LAYOUT
 from atpomdp.tutoring.actions import HelpAction
-from atpomdp.tutoring.policies import (
-    FIXED_PROGRESSION,
-    DecisionContext,
-    FixedPolicy,
-    POMDPTutorPolicy,
-    attempt_kind,
-    carry_over_belief,
-)
+from atpomdp.tutoring.policies import DecisionContext, FixedPolicy, POMDPTutorPolicy
+from atpomdp.tutoring.rules import FIXED_PROGRESSION, attempt_kinds, carry_over_beliefs
+
+
+def carry_over_belief(b: np.ndarray) -> np.ndarray:
+    return carry_over_beliefs(b[None, :], LAYOUT)[0]
+
+
+def attempt_kind(b: np.ndarray) -> int:
+    return int(attempt_kinds(b[None, :], LAYOUT)[0])
 
 SESSION = 15 * 60_000
 

@@ -18,7 +18,7 @@ from atpomdp.domain.model import A0W, A1, A2
 from atpomdp.storage import SqlStore, default_sqlite_url, make_engine, upgrade
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.events import EventType
-from atpomdp.tutoring.policies import FIXED_PROGRESSION
+from atpomdp.tutoring.rules import FIXED_PROGRESSION
 from atpomdp.tutoring.session import ManualClock, SessionSettings, TutorEngine, WrongPhaseError
 from atpomdp.tutoring.store import InMemoryStore, StudentRecord
 

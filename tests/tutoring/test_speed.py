@@ -11,7 +11,6 @@ from atpomdp.tutoring.speed import (
     SpeedClassifier,
     SpeedSettings,
     classify_time,
-    reference_times,
     z_score,
 )
 
@@ -21,6 +20,12 @@ times_strategy = st.lists(
     max_size=60,
 )
 
+
+
+def kept_times(earlier: np.ndarray) -> np.ndarray:
+    """The times the rule's mean and std are over, by scipy: trimmed 10% a side past ten."""
+    earlier = np.asarray(earlier, dtype=float)
+    return np.sort(scipy.stats.trimboth(earlier, 0.1) if earlier.shape[0] > 10 else earlier)
 
 def reference_z(earlier: list[float], t: float) -> float:
     """Independent computation of the deployed rule's z (no warm-up handling)."""
@@ -61,12 +66,11 @@ def test_trimming_matches_scipy_trim_mean_and_trimboth():
     rng = np.random.default_rng(7)
     for n in [11, 19, 20, 21, 37, 100]:
         earlier = rng.lognormal(3.0, 0.5, size=n)
-        ref = reference_times(earlier)
-        cut = n // 10
-        assert ref.shape == (n - 2 * cut,)
-        assert ref.mean() == pytest.approx(scipy.stats.trim_mean(earlier, 0.1))
-        assert np.array_equal(np.sort(scipy.stats.trimboth(earlier, 0.1)), ref)
+        # scipy.stats.trimboth(earlier, 0.1): the times the rule's mean and std are taken over
+        kept = np.sort(scipy.stats.trimboth(earlier, 0.1))
+        assert kept.shape == (n - 2 * (n // 10),)
         for t in [5.0, 20.0, 60.0]:
+            assert z_score(earlier, t) == pytest.approx((t - kept.mean()) / kept.std())
             assert z_score(earlier, t) == pytest.approx(reference_z(list(earlier), t))
 
 
@@ -157,13 +161,13 @@ def test_classification_is_invariant_to_power_of_two_scaling(earlier, t, k):
 def test_classification_is_invariant_to_any_positive_scaling_away_from_thresholds(earlier, t, c):
     z = z_score(np.asarray(earlier), t)
     if z is not None:
-        ref = reference_times(np.asarray(earlier))
+        ref = kept_times(np.asarray(earlier))
         # Scaling may merge two neighbouring floats; keep spreads well above rounding.
         assume(ref[0] == ref[-1] or ref[-1] - ref[0] > 1e-6 * ref[-1])
     if z is not None and math.isfinite(z):
         assume(min(abs(z - 2.0), abs(z + 1.0)) > 1e-6)
     if z is not None and not math.isfinite(z):
-        assume(abs(t - reference_times(np.asarray(earlier))[0]) > 1e-6 * t)
+        assume(abs(t - kept_times(np.asarray(earlier))[0]) > 1e-6 * t)
     scaled = [c * x for x in earlier]
     assert classify_time(np.asarray(scaled), c * t) is classify_time(np.asarray(earlier), t)
 
@@ -190,7 +194,7 @@ def test_anything_during_warmup_is_medium(earlier, t):
 )
 def test_classification_agrees_with_the_scipy_reference(earlier, t):
     a = np.asarray(earlier)
-    ref = reference_times(a)
+    ref = kept_times(a)
     assume(ref[0] != ref[-1])
     z = reference_z(earlier, t)
     assume(min(abs(z - 2.0), abs(z + 1.0)) > 1e-9)

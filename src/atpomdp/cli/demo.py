@@ -11,17 +11,16 @@ from rich.table import Table
 
 from atpomdp.cli.common import MAX_SESSION_MINUTES, MAX_TIME_LIMIT_S, SolveProgress, console, fail, positive
 from atpomdp.domain import ParamsError, build_model, load_params
-from atpomdp.domain.model import A0R, A0W, A1, A2
+from atpomdp.domain.model import StateLayout
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, solve_cached
-from atpomdp.pomdp.belief import BeliefTracker, ImpossibleObservationError
+from atpomdp.pomdp.belief import ImpossibleObservationError
 from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
+from atpomdp.tutoring import rules
 
-ATTEMPT_NUMBER = {A0R: 1, A0W: 1, A1: 2, A2: 3}
 
-
-def belief_table(belief: np.ndarray, knowledge: list[str], engagement: list[str]) -> Table:
+def belief_table(belief: np.ndarray, layout: StateLayout, knowledge: list[str], engagement: list[str]) -> Table:
     """Belief summed over the attempt component, as a knowledge x engagement table."""
-    grid = belief.reshape(len(knowledge), len(engagement), -1).sum(axis=2)
+    grid = layout.grid(belief).sum(axis=-1)
     table = Table(title="belief", show_edge=False)
     table.add_column("knowledge")
     for e in engagement:
@@ -61,14 +60,15 @@ def demo(
             f"policy {'loaded from cache' if cached else 'solved'}: value at b0 in "
             f"[{meta['lower_bound']:.4f}, {meta['upper_bound']:.4f}], {len(policy.alphas)} alpha vectors"
         )
-    tracker = BeliefTracker(model)
+    layout = StateLayout.of(p)
+    belief = np.array(model.b0, dtype=float)
+    observations = 0
     problem = 1
     console.print(f"observations: {', '.join(model.observations)}; 'done' to stop")
     while True:
-        attempt_kind = int(np.flatnonzero(tracker.belief.reshape(-1, 4).sum(axis=0) > 0)[0])
-        attempt = ATTEMPT_NUMBER[attempt_kind]
-        action = policy.action(tracker.belief)
-        console.print(belief_table(tracker.belief, p.knowledge_states, p.engagement_states))
+        attempt = int(rules.ATTEMPT_NUMBER_OF_KIND[rules.attempt_kinds(belief[None, :], layout)[0]])
+        action = policy.action(belief)
+        console.print(belief_table(belief, layout, p.knowledge_states, p.engagement_states))
         console.print(f"problem {problem}, attempt {attempt}: tutor action [bold]{model.actions[action]}[/]")
         console.print("observation> ", end="")
         line = sys.stdin.readline()
@@ -82,10 +82,12 @@ def demo(
             console.print(f"[yellow]'{text}' is not an observation; type one of {', '.join(model.observations)} or done[/]")
             continue
         try:
-            tracker.update(action, text)
+            o = model.index("observation", text)
+            belief = rules.update_beliefs(model, belief[None, :], np.array([action]), np.array([o]))[0]
         except ImpossibleObservationError as exc:
             console.print(f"[yellow]{exc}[/]")
             continue
-        if text.startswith(p.correctness_obs[0]) or attempt == 3:
+        observations += 1
+        if rules.problem_done(text.startswith(p.correctness_obs[0]), attempt):
             problem += 1
-    console.print(f"{len(tracker.history)} observations; final belief above.")
+    console.print(f"{observations} observations; final belief above.")

@@ -9,6 +9,8 @@ attempt, previous problem wrong), A1 (second attempt), A2 (third attempt). Obser
 from __future__ import annotations
 
 import itertools
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -23,13 +25,76 @@ ACTION_NAMES = ("no-action", "interactive-tutorial", "worked-example", "hint", "
 OBSERVATION_NAMES = ("R-slow", "R-med", "R-fast", "W-slow", "W-med", "W-fast")
 
 
+@dataclass(frozen=True)
+class StateLayout:
+    """The order of the AT-POMDP's states: the one place the index arithmetic is written.
+
+    ``state = (knowledge * n_engagement + engagement) * n_attempt + attempt``; with the paper's
+    4 knowledge levels, 2 engagement levels and 4 attempt kinds, ``knowledge * 8 + engagement
+    * 4 + attempt``. Every method takes ints or integer arrays of any (broadcastable) shape.
+    A belief array has the states on its last axis: shape ``(..., n_states)``.
+    """
+
+    n_knowledge: int = 4
+    n_engagement: int = 2
+    n_attempt: int = len(ATTEMPT_NAMES)
+
+    @classmethod
+    def of(cls, params: ATPOMDPParams) -> StateLayout:
+        """The layout of the model ``build_model(params)`` builds."""
+        return cls(len(params.knowledge_states), len(params.engagement_states), len(params.attempt_states))
+
+    @property
+    def n_states(self) -> int:
+        return self.n_knowledge * self.n_engagement * self.n_attempt
+
+    def index(self, knowledge: Any, engagement: Any, attempt: Any) -> Any:
+        """The state index of (knowledge, engagement, attempt)."""
+        return (knowledge * self.n_engagement + engagement) * self.n_attempt + attempt
+
+    def parts(self, state: Any) -> tuple[Any, Any, Any]:
+        """``(knowledge, engagement, attempt)`` of a state index."""
+        knowledge, rest = divmod(state, self.n_engagement * self.n_attempt)
+        engagement, attempt = divmod(rest, self.n_attempt)
+        return knowledge, engagement, attempt
+
+    def states(self) -> list[tuple[int, int, int]]:
+        """Every state's ``(knowledge, engagement, attempt)``, in index order."""
+        return list(itertools.product(range(self.n_knowledge), range(self.n_engagement), range(self.n_attempt)))
+
+    def grid(self, beliefs: np.ndarray) -> np.ndarray:
+        """``beliefs`` (..., S) viewed as (..., knowledge, engagement, attempt)."""
+        return beliefs.reshape(*beliefs.shape[:-1], self.n_knowledge, self.n_engagement, self.n_attempt)
+
+    def attempt_states(self, attempt: int) -> np.ndarray:
+        """The states on attempt kind ``attempt``, shape (K * E,), knowledge-major."""
+        k, e = np.divmod(np.arange(self.n_knowledge * self.n_engagement), self.n_engagement)
+        return np.asarray(self.index(k, e, attempt), dtype=np.int64)
+
+    def knowledge_marginal(self, beliefs: np.ndarray) -> np.ndarray:
+        """P(knowledge level), shape (..., K), for beliefs (..., S)."""
+        return self.grid(np.asarray(beliefs, dtype=float)).sum(axis=(-2, -1))
+
+    def engagement_marginal(self, beliefs: np.ndarray) -> np.ndarray:
+        """P(engagement level), shape (..., E), for beliefs (..., S)."""
+        return self.grid(np.asarray(beliefs, dtype=float)).sum(axis=(-3, -1))
+
+    def attempt_marginal(self, beliefs: np.ndarray) -> np.ndarray:
+        """P(attempt kind), shape (..., n_attempt), for beliefs (..., S)."""
+        return self.grid(np.asarray(beliefs, dtype=float)).sum(axis=(-3, -2))
+
+
+#: The paper's layout: 4 knowledge levels, 2 engagement levels, 4 attempt kinds (32 states).
+LAYOUT = StateLayout()
+
+
 def state_index(knowledge: int, engagement: int, attempt: int, n_engagement: int = 2, n_attempt: int = 4) -> int:
-    return (knowledge * n_engagement + engagement) * n_attempt + attempt
+    """The state index in a layout with ``n_engagement`` x ``n_attempt`` (the paper's by default)."""
+    return int(StateLayout(1, n_engagement, n_attempt).index(knowledge, engagement, attempt))
 
 
 def state_name(params: ATPOMDPParams, s: int) -> str:
-    k, rest = divmod(s, 8)
-    e, att = divmod(rest, 4)
+    k, e, att = StateLayout.of(params).parts(s)
     return f"{params.knowledge_states[k]}-{params.engagement_states[e]}-{params.attempt_states[att]}"
 
 
@@ -37,9 +102,10 @@ def build_model(params: ATPOMDPParams, b0: np.ndarray | None = None) -> TabularP
     """The AT-POMDP for ``params``; ``b0`` defaults to uniform over the ``*-A0r`` states."""
     n_k, n_e, n_att = len(params.knowledge_states), len(params.engagement_states), len(params.attempt_states)
     n_a, n_sp = len(params.actions), len(params.speed_obs)
-    n_s = n_k * n_e * n_att
+    layout = StateLayout(n_k, n_e, n_att)
+    n_s = layout.n_states
     top = n_k - 1
-    states = list(itertools.product(range(n_k), range(n_e), range(n_att)))
+    states = layout.states()
 
     T = np.zeros((n_a, n_s, n_s))
     R = np.zeros((n_a, n_s, n_s))
@@ -103,11 +169,9 @@ def build_model(params: ATPOMDPParams, b0: np.ndarray | None = None) -> TabularP
 
 def uniform_first_attempt_belief(params: ATPOMDPParams) -> np.ndarray:
     """Uniform over every knowledge and engagement level, on attempt A0r."""
-    n_k, n_e = len(params.knowledge_states), len(params.engagement_states)
-    b = np.zeros(n_k * n_e * 4)
-    for k in range(n_k):
-        for e in range(n_e):
-            b[state_index(k, e, A0R, n_e)] = 1.0
+    layout = StateLayout.of(params)
+    b = np.zeros(layout.n_states)
+    b[layout.attempt_states(A0R)] = 1.0
     return b / b.sum()
 
 
@@ -129,7 +193,8 @@ def deployed_initial_belief(params: ATPOMDPParams, pretest_level: int, confidenc
             "With a single knowledge level there is no other level to spread 1 - confidence over; "
             f"the 'confidence' must be 1.0. Got {confidence!r} instead."
         )
-    b = np.zeros(n_k * 2 * 4)
+    layout = StateLayout.of(params)
+    b = np.zeros(layout.n_states)
     for k in range(n_k):
-        b[state_index(k, 1, A0R)] = confidence if k == pretest_level else (1.0 - confidence) / (n_k - 1)
+        b[layout.index(k, 1, A0R)] = confidence if k == pretest_level else (1.0 - confidence) / (n_k - 1)
     return b

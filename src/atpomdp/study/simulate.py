@@ -41,12 +41,12 @@ from typing import Any, Literal
 import numpy as np
 
 from atpomdp.domain import ATPOMDPParams, ParamsError, build_model, load_params
-from atpomdp.domain.model import A0R, A0W, A1, A2
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, solve_cached
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy
 from atpomdp.pomdp.solvers import BoundsSnapshot
 from atpomdp.study.student import SimulatedStudent, StudentPopulation
+from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.assessment import (
     TestScore,
@@ -70,7 +70,6 @@ DAY_MS = 86_400_000
 #: Five sessions over about three weeks, as in the study; the posttest on a day of its own.
 SESSION_SPACING_DAYS = 4
 #: The attempt number (1-3) each attempt component of the state means.
-ATTEMPT_NUMBER = {A0R: 1, A0W: 1, A1: 2, A2: 3}
 _INTERACTIVE = (HelpAction.INTERACTIVE_TUTORIAL, HelpAction.BREAK)
 
 
@@ -414,9 +413,10 @@ def run_session(
             )
         if session.end_if_time_up() is not None:
             break
-        if session.attempt != ATTEMPT_NUMBER[child.attempt]:
+        expected = int(rules.ATTEMPT_NUMBER_OF_KIND[child.attempt])
+        if session.attempt != expected:
             raise RuntimeError(
-                f"the session is at attempt {session.attempt} but the simulated child at {ATTEMPT_NUMBER[child.attempt]}"
+                f"the session is at attempt {session.attempt} but the simulated child at {expected}"
             )
         problem = session.problem
         if problem is None:

@@ -31,7 +31,8 @@ of the engine's pretest bands, so the pretest level is right more often than not
 
 Between sessions the child's knowledge and engagement carry over unchanged (as the tutor's
 belief assumes); a session that ended mid-problem leaves the child on a new problem
-(``A1``/``A2`` become ``A0w``, as :func:`~atpomdp.tutoring.policies.carry_over_belief` does).
+(``A1``/``A2`` become ``A0w``: :func:`~atpomdp.tutoring.rules.carry_over_attempts`, the rule
+the tutor's belief follows).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from atpomdp.domain import ATPOMDPParams, build_model, load_params
-from atpomdp.domain.model import A0R, A0W, A1, A2, NEXT_ATTEMPT_AFTER_WRONG
+from atpomdp.domain.model import A0R, A0W, A1, A2, LAYOUT
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.study.timing import (
     DEFAULT_TIMING,
@@ -53,6 +54,7 @@ from atpomdp.study.timing import (
     draw_help_seconds,
     draw_paces,
 )
+from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.assessment import TEST_QUESTIONS, TestScore
 from atpomdp.tutoring.content.division import DivisionProblem, LongDivisionLayout
@@ -320,9 +322,6 @@ def next_state_probabilities(
     return p_knowledge, p_engaged, p_right
 
 
-_NEXT_AFTER_WRONG = np.array(NEXT_ATTEMPT_AFTER_WRONG, dtype=np.int64)
-
-
 def sample_next_states(
     rng: np.random.Generator,
     traits: ChildTraits,
@@ -340,14 +339,7 @@ def sample_next_states(
     new_knowledge = np.minimum((u[0][:, None] >= cumulative).sum(axis=1), p_knowledge.shape[1] - 1)
     new_engagement = (u[1] < p_engaged).astype(np.int64)
     right = u[2] < p_right
-    new_attempt = np.where(right, A0R, _NEXT_AFTER_WRONG[np.asarray(attempt, dtype=np.int64)])
-    return new_knowledge.astype(np.int64), new_engagement, new_attempt.astype(np.int64)
-
-
-def start_session_attempt(attempt: np.ndarray) -> np.ndarray:
-    """A new session starts a new problem: A1/A2 (a problem left unfinished) become A0w."""
-    attempt = np.asarray(attempt, dtype=np.int64)
-    return np.where((attempt == A1) | (attempt == A2), A0W, attempt)
+    return new_knowledge.astype(np.int64), new_engagement, rules.next_attempts(attempt, right)
 
 
 # --------------------------------------------------------------------------- answers and tests
@@ -457,8 +449,8 @@ class SimulatedStudent:
 
     @property
     def state(self) -> int:
-        """The hidden state's index in the model (knowledge * 8 + engagement * 4 + attempt)."""
-        return (self.knowledge * 2 + self.engagement) * 4 + self.attempt
+        """The hidden state's index in the model (:data:`~atpomdp.domain.model.LAYOUT`)."""
+        return int(LAYOUT.index(self.knowledge, self.engagement, self.attempt))
 
     def _info(self) -> dict[str, Any]:
         return {
@@ -504,7 +496,7 @@ class SimulatedStudent:
 
     def begin_session(self) -> None:
         """A new session starts on a new problem (an unfinished one is not resumed)."""
-        self.attempt = int(start_session_attempt(np.array([self.attempt]))[0])
+        self.attempt = int(rules.carry_over_attempts(np.array([self.attempt]))[0])
 
     def step(
         self, tutor_action: HelpAction, problem: DivisionProblem
@@ -519,8 +511,7 @@ class SimulatedStudent:
         retry = self.attempt in (A1, A2)
         row = model.T[int(action), self.state]
         next_state = int(self.rng.choice(row.shape[0], p=row))
-        k, rest = divmod(next_state, 8)
-        self.knowledge, (self.engagement, self.attempt) = k, divmod(rest, 4)
+        self.knowledge, self.engagement, self.attempt = LAYOUT.parts(next_state)
         correct = self.attempt == A0R
         seconds = float(
             draw_attempt_seconds(

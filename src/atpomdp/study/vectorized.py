@@ -37,9 +37,10 @@ from multiprocessing import get_context
 
 import numpy as np
 
-from atpomdp.domain.model import A0R, A0W, A1, A2, NEXT_ATTEMPT_AFTER_WRONG, deployed_initial_belief
+from atpomdp.domain.model import A0R, A1, A2, NEXT_ATTEMPT_AFTER_WRONG, StateLayout
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy
+from atpomdp.pomdp.solvers.exact import pointwise_undominated
 from atpomdp.study.simulate import (
     StudentOutcome,
     StudyContext,
@@ -49,50 +50,26 @@ from atpomdp.study.simulate import (
     single_threaded_children,
 )
 from atpomdp.study.student import (
+    ChildTraits,
     draw_initial_states,
     draw_test_points,
     draw_traits,
     sample_next_states,
-    start_session_attempt,
 )
 from atpomdp.study.timing import draw_attempt_seconds, draw_help_seconds
+from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
-from atpomdp.tutoring.assessment import LEVEL_BANDS, TestScore
+from atpomdp.tutoring.assessment import TestScore
 from atpomdp.tutoring.content.bank import ProblemBank
 from atpomdp.tutoring.content.division import DivisionProblem
 from atpomdp.tutoring.events import Event, EventType
-from atpomdp.tutoring.policies import FIXED_PROGRESSION
-from atpomdp.tutoring.speed import SpeedSettings
 
 #: Children per block; each block has its own random stream.
 BLOCK_SIZE = 2048
-_SLOW, _MEDIUM, _FAST = 0, 1, 2
 _SPEED_LABELS = ("slow", "med", "fast")
-_FIXED_ORDER = np.array([int(a) for a in FIXED_PROGRESSION], dtype=np.int64)
-_NEXT_AFTER_WRONG = np.array(NEXT_ATTEMPT_AFTER_WRONG, dtype=np.int64)
-_ATTEMPT_OF_NUMBER = {2: A1, 3: A2}
 
 
 # --------------------------------------------------------------------------- the POMDP policy
-def _face(attempt_kind: int, n_knowledge: int) -> np.ndarray:
-    """The states with attempt component ``attempt_kind``, shape (2K,), knowledge-major."""
-    return np.array(
-        [(k * 2 + e) * 4 + attempt_kind for k in range(n_knowledge) for e in range(2)],
-        dtype=np.int64,
-    )
-
-
-def _undominated(vectors: np.ndarray) -> np.ndarray:
-    """The distinct rows of ``vectors`` (shape (N, d)) that no other row is >= everywhere."""
-    unique = np.unique(vectors, axis=0)
-    keep = []
-    for i, row in enumerate(unique):
-        others = np.delete(unique, i, axis=0)
-        if not np.any(np.all(others >= row, axis=1)):
-            keep.append(i)
-    return unique[keep]
-
-
 @dataclass(frozen=True)
 class LookaheadTable:
     """The one-step lookahead values of a policy, for beliefs on one attempt component.
@@ -119,7 +96,7 @@ class LookaheadTable:
         cls,
         model: TabularPOMDP,
         policy: AlphaVectorPolicy,
-        n_knowledge: int,
+        layout: StateLayout,
         correct_observations: int,
     ) -> LookaheadTable:
         policy.check_model(model)
@@ -128,16 +105,15 @@ class LookaheadTable:
         restricted: dict[int, np.ndarray] = {}
         faces, reward, gain = {}, {}, {}
         for kind in (A1, A2):
-            face = _face(kind, n_knowledge)
+            face = layout.attempt_states(kind)
             blocks = []
             for a in range(n_a):
                 for o in range(n_o):
-                    target = A0R if o < correct_observations else int(_NEXT_AFTER_WRONG[kind])
+                    target = A0R if o < correct_observations else NEXT_ATTEMPT_AFTER_WRONG[kind]
+                    to_face = layout.attempt_states(target)
                     if target not in restricted:
-                        restricted[target] = _undominated(
-                            policy.alphas[:, _face(target, n_knowledge)]
-                        )
-                    to_face = _face(target, n_knowledge)
+                        on_face = policy.alphas[:, to_face]
+                        restricted[target] = on_face[pointwise_undominated(on_face)]
                     step = TO[a, o][np.ix_(face, to_face)]  # (2K, 2K)
                     blocks.append(np.ascontiguousarray(step @ restricted[target].T))
             faces[kind] = face
@@ -153,53 +129,6 @@ class LookaheadTable:
             np.max(on_face @ block, axis=1, out=best[:, i])
         future = best.reshape(-1, self.n_actions, self.n_observations).sum(axis=2)
         return on_face @ self.reward[attempt_kind] + self.discount * future
-
-
-# --------------------------------------------------------------------------- the speed rule
-def _classify(
-    history: np.ndarray, counts: np.ndarray, seconds: np.ndarray, settings: SpeedSettings
-) -> np.ndarray:
-    """Speed index (0 slow, 1 medium, 2 fast) of each attempt against the child's earlier times.
-
-    ``history`` (m, width) holds each child's earlier times sorted ascending, padded with
-    +inf; ``counts`` (m,) how many there are. The rule is :mod:`atpomdp.tutoring.speed`'s.
-    """
-    m = counts.shape[0]
-    speed = np.full(m, _MEDIUM, dtype=np.int64)
-    ready = counts >= settings.warmup_attempts
-    if not ready.any():
-        return speed
-    rows = np.flatnonzero(ready)
-    n = counts[rows]
-    width = int(n.max())
-    H = history[rows, :width]
-    cut = np.where(n > settings.trim_above, (settings.trim_fraction * n).astype(np.int64), 0)
-    lo, hi = cut, n - cut
-    j = np.arange(width)[None, :]
-    inside = (j >= lo[:, None]) & (j < hi[:, None])
-    size = (hi - lo).astype(float)
-    mean = np.where(inside, H, 0.0).sum(axis=1) / size
-    std = np.sqrt((np.where(inside, H - mean[:, None], 0.0) ** 2).sum(axis=1) / size)
-    first, last = H[np.arange(rows.shape[0]), lo], H[np.arange(rows.shape[0]), hi - 1]
-    t = seconds[rows]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = (t - mean) / std
-    tie = first == last
-    z = np.where(tie, np.where(t == first, 0.0, np.copysign(np.inf, t - first)), z)
-    speed[rows] = np.where(
-        z > settings.slow_z, _SLOW, np.where(z < settings.fast_z, _FAST, _MEDIUM)
-    )
-    return speed
-
-
-def _insert_sorted(history: np.ndarray, seconds: np.ndarray) -> np.ndarray:
-    """Each row of ``history`` (sorted, +inf padded) with its ``seconds`` inserted in order."""
-    position = (history <= seconds[:, None]).sum(axis=1)
-    shifted = np.concatenate([np.full((history.shape[0], 1), np.inf), history[:, :-1]], axis=1)
-    j = np.arange(history.shape[1])[None, :]
-    return np.where(
-        j < position[:, None], history, np.where(j == position[:, None], seconds[:, None], shifted)
-    )
 
 
 # --------------------------------------------------------------------------- problems
@@ -290,6 +219,243 @@ class BlockResult:
 
 
 # --------------------------------------------------------------------------- one block
+@dataclass
+class _Block:
+    """One block's children while they are simulated; every array has the children on axis 0.
+
+    The child's hidden state (``knowledge``, ``engagement``, ``attempt_kind``) drives the
+    simulation; what the tutor knows (``belief`` (n, S), the sorted attempt ``history``
+    (n, W) and its ``counts``, the fixed progression's ``next_help``) drives its choices.
+    The per-session arrays are set by :func:`_start_session`.
+    """
+
+    traits: ChildTraits
+    pomdp_arm: np.ndarray
+    hard: np.ndarray
+    knowledge: np.ndarray
+    engagement: np.ndarray
+    attempt_kind: np.ndarray
+    belief: np.ndarray
+    history: np.ndarray
+    counts: np.ndarray
+    next_help: np.ndarray
+    problem_index: np.ndarray
+    attempts: np.ndarray
+    right_attempts: np.ndarray
+    help_actions: np.ndarray
+    # this session's: the clock (whole ms since its start), the attempt number 1-3 at the
+    # current problem, the help given before it, the fixed break, who is still in it
+    elapsed: np.ndarray
+    attempt: np.ndarray
+    last_action: np.ndarray
+    break_given: np.ndarray
+    active: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Session:
+    """What one session's steps share."""
+
+    context: StudyContext
+    table: LookaheadTable
+    rng: np.random.Generator
+    recorder: _Recorder
+    sequence: _ProblemSequence
+    layout: StateLayout
+    number: int
+    start_ms: int
+
+
+def _draw_children(
+    context: StudyContext, conditions: list[str], rng: np.random.Generator
+) -> tuple[_Block, dict[str, np.ndarray]]:
+    """The block's children before the first session, and their pretest columns."""
+    config, population, settings = context.config, context.population, context.settings
+    n = len(conditions)
+    traits = draw_traits(population, rng, n)
+    knowledge, engagement = draw_initial_states(population, rng, n)
+    pre_accuracy, pre_strategy = draw_test_points(rng, knowledge, population)
+    pre_score = rules.scores_from_points(pre_accuracy, pre_strategy)
+    pre_level = rules.knowledge_levels(pre_score)
+    if config.difficulty == "by-pretest":
+        hard = pre_level >= 2
+    else:
+        hard = np.full(n, config.difficulty == "hard")
+    zeros = np.zeros(n, dtype=np.int64)
+    block = _Block(
+        traits=traits,
+        pomdp_arm=np.array([c == "pomdp" for c in conditions]),
+        hard=hard,
+        knowledge=knowledge,
+        engagement=engagement,
+        attempt_kind=np.full(n, A0R, dtype=np.int64),
+        belief=rules.initial_beliefs(context.planner_params, pre_level, settings.initial_confidence),
+        history=np.full((n, 64), np.inf),
+        counts=zeros.copy(),
+        next_help=zeros.copy(),
+        problem_index=zeros.copy(),
+        attempts=zeros.copy(),
+        right_attempts=zeros.copy(),
+        help_actions=zeros.copy(),
+        elapsed=zeros.copy(),
+        attempt=np.ones(n, dtype=np.int64),
+        last_action=zeros.copy(),
+        break_given=np.zeros(n, dtype=bool),
+        active=np.zeros(n, dtype=bool),
+    )
+    columns = {
+        "hard": hard,
+        "pre_level": pre_level,
+        "pre_score": pre_score,
+        "pre_accuracy": pre_accuracy,
+        "pre_strategy": pre_strategy,
+        "initial_knowledge": knowledge.copy(),
+        "initial_engagement": engagement.copy(),
+    }
+    return block, columns
+
+
+def _start_session(b: _Block, s: _Session) -> None:
+    """The belief and the child's attempt state carry over; the session's arrays start afresh."""
+    n = b.belief.shape[0]
+    everyone = np.arange(n)
+    b.belief = rules.carry_over_beliefs(b.belief, s.layout)
+    b.attempt_kind = rules.carry_over_attempts(b.attempt_kind)
+    b.break_given = np.zeros(n, dtype=bool)
+    b.elapsed = np.zeros(n, dtype=np.int64)
+    b.attempt = np.ones(n, dtype=np.int64)
+    b.last_action = np.zeros(n, dtype=np.int64)
+    b.active = np.ones(n, dtype=bool)
+    s.recorder.add(_START, everyone, s.number, np.full(n, s.start_ms))
+    s.recorder.add(_PROBLEM, everyone, s.number, np.full(n, s.start_ms), index=b.problem_index.copy())
+
+
+def _end(b: _Block, s: _Session, stop: np.ndarray, mid_problem: np.ndarray) -> None:
+    """End the session of children ``stop``; a problem left mid-way is skipped next session."""
+    b.problem_index[stop] += mid_problem.astype(np.int64)
+    s.recorder.add(_END, stop, s.number, s.start_ms + b.elapsed[stop], mid_problem=mid_problem)
+    b.active[stop] = False
+
+
+def _attempt(b: _Block, s: _Session, rows: np.ndarray) -> np.ndarray:
+    """Children ``rows`` make an attempt after the last help: the child's transition, its time
+    and the speed the tutor sees; returns whether each was right."""
+    population = s.context.population
+    k2, e2, kind2 = sample_next_states(
+        s.rng,
+        b.traits.subset(rows),
+        b.knowledge[rows],
+        b.engagement[rows],
+        b.attempt_kind[rows],
+        b.last_action[rows],
+    )
+    b.knowledge[rows], b.engagement[rows], b.attempt_kind[rows] = k2, e2, kind2
+    correct = kind2 == A0R
+    level = s.sequence.level(b.hard[rows], b.problem_index[rows])
+    seconds = draw_attempt_seconds(
+        s.rng, b.traits.pace[rows], level, b.attempt[rows] > 1, e2 == 1, population.timing
+    )
+    b.elapsed[rows] += np.round(seconds * 1000.0).astype(np.int64)
+    if int(b.counts[rows].max()) + 1 >= b.history.shape[1]:
+        b.history = np.concatenate([b.history, np.full(b.history.shape, np.inf)], axis=1)
+    speed = rules.classify_speeds(b.history[rows], b.counts[rows], seconds, s.context.settings.speed)
+    b.history[rows] = rules.insert_times(b.history[rows], seconds)
+    b.counts[rows] += 1
+    b.attempts[rows] += 1
+    b.right_attempts[rows] += correct
+    now = s.start_ms + b.elapsed[rows]
+    s.recorder.add(
+        _ATTEMPT, rows, s.number, now,
+        correct=correct, seconds=seconds, attempt=b.attempt[rows].copy(), speed=speed,
+    )
+    observation = rules.observation_indices(correct, speed, len(s.context.planner_params.speed_obs))
+    b.belief[rows] = rules.update_beliefs(
+        s.context.planner_model, b.belief[rows], b.last_action[rows], observation
+    )
+    s.recorder.add(
+        _OBSERVATION, rows, s.number, now, observation=observation, action=b.last_action[rows].copy()
+    )
+    b.next_help[rows] = rules.fixed_after_attempt(b.next_help[rows], correct)
+    return correct
+
+
+def _move_on(b: _Block, s: _Session, rows: np.ndarray, correct: np.ndarray) -> np.ndarray:
+    """After the answers of ``rows``: the next problem, the next attempt or the session's end.
+    Returns the children who get help before their next attempt."""
+    session_ms = s.context.settings.session_ms
+    done = rules.problem_done(correct, b.attempt[rows])
+    finished = rows[done]
+    b.problem_index[finished] += 1
+    over = rules.time_up(b.elapsed[finished], session_ms)
+    _end(b, s, finished[over], np.zeros(int(over.sum()), dtype=bool))
+    moving = finished[~over]
+    b.attempt[moving] = 1
+    b.last_action[moving] = HelpAction.NO_ACTION
+    s.recorder.add(
+        _PROBLEM, moving, s.number, s.start_ms + b.elapsed[moving], index=b.problem_index[moving].copy()
+    )
+    again = rows[~done]
+    b.attempt[again] += 1
+    over = rules.time_up(b.elapsed[again], session_ms)
+    _end(b, s, again[over], rules.ends_mid_problem(b.attempt[again[over]]))
+    return again[~over]
+
+
+def _give_help(b: _Block, s: _Session, deciding: np.ndarray) -> None:
+    """Both conditions' choices before the next attempt of ``deciding``; each child gets its
+    own condition's, and the help takes its time."""
+    settings = s.context.settings
+    pomdp_choice = np.zeros(deciding.size, dtype=np.int64)
+    for number, kind in rules.RETRY_KIND.items():
+        which = b.attempt[deciding] == number
+        if which.any():
+            values = s.table.values(b.belief[deciding[which]], kind)
+            pomdp_choice[which] = rules.greedy_actions(values)
+    fixed_choice, _ = rules.fixed_choices(
+        b.next_help[deciding],
+        b.break_given[deciding],
+        b.elapsed[deciding],
+        settings.session_ms,
+        settings.break_halfway_fraction,
+    )
+    b.next_help[deciding], b.break_given[deciding] = rules.fixed_after_help(
+        b.next_help[deciding], b.break_given[deciding], fixed_choice
+    )
+    in_pomdp = b.pomdp_arm[deciding]
+    action = np.where(in_pomdp, pomdp_choice, fixed_choice)
+    alternative = np.where(in_pomdp, fixed_choice, pomdp_choice)
+    now = s.start_ms + b.elapsed[deciding]
+    s.recorder.add(
+        _DECISION, deciding, s.number, now,
+        action=action, alternative=alternative, attempt=b.attempt[deciding].copy(),
+    )
+    s.recorder.add(_HELP, deciding, s.number, now, action=action)
+    b.help_actions[deciding] += 1
+    b.last_action[deciding] = action
+    b.elapsed[deciding] += np.round(
+        draw_help_seconds(s.rng, action, s.context.population.timing) * 1000.0
+    ).astype(np.int64)
+
+
+def _run_session(b: _Block, s: _Session) -> None:
+    """One session of every child of the block, attempt by attempt until each one's time is up."""
+    _start_session(b, s)
+    session_ms = s.context.settings.session_ms
+    while b.active.any():
+        # The runner ends the session before an attempt once the time is up (after help).
+        late = np.flatnonzero(b.active & rules.time_up(b.elapsed, session_ms))
+        if late.size:
+            _end(b, s, late, rules.ends_mid_problem(b.attempt[late]))
+        rows = np.flatnonzero(b.active)
+        if rows.size == 0:
+            break
+        correct = _attempt(b, s, rows)
+        deciding = _move_on(b, s, rows, correct)
+        if deciding.size:
+            _give_help(b, s, deciding)
+    # knowledge and engagement carry over; the attempt component is reset at the next start
+
+
 def simulate_block(
     context: StudyContext,
     student_ids: list[str],
@@ -298,225 +464,35 @@ def simulate_block(
     table: LookaheadTable,
 ) -> BlockResult:
     """Simulate the whole study for one block of children (see the module docstring)."""
-    config, population = context.config, context.population
+    config = context.config
     rng = np.random.default_rng(seed)
     n = len(student_ids)
     everyone = np.arange(n)
-    pomdp_arm = np.array([c == "pomdp" for c in conditions])
-    traits = draw_traits(population, rng, n)
-    knowledge, engagement = draw_initial_states(population, rng, n)
-    initial_knowledge, initial_engagement = knowledge.copy(), engagement.copy()
-    attempt_kind = np.full(n, A0R, dtype=np.int64)
-    pre_accuracy, pre_strategy = draw_test_points(rng, knowledge, population)
-    pre_score = (pre_accuracy.sum(axis=1) + pre_strategy.sum(axis=1)) / (
-        2.0 * pre_accuracy.shape[1]
-    )
-    pre_level = np.searchsorted(np.array(LEVEL_BANDS), pre_score, side="right").astype(np.int64)
-    if config.difficulty == "by-pretest":
-        hard = pre_level >= 2
-    else:
-        hard = np.full(n, config.difficulty == "hard")
-
-    planner, model, settings = context.planner_params, context.planner_model, context.settings
-    starting = np.stack(
-        [deployed_initial_belief(planner, level, settings.initial_confidence) for level in range(4)]
-    )
-    belief = starting[pre_level].copy()  # (n, S)
-    history = np.full((n, 64), np.inf)  # each child's attempt times, sorted, +inf padded
-    counts = np.zeros(n, dtype=np.int64)
-    next_help = np.zeros(n, dtype=np.int64)
-    problem_index = np.zeros(n, dtype=np.int64)
-    attempts = np.zeros(n, dtype=np.int64)
-    right_attempts = np.zeros(n, dtype=np.int64)
-    help_actions = np.zeros(n, dtype=np.int64)
-    sequence = _ProblemSequence(context.bank)
-    session_ms = settings.session_ms
-    halfway_ms = settings.break_halfway_fraction * session_ms
-    T, O = model.T, model.O
-    n_speeds = len(planner.speed_obs)
+    block, columns = _draw_children(context, conditions, rng)
+    layout = StateLayout.of(context.planner_params)
     recorder = _Recorder()
+    sequence = _ProblemSequence(context.bank)
     recorder.add(_PRE, everyone, 0, np.full(n, session_start_ms(0)))
-
     for number in range(1, config.sessions + 1):
-        start_ms = session_start_ms(number)
-        belief = belief.reshape(n, -1, 4)
-        belief[:, :, A0W] += belief[:, :, A1] + belief[:, :, A2]
-        belief[:, :, A1] = 0.0
-        belief[:, :, A2] = 0.0
-        belief = belief.reshape(n, -1)
-        attempt_kind = start_session_attempt(attempt_kind)
-        break_given = np.zeros(n, dtype=bool)
-        elapsed = np.zeros(n, dtype=np.int64)
-        attempt = np.ones(n, dtype=np.int64)  # the session's attempt number, 1-3
-        last_action = np.zeros(n, dtype=np.int64)
-        active = np.ones(n, dtype=bool)
-        recorder.add(_START, everyone, number, np.full(n, start_ms))
-        recorder.add(_PROBLEM, everyone, number, np.full(n, start_ms), index=problem_index.copy())
-        while active.any():
-            # The runner ends the session before an attempt once the time is up (after help).
-            late = active & (elapsed >= session_ms)
-            if late.any():
-                rows = np.flatnonzero(late)
-                mid = attempt[rows] > 1
-                problem_index[rows] += mid.astype(np.int64)
-                recorder.add(_END, rows, number, start_ms + elapsed[rows], mid_problem=mid)
-                active[rows] = False
-            rows = np.flatnonzero(active)
-            if rows.size == 0:
-                break
-            # The attempt: the child's transition after the last help, and its time.
-            k2, e2, kind2 = sample_next_states(
-                rng,
-                traits.subset(rows),
-                knowledge[rows],
-                engagement[rows],
-                attempt_kind[rows],
-                last_action[rows],
-            )
-            knowledge[rows], engagement[rows], attempt_kind[rows] = k2, e2, kind2
-            correct = kind2 == A0R
-            level = sequence.level(hard[rows], problem_index[rows])
-            seconds = draw_attempt_seconds(
-                rng, traits.pace[rows], level, attempt[rows] > 1, e2 == 1, population.timing
-            )
-            elapsed[rows] += np.round(seconds * 1000.0).astype(np.int64)
-            now = start_ms + elapsed[rows]
-            if int(counts[rows].max()) + 1 >= history.shape[1]:
-                history = np.concatenate([history, np.full((n, history.shape[1]), np.inf)], axis=1)
-            speed = _classify(history[rows], counts[rows], seconds, settings.speed)
-            history[rows] = _insert_sorted(history[rows], seconds)
-            counts[rows] += 1
-            attempts[rows] += 1
-            right_attempts[rows] += correct
-            recorder.add(
-                _ATTEMPT,
-                rows,
-                number,
-                now,
-                correct=correct,
-                seconds=seconds,
-                attempt=attempt[rows].copy(),
-                speed=speed,
-            )
-            # The belief update on (last action, observation).
-            observation = np.where(correct, 0, 1) * n_speeds + speed
-            for a in np.unique(last_action[rows]):
-                group = rows[last_action[rows] == a]
-                obs = observation[last_action[rows] == a]
-                unnormalised = (belief[group] @ T[a]) * O[a].T[obs]
-                total = unnormalised.sum(axis=1, keepdims=True)
-                if not np.all(total > 0):
-                    raise ValueError(
-                        f"an observation had probability 0 under the planner's model after action {int(a)}"
-                    )
-                belief[group] = unnormalised / total
-            recorder.add(
-                _OBSERVATION,
-                rows,
-                number,
-                now,
-                observation=observation,
-                action=last_action[rows].copy(),
-            )
-            next_help[rows[correct]] = 0
-            # Moving on, or help before the next attempt.
-            done = correct | (attempt[rows] >= settings.max_attempts)
-            finished = rows[done]
-            problem_index[finished] += 1
-            time_up = elapsed[finished] >= session_ms
-            stop = finished[time_up]
-            recorder.add(
-                _END, stop, number, start_ms + elapsed[stop], mid_problem=np.zeros(stop.size, dtype=bool)
-            )
-            active[stop] = False
-            moving = finished[~time_up]
-            attempt[moving] = 1
-            last_action[moving] = HelpAction.NO_ACTION
-            recorder.add(
-                _PROBLEM,
-                moving,
-                number,
-                start_ms + elapsed[moving],
-                index=problem_index[moving].copy(),
-            )
-            again = rows[~done]
-            attempt[again] += 1
-            time_up = elapsed[again] >= session_ms
-            stop = again[time_up]
-            problem_index[stop] += 1
-            recorder.add(
-                _END,
-                stop,
-                number,
-                start_ms + elapsed[stop],
-                mid_problem=np.ones(stop.size, dtype=bool),
-            )
-            active[stop] = False
-            deciding = again[~time_up]
-            if deciding.size == 0:
-                continue
-            pomdp_choice = np.zeros(deciding.size, dtype=np.int64)
-            for number_of_attempt in (2, 3):
-                which = attempt[deciding] == number_of_attempt
-                if which.any():
-                    values = table.values(
-                        belief[deciding[which]], _ATTEMPT_OF_NUMBER[number_of_attempt]
-                    )
-                    pomdp_choice[which] = np.argmax(values, axis=1)
-            gives_break = ~break_given[deciding] & (elapsed[deciding] >= halfway_ms)
-            fixed_choice = np.where(
-                gives_break,
-                int(HelpAction.BREAK),
-                _FIXED_ORDER[np.minimum(next_help[deciding], len(_FIXED_ORDER) - 1)],
-            )
-            break_given[deciding[gives_break]] = True
-            next_help[deciding[~gives_break]] += 1
-            in_pomdp = pomdp_arm[deciding]
-            action = np.where(in_pomdp, pomdp_choice, fixed_choice)
-            alternative = np.where(in_pomdp, fixed_choice, pomdp_choice)
-            now = start_ms + elapsed[deciding]
-            recorder.add(
-                _DECISION,
-                deciding,
-                number,
-                now,
-                action=action,
-                alternative=alternative,
-                attempt=attempt[deciding].copy(),
-            )
-            recorder.add(_HELP, deciding, number, now, action=action)
-            help_actions[deciding] += 1
-            last_action[deciding] = action
-            elapsed[deciding] += np.round(
-                draw_help_seconds(rng, action, population.timing) * 1000.0
-            ).astype(np.int64)
-        # knowledge and engagement carry over; the attempt component is reset at the next start
-
-    post_accuracy, post_strategy = draw_test_points(rng, knowledge, population)
-    post_score = (post_accuracy.sum(axis=1) + post_strategy.sum(axis=1)) / (
-        2.0 * post_accuracy.shape[1]
-    )
+        session = _Session(
+            context, table, rng, recorder, sequence, layout, number, session_start_ms(number)
+        )
+        _run_session(block, session)
+    post_accuracy, post_strategy = draw_test_points(rng, block.knowledge, context.population)
     recorder.add(
         _POST, everyone, config.sessions + 1, np.full(n, session_start_ms(config.sessions + 1))
     )
-    columns = {
-        "hard": hard,
-        "pre_level": pre_level,
-        "pre_score": pre_score,
-        "post_score": post_score,
-        "pre_accuracy": pre_accuracy,
-        "pre_strategy": pre_strategy,
-        "post_accuracy": post_accuracy,
-        "post_strategy": post_strategy,
-        "initial_knowledge": initial_knowledge,
-        "initial_engagement": initial_engagement,
-        "final_knowledge": knowledge,
-        "final_engagement": engagement,
-        "attempts": attempts,
-        "right_attempts": right_attempts,
-        "help_actions": help_actions,
-    }
-    sequence.ensure(int(problem_index.max()) + 1)
+    columns.update(
+        post_score=rules.scores_from_points(post_accuracy, post_strategy),
+        post_accuracy=post_accuracy,
+        post_strategy=post_strategy,
+        final_knowledge=block.knowledge,
+        final_engagement=block.engagement,
+        attempts=block.attempts,
+        right_attempts=block.right_attempts,
+        help_actions=block.help_actions,
+    )
+    sequence.ensure(int(block.problem_index.max()) + 1)
     return BlockResult(student_ids, conditions, columns, recorder.table(), sequence.problems)
 
 
@@ -541,7 +517,7 @@ def _init_worker(context: StudyContext, table: LookaheadTable) -> None:
 def _table_for(context: StudyContext) -> LookaheadTable:
     params = context.planner_params
     return LookaheadTable.build(
-        context.planner_model, context.policy, len(params.knowledge_states), len(params.speed_obs)
+        context.planner_model, context.policy, StateLayout.of(params), len(params.speed_obs)
     )
 
 
@@ -604,6 +580,7 @@ def run_vectorized(
         c = block.columns
         for i, (sid, condition) in enumerate(zip(block.student_ids, block.conditions, strict=True)):
             pre, post = float(c["pre_score"][i]), float(c["post_score"][i])
+            gain = float(rules.learning_gains(c["pre_score"][i : i + 1], c["post_score"][i : i + 1])[0])
             outcomes.append(
                 StudentOutcome(
                     student_id=sid,
@@ -612,7 +589,7 @@ def run_vectorized(
                     pretest_score=pre,
                     pretest_level=int(c["pre_level"][i]),
                     posttest_score=post,
-                    nlg=None if pre >= 1.0 else (post - pre) / (1.0 - pre),
+                    nlg=None if np.isnan(gain) else gain,
                     initial_knowledge=int(c["initial_knowledge"][i]),
                     initial_engagement=int(c["initial_engagement"][i]),
                     final_knowledge=int(c["final_knowledge"][i]),

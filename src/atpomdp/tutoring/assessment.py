@@ -12,10 +12,14 @@ the end. The robot's lines for a test are at the end of this module.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import numpy as np
+
+from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import Utterance
 from atpomdp.tutoring.content.answers import NotAnAnswer, parse_answer
 from atpomdp.tutoring.content.division import DivisionProblem, LongDivisionLayout
@@ -32,10 +36,6 @@ TEST_QUESTIONS: tuple[DivisionProblem, ...] = (
     DivisionProblem("T7", 4836, 6, 5),
     DivisionProblem("T8", 7153, 8, 5),
 )
-
-#: Upper edges of the score bands for knowledge levels K0, K1, K2 (K3 above the last).
-LEVEL_BANDS = (0.25, 0.5, 0.75)
-
 
 @dataclass(frozen=True)
 class TestScore:
@@ -65,7 +65,8 @@ class TestScore:
 
     @property
     def score(self) -> float:
-        return self.points / self.possible
+        """:func:`~atpomdp.tutoring.rules.scores_from_points` for this one test."""
+        return float(rules.scores_from_points(np.array([self.accuracy]), np.array([self.strategy]))[0])
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -84,17 +85,18 @@ def score_test(accuracy: Sequence[bool | int], strategy: Sequence[bool | int]) -
 
 
 def knowledge_level_for_score(score: float) -> int:
-    """The knowledge level (0-3) a pretest score puts a child at, by :data:`LEVEL_BANDS`."""
+    """The knowledge level (0-3) a pretest score puts a child at
+    (:func:`~atpomdp.tutoring.rules.knowledge_levels`)."""
     if not 0.0 <= score <= 1.0:
         raise ValueError(f"A test score must be in [0, 1]. Got {score} instead.")
-    return sum(score >= edge for edge in LEVEL_BANDS)
+    return int(rules.knowledge_levels(np.array([score]))[0])
 
 
 def normalized_learning_gain(pre: float, post: float) -> float | None:
-    """(post - pre) / (1 - pre); ``None`` for a perfect pretest, where it is undefined."""
-    if pre >= 1.0:
-        return None
-    return (post - pre) / (1.0 - pre)
+    """(post - pre) / (1 - pre) (:func:`~atpomdp.tutoring.rules.learning_gains`); ``None`` for
+    a perfect pretest, where it is undefined."""
+    gain = float(rules.learning_gains(np.array([pre]), np.array([post]))[0])
+    return None if math.isnan(gain) else gain
 
 
 # --- taking the test on the tablet --------------------------------------------------------

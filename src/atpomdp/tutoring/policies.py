@@ -12,21 +12,12 @@ from typing import Any, Literal
 
 import numpy as np
 
-from atpomdp.domain.model import A0R, A0W, A1, A2
-from atpomdp.pomdp.belief import BeliefTracker
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy
+from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
 
 Condition = Literal["pomdp", "fixed"]
-
-#: The fixed condition's progression after each wrong attempt; the last one repeats.
-FIXED_PROGRESSION = (
-    HelpAction.THINK_ALOUD,
-    HelpAction.HINT,
-    HelpAction.WORKED_EXAMPLE,
-    HelpAction.INTERACTIVE_TUTORIAL,
-)
 
 
 @dataclass(frozen=True)
@@ -58,12 +49,13 @@ class Decision:
 
 @dataclass
 class FixedPolicy:
-    """The paper's fixed condition.
+    """The paper's fixed condition for one child: its state, with the rules of
+    :func:`~atpomdp.tutoring.rules.fixed_choices` applied to a batch of one.
 
-    After each wrong attempt the next help in :data:`FIXED_PROGRESSION` (the last repeats); a
-    right answer resets the progression; one break per session, given at the first wrong attempt
-    after the session's halfway point (the break takes that attempt's turn and does not advance
-    the progression). First attempts get no help.
+    After each wrong attempt the next help in :data:`~atpomdp.tutoring.rules.FIXED_PROGRESSION`
+    (the last repeats); a right answer resets the progression; one break per session, given at
+    the first wrong attempt after the session's halfway point (the break takes that attempt's
+    turn and does not advance the progression). First attempts get no help.
     """
 
     halfway_fraction: float = 0.5
@@ -72,22 +64,26 @@ class FixedPolicy:
 
     def choose(self, context: DecisionContext) -> HelpAction:
         """The action for this context, without changing the policy's state."""
-        if context.attempt == 1:
+        if not rules.needs_help(context.attempt):
             return HelpAction.NO_ACTION
-        if not self.break_given and context.elapsed_ms >= self.halfway_fraction * context.session_ms:
-            return HelpAction.BREAK
-        return FIXED_PROGRESSION[min(self.next_help, len(FIXED_PROGRESSION) - 1)]
+        actions, _ = rules.fixed_choices(
+            np.array([self.next_help]),
+            np.array([self.break_given]),
+            np.array([context.elapsed_ms]),
+            context.session_ms,
+            self.halfway_fraction,
+        )
+        return HelpAction(int(actions[0]))
 
     def commit(self, action: HelpAction) -> None:
         """Advance the state as if ``action`` (the fixed policy's own choice) was given."""
-        if action is HelpAction.BREAK:
-            self.break_given = True
-        elif action is not HelpAction.NO_ACTION:
-            self.next_help += 1
+        next_help, break_given = rules.fixed_after_help(
+            np.array([self.next_help]), np.array([self.break_given]), np.array([int(action)])
+        )
+        self.next_help, self.break_given = int(next_help[0]), bool(break_given[0])
 
     def observe(self, correct: bool) -> None:
-        if correct:
-            self.next_help = 0
+        self.next_help = int(rules.fixed_after_attempt(np.array([self.next_help]), np.array([correct]))[0])
 
     def start_session(self) -> None:
         self.break_given = False
@@ -102,63 +98,55 @@ class FixedPolicy:
 
 @dataclass
 class POMDPTutorPolicy:
-    """A solved AT-POMDP policy and the belief it acts on.
+    """A solved AT-POMDP policy and one child's belief it acts on.
 
     Chooses the action with the highest one-step lookahead value on the solver's proven lower
-    bound, and records every action's value so a researcher can see why.
+    bound (:func:`~atpomdp.tutoring.rules.greedy_actions`), records every action's value so a
+    researcher can see why, and updates the belief by
+    :func:`~atpomdp.tutoring.rules.update_beliefs` (both with a batch of one).
     """
 
     model: TabularPOMDP
     policy: AlphaVectorPolicy
-    tracker: BeliefTracker = field(init=False)
+    belief: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.policy.check_model(self.model)
-        self.tracker = BeliefTracker(self.model)
+        self.belief = np.array(self.model.b0, dtype=float)
 
-    @property
-    def belief(self) -> np.ndarray:
-        return self.tracker.belief
+    def reset(self, belief: np.ndarray) -> None:
+        """Act on ``belief`` from now on; it must be a distribution over the model's states."""
+        b = np.array(belief, dtype=float)
+        if (
+            b.shape != (self.model.n_states,)
+            or not np.isfinite(b).all()
+            or (b < 0).any()
+            or abs(b.sum() - 1.0) > 1e-9
+        ):
+            raise ValueError(f"belief must be a distribution over {self.model.n_states} states; got {b}")
+        self.belief = b
 
     def values(self) -> np.ndarray:
-        return self.policy.lookahead_values(self.model, self.tracker.belief)
+        return self.policy.lookahead_values(self.model, self.belief)
 
     def choose(self, context: DecisionContext) -> tuple[HelpAction, np.ndarray]:
         values = self.values()
-        if context.attempt == 1:
+        if not rules.needs_help(context.attempt):
             return HelpAction.NO_ACTION, values
-        return HelpAction(int(np.argmax(values))), values
+        return HelpAction(int(rules.greedy_actions(values[None, :])[0])), values
 
     def observe(self, action: HelpAction, observation: str) -> np.ndarray:
-        return self.tracker.update(int(action), observation)
-
-
-def carry_over_belief(belief: np.ndarray) -> np.ndarray:
-    """The belief a new session starts from: the saved one, with the mass on A1/A2 (a session
-    that ended mid-problem) moved onto A0w, since the child starts a new problem."""
-    b = np.array(belief, dtype=float).reshape(-1, 4)
-    b[:, A0W] += b[:, A1] + b[:, A2]
-    b[:, A1] = 0.0
-    b[:, A2] = 0.0
-    return b.reshape(-1)
-
-
-def attempt_kind(belief: np.ndarray) -> int:
-    """The attempt component (A0r, A0w, A1, A2) the belief is on; it is always known."""
-    kinds = np.flatnonzero(np.asarray(belief).reshape(-1, 4).sum(axis=0) > 0)
-    if len(kinds) != 1:
-        raise ValueError(f"belief is spread over attempt kinds {kinds.tolist()}")
-    return int(kinds[0])
+        o = self.model.index("observation", observation)
+        self.belief = rules.update_beliefs(
+            self.model, self.belief[None, :], np.array([int(action)]), np.array([o])
+        )[0]
+        return self.belief
 
 
 __all__ = [
-    "A0R",
     "Condition",
     "Decision",
     "DecisionContext",
-    "FIXED_PROGRESSION",
     "FixedPolicy",
     "POMDPTutorPolicy",
-    "attempt_kind",
-    "carry_over_belief",
 ]

@@ -21,11 +21,11 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
-from atpomdp.domain.model import deployed_initial_belief
+from atpomdp.domain.model import StateLayout
 from atpomdp.domain.params import ATPOMDPParams
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy
-from atpomdp.tutoring import script
+from atpomdp.tutoring import rules, script
 from atpomdp.tutoring.actions import HelpAction, Utterance
 from atpomdp.tutoring.content.answers import NotAnAnswer, parse_answer
 from atpomdp.tutoring.content.bank import ProblemBank
@@ -43,7 +43,6 @@ from atpomdp.tutoring.policies import (
     DecisionContext,
     FixedPolicy,
     POMDPTutorPolicy,
-    carry_over_belief,
 )
 from atpomdp.tutoring.speed import SpeedClassifier, SpeedSettings
 from atpomdp.tutoring.store import StudentRecord, TutorStore, UnknownStudentError
@@ -121,9 +120,9 @@ class SessionSettings:
     def __post_init__(self) -> None:
         if not self.session_minutes > 0:
             raise ValueError(f"The 'session_minutes' setting must be positive. Got {self.session_minutes} instead.")
-        if self.max_attempts != 3:
+        if self.max_attempts != rules.MAX_ATTEMPTS:
             raise ValueError(
-                f"The 'max_attempts' setting must be 3: the AT-POMDP's attempt states model three. Got {self.max_attempts} instead."
+                f"The 'max_attempts' setting must be {rules.MAX_ATTEMPTS}: the AT-POMDP's attempt states model three. Got {self.max_attempts} instead."
             )
         if not 0.0 <= self.initial_confidence <= 1.0:
             raise ValueError(f"The 'initial_confidence' setting must be in [0, 1]. Got {self.initial_confidence} instead.")
@@ -173,6 +172,7 @@ class TutorEngine:
         policy.check_model(model)
         self.params = params
         self.model = model
+        self.layout = StateLayout.of(params)
         self.policy = policy
         self.store = store
         self.bank = bank or ProblemBank.default()
@@ -213,8 +213,8 @@ class TutorSession:
             self.problem_index = 0
             self.speed = SpeedClassifier(settings=settings.speed)
             self.fixed = FixedPolicy(settings.break_halfway_fraction)
-            self.pomdp.tracker.reset(
-                deployed_initial_belief(engine.params, self.student.pretest_level, settings.initial_confidence)
+            self.pomdp.reset(
+                rules.initial_beliefs(engine.params, np.array([self.student.pretest_level]), settings.initial_confidence)[0]
             )
             self.active: dict[str, Any] | None = None
         else:
@@ -224,7 +224,7 @@ class TutorSession:
             self.problem_index = int(state["problem_index"])
             self.speed = SpeedClassifier.from_state(state["speed"], settings.speed)
             self.fixed = FixedPolicy.from_state(state["fixed"], settings.break_halfway_fraction)
-            self.pomdp.tracker.reset(np.array(state["belief"], dtype=float))
+            self.pomdp.reset(np.array(state["belief"], dtype=float))
             self.active = state["active"]
         self.activity: HelpActivity | None = None
         if self.active is not None and self.active["help"] is not None:
@@ -287,11 +287,17 @@ class TutorSession:
     def belief(self) -> np.ndarray:
         return self.pomdp.belief.copy()
 
+    def _elapsed_ms(self) -> int:
+        assert self.active is not None
+        return self.engine.clock.now_ms() - int(self.active["started_ms"])
+
+    def _time_up(self) -> bool:
+        return self.active is None or bool(rules.time_up(self._elapsed_ms(), self.engine.settings.session_ms))
+
     def time_left_s(self) -> float:
         if self.active is None:
             return 0.0
-        left = self.engine.settings.session_ms - (self.engine.clock.now_ms() - self.active["started_ms"])
-        return max(0.0, left / 1000.0)
+        return max(0.0, (self.engine.settings.session_ms - self._elapsed_ms()) / 1000.0)
 
     def view(self) -> dict[str, Any]:
         """What the screen shows now, JSON-serialisable."""
@@ -339,7 +345,7 @@ class TutorSession:
 
     def end_if_time_up(self) -> Reply | None:
         """End the session if its time is up and it is at a clean point (waiting for an answer)."""
-        if self.phase == "answer" and self.time_left_s() <= 0:
+        if self.phase == "answer" and self._time_up():
             return self.end("time limit")
         return None
 
@@ -359,7 +365,7 @@ class TutorSession:
 
     def _start(self) -> None:
         number = self.sessions_completed + 1
-        self.pomdp.tracker.reset(carry_over_belief(self.pomdp.belief))
+        self.pomdp.reset(rules.carry_over_beliefs(self.pomdp.belief[None, :], self.engine.layout)[0])
         self.fixed.start_session()
         self.active = {
             "session_number": number,
@@ -425,22 +431,24 @@ class TutorSession:
             EventType.ATTEMPT_RIGHT if correct else EventType.ATTEMPT_WRONG,
             answer=str(answer), text=text[:200], seconds=float(seconds), attempt=attempt, speed=speed.label,
         )
-        observation = f"{self.engine.params.correctness_obs[0 if correct else 1]}-{speed.label}"
+        n_speeds = len(self.engine.params.speed_obs)
+        o = int(rules.observation_indices(np.array([correct]), np.array([speed.index]), n_speeds)[0])
+        observation = self.engine.model.observations[o]
         last_action = HelpAction.from_label(self.active["last_action"])
         belief = self.pomdp.observe(last_action, observation)
         self._event(EventType.OBSERVATION, observation=observation, action=last_action.label, belief=[float(x) for x in belief])
         self.fixed.observe(correct)
         variant = self._variant()
         utterances = script.right_answer(variant) if correct else script.wrong_answer(attempt, variant)
-        if correct or attempt >= self.engine.settings.max_attempts:
+        if rules.problem_done(correct, attempt):
             self.problem_index += 1
             self.active["attempt"] = 1
-            if self.time_left_s() <= 0:
+            if self._time_up():
                 return self._finish_session(utterances, "time limit", correct, observation)
             utterances += self._show_problem()
             return Reply("right" if correct else "wrong", utterances, self.view(), correct, observation)
         self.active["attempt"] = attempt + 1
-        if self.time_left_s() <= 0:
+        if self._time_up():
             return self._finish_session(utterances, "time limit", correct, observation)
         decision = self._decide()
         utterances += self._open_help(decision.action, problem)
@@ -450,7 +458,7 @@ class TutorSession:
         assert self.active is not None
         context = DecisionContext(
             attempt=int(self.active["attempt"]),
-            elapsed_ms=self.engine.clock.now_ms() - int(self.active["started_ms"]),
+            elapsed_ms=self._elapsed_ms(),
             session_ms=self.engine.settings.session_ms,
         )
         pomdp_action, values = self.pomdp.choose(context)
@@ -524,7 +532,7 @@ class TutorSession:
     def _finish_session(self, utterances: list[Utterance], reason: str, correct: bool | None, observation: str | None) -> Reply:
         assert self.active is not None
         number = int(self.active["session_number"])
-        mid_problem = int(self.active["attempt"]) > 1
+        mid_problem = bool(rules.ends_mid_problem(int(self.active["attempt"])))
         if mid_problem:
             self.problem_index += 1  # an unfinished problem is not resumed next session
         self._event(EventType.SESSION_END, reason=reason, belief=[float(x) for x in self.pomdp.belief], mid_problem=mid_problem)

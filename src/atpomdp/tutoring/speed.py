@@ -22,11 +22,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
 import numpy as np
+
+from atpomdp.tutoring import rules
+from atpomdp.tutoring.rules import SpeedSettings
 
 
 class Speed(Enum):
@@ -55,41 +57,6 @@ class Speed(Enum):
 
 
 _SPEED_ORDER = (Speed.SLOW, Speed.MEDIUM, Speed.FAST)
-
-
-@dataclass(frozen=True)
-class SpeedSettings:
-    """The rule's settings; the defaults are the deployed tutor's."""
-
-    #: Attempts before this many earlier times exist count as medium.
-    warmup_attempts: int = 10
-    #: Fraction of the earlier times cut from each end (``int(trim_fraction * n)`` of them).
-    trim_fraction: float = 0.1
-    #: Trimming starts once there are more than this many earlier times.
-    trim_above: int = 10
-    #: A z-score above this is slow.
-    slow_z: float = 2.0
-    #: A z-score below this is fast.
-    fast_z: float = -1.0
-
-    def __post_init__(self) -> None:
-        for name, minimum in (("warmup_attempts", 1), ("trim_above", 0)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-                raise ValueError(
-                    f"The '{name}' setting must be an integer >= {minimum}. Got {value!r} instead."
-                )
-        if not 0.0 <= self.trim_fraction < 0.5:
-            raise ValueError(
-                "The 'trim_fraction' setting must be a float in [0, 0.5). "
-                f"Got {self.trim_fraction!r} instead."
-            )
-        finite = math.isfinite(self.slow_z) and math.isfinite(self.fast_z)
-        if not finite or self.fast_z > self.slow_z:
-            raise ValueError(
-                "The 'fast_z' and 'slow_z' settings must be finite with fast_z <= slow_z. "
-                f"Got fast_z={self.fast_z!r}, slow_z={self.slow_z!r} instead."
-            )
 
 
 DEFAULT_SETTINGS = SpeedSettings()
@@ -123,52 +90,30 @@ def _checked_seconds(seconds: float, field: str = "seconds") -> float:
     return value
 
 
-def reference_times(earlier: np.ndarray, settings: SpeedSettings = DEFAULT_SETTINGS) -> np.ndarray:
-    """The earlier times the mean and std are taken over: sorted, trimmed when there are enough.
-
-    ``earlier`` has shape ``(n,)``; the result has shape ``(n - 2 * cut,)`` with
-    ``cut = int(trim_fraction * n)`` when ``n > trim_above``, else ``cut = 0``.
-    """
-    ordered = np.sort(np.asarray(earlier, dtype=float))
-    n = ordered.shape[0]
-    if n <= settings.trim_above:
-        return ordered
-    cut = int(settings.trim_fraction * n)
-    return ordered[cut : n - cut]
-
-
 def z_score(
     earlier: np.ndarray, seconds: float, settings: SpeedSettings = DEFAULT_SETTINGS
 ) -> float | None:
-    """``(seconds - mean) / std`` over the reference times, or ``None`` during the warm-up.
-
-    With a zero spread (all reference times equal) the result is 0.0 for an equal time and
-    ``+inf`` / ``-inf`` for a longer / shorter one.
-    """
+    """One attempt's z-score by :func:`~atpomdp.tutoring.rules.speed_z_scores` (a batch of
+    one), or ``None`` during the warm-up."""
     t = _checked_seconds(seconds)
     earlier = np.asarray(earlier, dtype=float)
-    if earlier.shape[0] < settings.warmup_attempts:
-        return None
-    ref = reference_times(earlier, settings)
-    if ref[0] == ref[-1]:
-        # Decided on the raw values: a mean of equal floats can be off by one rounding step.
-        common = float(ref[0])
-        return 0.0 if t == common else math.copysign(math.inf, t - common)
-    return float((t - ref.mean()) / ref.std())
+    z = rules.speed_z_scores(
+        rules.sorted_history(earlier), np.array([earlier.shape[0]]), np.array([t]), settings
+    )[0]
+    return None if math.isnan(z) else float(z)
 
 
 def classify_time(
     earlier: np.ndarray, seconds: float, settings: SpeedSettings = DEFAULT_SETTINGS
 ) -> Speed:
-    """The speed of an attempt of ``seconds`` given the child's ``earlier`` times, shape (n,)."""
-    z = z_score(earlier, seconds, settings)
-    if z is None:
-        return Speed.MEDIUM
-    if z > settings.slow_z:
-        return Speed.SLOW
-    if z < settings.fast_z:
-        return Speed.FAST
-    return Speed.MEDIUM
+    """The speed of an attempt of ``seconds`` given the child's ``earlier`` times, shape (n,),
+    by :func:`~atpomdp.tutoring.rules.classify_speeds` (a batch of one)."""
+    t = _checked_seconds(seconds)
+    earlier = np.asarray(earlier, dtype=float)
+    index = rules.classify_speeds(
+        rules.sorted_history(earlier), np.array([earlier.shape[0]]), np.array([t]), settings
+    )[0]
+    return _SPEED_ORDER[int(index)]
 
 
 class SpeedClassifier:

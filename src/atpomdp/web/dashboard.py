@@ -486,18 +486,11 @@ def belief_summary(
 ) -> tuple[np.ndarray, np.ndarray]:
     """For beliefs over the model's states: P(knowledge level) ``(n, n_knowledge)`` and
     P(high engagement) ``(n,)``."""
-    params = runtime.params
-    shape = (
-        len(params.knowledge_states),
-        len(params.engagement_states),
-        len(params.attempt_states),
-    )
+    layout = runtime.engine.layout
     if not beliefs:
-        return np.zeros((0, shape[0])), np.zeros(0)
-    b = np.asarray(beliefs, dtype=float).reshape(
-        len(beliefs), *shape
-    )  # [point, knowledge, engagement, attempt]
-    return b.sum(axis=(2, 3)), b.sum(axis=(1, 3))[:, -1]
+        return np.zeros((0, layout.n_knowledge)), np.zeros(0)
+    b = np.asarray(beliefs, dtype=float)  # (point, state)
+    return layout.knowledge_marginal(b), layout.engagement_marginal(b)[:, -1]
 
 
 def decision_timeline(events: Sequence[Event]) -> list[dict[str, Any]]:
