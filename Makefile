@@ -25,7 +25,7 @@ system-deps:
 
 ## run: set up .venv, solve the paper's model (cached) and start the tutor's web server on SQLite
 run: install
-	$(BIN)/atpomdp serve --params paper --db atpomdp.db
+	$(BIN)/atpomdp serve --params paper --db atpomdp.db --demo
 
 ## test: set up .venv with the test extras and run the whole suite
 test: install system-deps

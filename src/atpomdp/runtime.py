@@ -41,13 +41,15 @@ def database_url(db: str | None) -> str:
 
 
 def load_policy(model: TabularPOMDP, policy_file: Path | None, time_limit: float = DEFAULT_TIME_LIMIT,
-                progress: Callable[[BoundsSnapshot], None] | None = None) -> AlphaVectorPolicy:
-    """The policy from a file, or solved (and cached) for the model."""
+                progress: Callable[[BoundsSnapshot], None] | None = None,
+                cache_dir: Path | None = None) -> AlphaVectorPolicy:
+    """The policy from a file, or solved (and cached in ``cache_dir``, by default the
+    domain's cache directory) for the model."""
     if policy_file is not None:
         policy = AlphaVectorPolicy.load(policy_file, actions=model.actions, states=model.states)
         policy.check_model(model)
         return policy
-    return solve_cached(model, time_limit=time_limit, progress=progress)[0]
+    return solve_cached(model, time_limit=time_limit, progress=progress, directory=cache_dir)[0]
 
 
 def build_runtime(
@@ -60,12 +62,13 @@ def build_runtime(
     clock: Clock | None = None,
     time_limit: float = DEFAULT_TIME_LIMIT,
     progress: Callable[[BoundsSnapshot], None] | None = None,
+    cache_dir: Path | None = None,
 ) -> Runtime:
     """Migrate the database, load or solve the policy, and build the engine."""
     p = load_params(params)
     check_tutor_params(p, str(params))
     model = build_model(p)
-    policy = load_policy(model, policy_file, time_limit, progress)
+    policy = load_policy(model, policy_file, time_limit, progress, cache_dir)
     sql = make_engine(database_url(db))
     upgrade(sql)
     store = SqlStore(sql)

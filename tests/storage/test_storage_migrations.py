@@ -35,6 +35,9 @@ TABLES = {
     "attempt_times",
     "researchers",
     "pending_tests",
+    "login_sessions",
+    "setup_tokens",
+    "study_settings",
 }
 
 

@@ -7,14 +7,12 @@ import threading
 from datetime import UTC, datetime, timedelta
 
 import pytest
-from alembic.autogenerate import compare_metadata
-from alembic.runtime.migration import MigrationContext
 from sqlalchemy import Engine, insert, inspect
 from sqlalchemy.exc import IntegrityError
 
 from atpomdp.storage import SqlStore, current_revision, downgrade, make_engine, upgrade
 from atpomdp.storage.repository import PendingTestRecord, StalePendingTestError
-from atpomdp.storage.tables import PendingTestRow, metadata
+from atpomdp.storage.tables import PendingTestRow
 from atpomdp.tutoring.events import Event, EventType
 from atpomdp.tutoring.store import StudentRecord, UnknownStudentError
 
@@ -197,10 +195,9 @@ def test_migration_0002_adds_the_table_to_a_database_at_0001_and_undoes_it(
     upgrade(engine, "0001")
     SqlStore(engine).add_student(StudentRecord("kept", pretest_score=0.5, pretest_level=2))
     assert "pending_tests" not in inspect(engine).get_table_names()
-    upgrade(engine)
+    upgrade(engine, "0002")
     assert current_revision(engine) == "0002"
-    with engine.connect() as connection:
-        assert compare_metadata(MigrationContext.configure(connection), metadata) == []
+    assert "pending_tests" in inspect(engine).get_table_names()
     store = SqlStore(engine)
     store.put_pending_test("kept", kind="posttest", state={"ok": 1})
     assert store.get_pending_test("kept") is not None

@@ -13,19 +13,26 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
+from atpomdp.service.study import DEMO_PREFIX
 from atpomdp.storage import current_revision, head_revision
 from atpomdp.web import STATIC_DIR, TEMPLATE_DIR
 from atpomdp.web.app import create_app
 from atpomdp.web.hub import capability_token
 from atpomdp.web.settings import Settings, read_or_create_secret
-from atpomdp.web.tablet import DEMO_PREFIX
 
 Rig = Any  # tests/web/conftest.py's Rig
 
 
 @pytest.fixture
 def rig(make_rig, sqlite_db_url: str) -> Rig:
-    return make_rig(sqlite_db_url, join_attempts_per_minute=3)
+    return make_rig(
+        sqlite_db_url,
+        allow_demo=True,
+        demo_starts_per_minute=3,
+        join_failures_per_minute=3,
+        join_slow_seconds=0.2,
+        forwarded_allow_ips="testclient",
+    )
 
 
 @pytest.fixture
@@ -96,7 +103,14 @@ def test_settings_come_from_atpomdp_environment_variables(monkeypatch: pytest.Mo
 
 @pytest.mark.parametrize(
     ("field", "value", "message"),
-    [("port", "0", "port"), ("session_minutes", "0", "session_minutes"), ("secret_key", "short", "at least 16 characters")],
+    [
+        ("port", "0", "port"),
+        ("session_minutes", "0", "session_minutes"),
+        ("secret_key", "short", "at least 16 characters"),
+        ("randomisation_seed", "-1", "randomisation_seed"),
+        ("secure_cookies", "perhaps", "secure_cookies"),
+        ("join_failures_per_minute", "0", "join_failures_per_minute"),
+    ],
 )
 def test_bad_settings_are_refused_naming_the_setting(monkeypatch: pytest.MonkeyPatch, field: str, value: str, message: str) -> None:
     monkeypatch.setenv(f"ATPOMDP_{field.upper()}", value)
@@ -151,15 +165,87 @@ def test_a_join_code_opens_that_students_tablet_in_any_case(rig: Rig, client: Te
         assert response.status_code == 303 and response.headers["location"] == f"/tablet/{token}"
 
 
-def test_wrong_or_empty_join_codes_are_explained_and_then_rate_limited(rig: Rig, client: TestClient) -> None:
-    rig.add_student("s7", join_code="KQ4M7P")
-    empty = client.post("/join", data={"code": "  "})
+def from_address(address: str, **headers: str) -> dict[str, str]:
+    """Headers of a request a trusted proxy forwarded from ``address``."""
+    return {"x-forwarded-for": address, **headers}
+
+
+def test_wrong_join_codes_slow_their_address_but_never_refuse_a_correct_code(rig: Rig, client: TestClient) -> None:
+    token = rig.add_student("s7", join_code="KQ4M7P")
+    school = from_address("203.0.113.9")
+    empty = client.post("/join", data={"code": "  "}, headers=school)
     assert empty.status_code == 422 and "Type the join code" in empty.text
     for _ in range(3):
-        wrong = client.post("/join", data={"code": "NOPE00"})
+        wrong = client.post("/join", data={"code": "NOPE00"}, headers=school)
         assert wrong.status_code == 404 and "That join code is not known" in wrong.text
-    blocked = client.post("/join", data={"code": "KQ4M7P"})
-    assert blocked.status_code == 429 and "wait a minute" in blocked.text
+    slowed = client.post("/join", data={"code": "NOPE01"}, headers=school)
+    assert slowed.status_code == 429 and "each try takes a moment" in slowed.text
+    # A classmate behind the same school address types their correct code: let in.
+    right = client.post("/join", data={"code": "kq4m7p"}, headers=school, follow_redirects=False)
+    assert right.status_code == 303 and right.headers["location"] == f"/tablet/{token}"
+    # Another address is not slowed by the school's typos.
+    elsewhere = client.post("/join", data={"code": "NOPE02"}, headers=from_address("198.51.100.4"))
+    assert elsewhere.status_code == 404
+
+
+def test_a_slowed_address_is_checked_one_try_at_a_time(rig: Rig) -> None:
+    import asyncio
+    import time
+
+    import httpx
+
+    rig.add_student("s7", join_code="KQ4M7P")
+
+    async def tries() -> tuple[list[int], float]:
+        transport = httpx.ASGITransport(app=rig.app, client=("testclient", 50000))
+        async with httpx.AsyncClient(transport=transport, base_url="http://tutor") as http:
+            school = from_address("203.0.113.9")
+            for _ in range(3):
+                await http.post("/join", data={"code": "NOPE00"}, headers=school)
+            started = time.monotonic()
+            replies = await asyncio.gather(
+                *(http.post("/join", data={"code": code}, headers=school) for code in ("NOPE01", "NOPE02", "KQ4M7P"))
+            )
+            return [r.status_code for r in replies], time.monotonic() - started
+
+    statuses, elapsed = asyncio.run(tries())
+    assert statuses == [429, 429, 303]
+    assert elapsed >= 3 * 0.2  # one after another, each after the pause
+    assert len(rig.app.state.join_lanes) == 0  # the lane is gone once nobody waits in it
+
+
+def test_demos_are_limited_per_address(rig: Rig, client: TestClient) -> None:
+    for _ in range(3):
+        assert client.post("/demo", headers=from_address("203.0.113.9"), follow_redirects=False).status_code == 303
+    refused = client.post("/demo", headers=from_address("203.0.113.9"))
+    assert refused.status_code == 429 and int(refused.headers["retry-after"]) > 0
+    assert len(rig.store.list_students()) == 3
+    assert client.post("/demo", headers=from_address("198.51.100.4"), follow_redirects=False).status_code == 303
+
+
+def test_demos_are_off_unless_asked_for() -> None:
+    assert Settings().allow_demo is False
+
+
+def login_cookie(client: TestClient, **headers: str) -> str:
+    """The cookie a first visit to the login page is given."""
+    client.cookies.clear()
+    return client.get("/dashboard/login", headers=headers).headers["set-cookie"]
+
+
+def test_cookies_are_secure_over_tls_including_behind_a_trusted_proxy(make_rig, sqlite_db_url: str) -> None:
+    trusted = make_rig(sqlite_db_url, forwarded_allow_ips="testclient")
+    with TestClient(trusted.app) as client:
+        assert "secure" not in login_cookie(client).lower()
+        assert "secure" in login_cookie(client, **{"x-forwarded-proto": "https"}).lower()
+    with TestClient(trusted.app, base_url="https://tutor") as direct_tls:
+        assert "secure" in login_cookie(direct_tls).lower()
+    untrusted = make_rig(sqlite_db_url)  # the default trusts 127.0.0.1 only
+    with TestClient(untrusted.app) as client:
+        assert "secure" not in login_cookie(client, **{"x-forwarded-proto": "https"}).lower()
+    always = make_rig(sqlite_db_url, secure_cookies=True)
+    with TestClient(always.app) as client:
+        assert "secure" in login_cookie(client).lower()
 
 
 def test_an_unknown_tablet_link_gets_a_404_page(client: TestClient) -> None:

@@ -21,18 +21,18 @@ from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sqlalchemy import delete
 
 from atpomdp.runtime import Runtime
+from atpomdp.service import accounts
+from atpomdp.service.study import JOIN_CODE_LENGTH, balanced_condition
 from atpomdp.storage import SqlStore, default_sqlite_url, make_engine, upgrade
-from atpomdp.storage.tables import ResearcherRow
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.events import EventType, read_csv, read_jsonl
 from atpomdp.tutoring.session import ManualClock, TutorEngine, TutorSession
 from atpomdp.tutoring.store import StudentRecord
 from atpomdp.web import auth, dashboard
 from atpomdp.web.app import create_app
-from atpomdp.web.dashboard import NewStudentForm, balanced_condition
+from atpomdp.web.dashboard import NewStudentForm
 from atpomdp.web.settings import Settings
 
 SECRET = "dashboard-test-secret-0123456789"
@@ -58,7 +58,7 @@ DEPLOYED_COLUMNS = [
 def cheap_password_hashing(monkeypatch: pytest.MonkeyPatch) -> None:
     """Hash test passwords with a low scrypt cost (the stored hash names it; test_auth covers
     the real one)."""
-    monkeypatch.setattr(auth, "SCRYPT_N", 2**10)
+    monkeypatch.setattr(accounts, "SCRYPT_N", 2**10)
 
 
 @pytest.fixture
@@ -98,7 +98,7 @@ def client(app) -> TestClient:
 @pytest.fixture
 def researcher(client: TestClient, runtime: Runtime) -> str:
     """Logs ``client`` in; returns the session's CSRF token."""
-    auth.create_researcher(runtime.store, USERNAME, PASSWORD)
+    accounts.create_researcher(runtime.store, USERNAME, PASSWORD)
     return log_in(client)
 
 
@@ -197,7 +197,7 @@ def test_every_data_route_requires_login(client: TestClient, runtime: Runtime) -
         "/dashboard/api/students/{student_id}/beliefs",
     }
     for method, path in routes:
-        url = path.format(student_id="P01")
+        url = path.format(student_id="P01", session_id=1)
         form = {
             "csrf_token": anonymous_token,
             "difficulty_group": "easy",
@@ -231,7 +231,7 @@ def test_public_routes_show_no_data(client: TestClient, runtime: Runtime) -> Non
 
 
 def test_page_redirect_keeps_the_page_to_return_to(client: TestClient, runtime: Runtime) -> None:
-    auth.create_researcher(runtime.store, USERNAME, PASSWORD)
+    accounts.create_researcher(runtime.store, USERNAME, PASSWORD)
     runtime.store.add_student(StudentRecord("P01"))
     reply = client.get("/dashboard/students/P01", follow_redirects=False)
     assert reply.headers["location"] == "/dashboard/login?next=/dashboard/students/P01"
@@ -252,7 +252,7 @@ def test_page_redirect_keeps_the_page_to_return_to(client: TestClient, runtime: 
 def test_login_never_redirects_outside_the_dashboard(
     client: TestClient, runtime: Runtime, target: str
 ) -> None:
-    auth.create_researcher(runtime.store, USERNAME, PASSWORD)
+    accounts.create_researcher(runtime.store, USERNAME, PASSWORD)
     token = csrf_of(client)
     data = {"csrf_token": token, "username": USERNAME, "password": PASSWORD, "next": target}
     reply = client.post("/dashboard/login", data=data, follow_redirects=False)
@@ -273,7 +273,7 @@ def test_logged_in_researcher_sees_pages_and_logout_ends_the_session(
 
 
 def test_wrong_password_does_not_log_in(client: TestClient, runtime: Runtime) -> None:
-    auth.create_researcher(runtime.store, USERNAME, PASSWORD)
+    accounts.create_researcher(runtime.store, USERNAME, PASSWORD)
     token = csrf_of(client)
     reply = client.post(
         "/dashboard/login",
@@ -330,13 +330,123 @@ def test_an_altered_cookie_counts_as_no_session(client: TestClient, researcher: 
     assert client.get("/dashboard/api/live").status_code == 401
 
 
-def test_a_session_whose_account_is_gone_gets_403(
+def copied(client: TestClient) -> TestClient:
+    """Another browser holding a copy of ``client``'s cookie."""
+    thief = TestClient(client.app)
+    thief.cookies.set(auth.SESSION_COOKIE, client.cookies[auth.SESSION_COOKIE], path="/dashboard")
+    return thief
+
+
+def test_a_copied_cookie_is_refused_after_logout(client: TestClient, researcher: str) -> None:
+    thief = copied(client)
+    assert thief.get("/dashboard/api/live").status_code == 200
+    client.post("/dashboard/logout", data={"csrf_token": researcher})
+    assert thief.get("/dashboard/api/live").status_code == 401
+    assert thief.get("/dashboard", follow_redirects=False).headers["location"].startswith(
+        "/dashboard/login"
+    )
+
+
+def test_a_copied_cookie_is_refused_after_the_account_is_disabled(
     client: TestClient, researcher: str, runtime: Runtime
 ) -> None:
-    with runtime.store.engine.begin() as connection:
-        connection.execute(delete(ResearcherRow))
-    assert client.get("/dashboard/api/live").status_code == 403
-    assert client.get("/dashboard", follow_redirects=False).status_code == 403
+    thief = copied(client)
+    assert accounts.set_disabled(runtime.store, USERNAME, True) == 1
+    assert thief.get("/dashboard/api/live").status_code == 401
+    assert client.get("/dashboard/api/live").status_code == 401
+    refused = client.post(
+        "/dashboard/login",
+        data={"csrf_token": csrf_of(client), "username": USERNAME, "password": PASSWORD},
+    )
+    assert refused.status_code == 401 and "Wrong username or password" in refused.text
+
+
+def test_changing_the_password_ends_every_login(
+    client: TestClient, researcher: str, runtime: Runtime
+) -> None:
+    other_browser = TestClient(client.app)
+    log_in(other_browser)
+    thief = copied(client)
+    new = "a different long password"
+    wrong = client.post(
+        "/dashboard/account/password",
+        data={"csrf_token": researcher, "current_password": "not it at all",
+              "new_password": new, "new_password_again": new},
+    )
+    assert wrong.status_code == 409 and "current password is wrong" in wrong.text
+    assert "not it at all" not in wrong.text and new not in wrong.text
+    mismatch = client.post(
+        "/dashboard/account/password",
+        data={"csrf_token": researcher, "current_password": PASSWORD,
+              "new_password": new, "new_password_again": new + "!"},
+    )
+    assert mismatch.status_code == 422 and "differ" in mismatch.text and new not in mismatch.text
+    short = client.post(
+        "/dashboard/account/password",
+        data={"csrf_token": researcher, "current_password": PASSWORD,
+              "new_password": "tiny-pass", "new_password_again": "tiny-pass"},
+    )
+    assert short.status_code == 422 and "tiny-pass" not in short.text
+    done = client.post(
+        "/dashboard/account/password",
+        data={"csrf_token": researcher, "current_password": PASSWORD,
+              "new_password": new, "new_password_again": new},
+        follow_redirects=False,
+    )
+    assert done.status_code == 303 and done.headers["location"] == "/dashboard/login?changed=1"
+    for browser in (client, thief, other_browser):
+        assert browser.get("/dashboard/api/live").status_code == 401
+    assert "password was changed" in client.get("/dashboard/login?changed=1").text
+    log_in(client, password=new)
+    assert client.get("/dashboard/api/live").status_code == 200
+
+
+def test_a_researcher_sees_their_logins_and_ends_another(
+    client: TestClient, researcher: str, runtime: Runtime
+) -> None:
+    laptop = TestClient(client.app, headers={"user-agent": "Laptop browser"})
+    log_in(laptop)
+    page = client.get("/dashboard/account")
+    assert page.status_code == 200 and "Laptop browser" in page.text and "this browser" in page.text
+    sessions = runtime.store.login_sessions(USERNAME)
+    assert len(sessions) == 2
+    (laptop_session,) = [s for s in sessions if s.user_agent == "Laptop browser"]
+    (own,) = [s for s in sessions if s.user_agent != "Laptop browser"]
+    refused = client.post(f"/dashboard/account/sessions/{own.id}/end", data={"csrf_token": researcher})
+    assert refused.status_code == 409 and client.get("/dashboard/api/live").status_code == 200
+    ended = client.post(
+        f"/dashboard/account/sessions/{laptop_session.id}/end",
+        data={"csrf_token": researcher},
+        follow_redirects=False,
+    )
+    assert ended.status_code == 303
+    assert laptop.get("/dashboard/api/live").status_code == 401
+    assert client.get("/dashboard/api/live").status_code == 200
+    again = client.post(
+        f"/dashboard/account/sessions/{laptop_session.id}/end", data={"csrf_token": researcher}
+    )
+    assert again.status_code == 404
+
+
+def test_no_validation_message_repeats_a_password(client: TestClient, researcher: str) -> None:
+    long_password = "p4ss-" + "w" * 300
+    login = TestClient(client.app)
+    reply = login.post(
+        "/dashboard/login",
+        data={"csrf_token": csrf_of(login), "username": USERNAME, "password": long_password},
+    )
+    assert reply.status_code == 401 and "p4ss" not in reply.text
+
+
+def test_messages_for_researchers_are_plain_words(client: TestClient, researcher: str) -> None:
+    reply = client.post(
+        "/dashboard/students",
+        data={"csrf_token": researcher, "difficulty_group": "easy", "student_id": "bad id!"},
+    )
+    assert reply.status_code == 422
+    errors = reply.text.split('class="errors"', 1)[1].split("</div>", 1)[0]
+    assert "letters, digits, - and _" in errors
+    assert "^[" not in errors and "pattern" not in errors
 
 
 def test_pages_carry_security_headers(client: TestClient, researcher: str) -> None:
@@ -595,7 +705,7 @@ def test_generated_codes_are_unique_and_child_friendly(
     codes = [s.join_code for s in students]
     assert len(set(codes)) == 40 and len({s.student_id for s in students}) == 40
     for code in codes:
-        assert code is not None and len(code) == dashboard.JOIN_CODE_LENGTH
+        assert code is not None and len(code) == JOIN_CODE_LENGTH
         assert set(code) <= set("ABCDEFGHJKMNPQRSTUVWXYZ23456789")  # no 0/O, 1/I/L
     page = client.get("/dashboard").text
     assert all(code in page for code in codes)
@@ -696,6 +806,23 @@ def test_balanced_randomisation_is_reproducible_from_the_seed(
     ]
 
 
+@given(st.lists(groups, max_size=40))
+@settings(max_examples=30)
+def test_concealed_randomisation_keeps_each_group_within_one(sequence: list[str]) -> None:
+    students: list[StudentRecord] = []
+    for group in sequence:
+        condition = balanced_condition(students, group)
+        students.append(StudentRecord(f"S{len(students)}", condition=condition, difficulty_group=group))  # type: ignore[arg-type]
+    for g in ("easy", "hard"):
+        c = Counter(s.condition for s in students if s.difficulty_group == g)
+        assert abs(c["pomdp"] - c["fixed"]) <= 1
+
+
+def test_concealed_randomisation_really_draws() -> None:
+    firsts = Counter(balanced_condition([], "easy") for _ in range(400))
+    assert 150 < firsts["pomdp"] < 250 and firsts["pomdp"] + firsts["fixed"] == 400
+
+
 def test_balanced_randomisation_really_draws() -> None:
     # Over many seeds, the first student of a group gets either condition, about half each.
     firsts = Counter(balanced_condition([], "easy", seed) for seed in range(400))
@@ -703,7 +830,7 @@ def test_balanced_randomisation_really_draws() -> None:
 
 
 def test_balanced_randomisation_refuses_an_unknown_group() -> None:
-    with pytest.raises(ValueError, match="'group'"):
+    with pytest.raises(ValueError, match="difficulty group must be 'easy' or 'hard'"):
         balanced_condition([], "medium", 1)
 
 
@@ -906,7 +1033,7 @@ def test_core_flow_on_postgresql(solved: tuple, postgresql_url: str) -> None:
     try:
         server_settings = Settings(db=postgresql_url, secret_key=SECRET)
         client = TestClient(create_app(server_settings, runtime))
-        link = auth.setup_link(runtime.store, server_settings)
+        link = accounts.new_setup_link(runtime.store)
         assert link is not None
         token = csrf_of(client, link)
         form = {
@@ -917,7 +1044,12 @@ def test_core_flow_on_postgresql(solved: tuple, postgresql_url: str) -> None:
         }
         reply = client.post(link, data=form, follow_redirects=False)
         assert reply.status_code == 303 and runtime.store.get_researcher(USERNAME) is not None
-        assert not auth.setup_token_valid(runtime.store, server_settings, link.rsplit("/", 1)[1])
+        assert not accounts.setup_token_valid(runtime.store, link.rsplit("/", 1)[1])
+        thief = copied(client)
+        assert thief.get("/dashboard/api/live").status_code == 200
+        client.post("/dashboard/logout", data={"csrf_token": csrf_of(client, "/dashboard")})
+        assert thief.get("/dashboard/api/live").status_code == 401
+        log_in(client)
         token = csrf_of(client, "/dashboard")
         student_id = add_student(client, token, test_entry="score", test_score="0.6")
         drive(runtime, student_id, [False, True])

@@ -14,12 +14,12 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
+from atpomdp.service import accounts
 from atpomdp.tutoring.assessment import TEST_QUESTIONS, TestRun
 from atpomdp.tutoring.content.division import long_division_layout
 from atpomdp.tutoring.events import EventType
 from atpomdp.tutoring.script import RIGHT_ANSWER_LINES, WRONG_FIRST_LINES, WRONG_SECOND_LINES
 from atpomdp.tutoring.session import ManualClock, TutorSession
-from atpomdp.web import auth, tablet_tests
 from atpomdp.web.app import create_app
 from atpomdp.web.robot import robot_message_adapter
 
@@ -33,7 +33,7 @@ PRAISE_OR_BLAME = (
 
 @pytest.fixture(autouse=True)
 def cheap_password_hashing(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(auth, "SCRYPT_N", 2**10)
+    monkeypatch.setattr(accounts, "SCRYPT_N", 2**10)
 
 
 @pytest.fixture
@@ -49,7 +49,7 @@ def client(rig: Rig) -> Iterator[TestClient]:
 
 def log_in(client: TestClient, rig: Rig) -> str:
     """Create a researcher, log ``client`` in; returns the session's CSRF token."""
-    auth.create_researcher(rig.store, USERNAME, PASSWORD)
+    accounts.create_researcher(rig.store, USERNAME, PASSWORD)
     token = re.search(r'name="csrf_token" value="([^"]+)"', client.get("/dashboard/login").text)
     assert token is not None
     reply = client.post(
@@ -179,7 +179,7 @@ def test_a_pretest_set_on_the_dashboard_is_taken_on_the_tablet_and_the_first_ses
 
 def test_no_reply_during_the_test_says_whether_an_entry_is_right(rig: Rig, client: TestClient) -> None:
     token = rig.add_student("p1")
-    tablet_tests.set_pending_test(rig.store, rig.store.get_student("p1"), "pretest")
+    rig.app.state.study.set_tablet_test("p1", "pretest")
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
         update = start_test(ws)
         right = send(ws, update, "test_box", box="q0", value="8")
@@ -201,7 +201,7 @@ def test_no_reply_during_the_test_says_whether_an_entry_is_right(rig: Rig, clien
 
 def test_a_reload_or_a_restarted_server_resumes_the_test_at_the_same_question(rig: Rig, client: TestClient) -> None:
     token = rig.add_student("p1")
-    tablet_tests.set_pending_test(rig.store, rig.store.get_student("p1"), "pretest")
+    rig.app.state.study.set_tablet_test("p1", "pretest")
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
         update = start_test(ws)
         update = send(ws, update, "test_answer", text="8")
@@ -226,7 +226,7 @@ def test_a_reload_or_a_restarted_server_resumes_the_test_at_the_same_question(ri
 def test_a_test_saved_finished_but_not_recorded_is_recorded_once_when_the_tablet_connects(rig: Rig, client: TestClient) -> None:
     # As after a crash between saving the last answer and recording the result.
     token = rig.add_student("p1")
-    tablet_tests.set_pending_test(rig.store, rig.store.get_student("p1"), "pretest")
+    rig.app.state.study.set_tablet_test("p1", "pretest")
     run = TestRun()
     for _ in TEST_QUESTIONS:
         run.skip()
@@ -234,7 +234,7 @@ def test_a_test_saved_finished_but_not_recorded_is_recorded_once_when_the_tablet
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
         started = ws.receive_json()
     assert started["event"] == "started" and started["view"]["session_number"] == 1
-    tablet_tests.record_result(rig.store, START_MS, "p1", "pretest", run.score())  # again: no-op
+    rig.app.state.study.record_tablet_result("p1", "pretest", run.score())  # again: no-op
     pretests = [e for e in rig.store.events("p1") if e.type is EventType.PRETEST]
     assert [e.data["score"] for e in pretests] == [0.0]
     assert rig.store.get_student("p1").pretest_score == 0.0  # type: ignore[union-attr]
@@ -245,7 +245,7 @@ def test_a_test_saved_finished_but_not_recorded_is_recorded_once_when_the_tablet
 
 def test_bad_test_inputs_get_a_clear_error_and_change_nothing(rig: Rig, client: TestClient) -> None:
     token = rig.add_student("p1")
-    tablet_tests.set_pending_test(rig.store, rig.store.get_student("p1"), "pretest")
+    rig.app.state.study.set_tablet_test("p1", "pretest")
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
         update = start_test(ws)
         update = fill(ws, update, {"q0": 8})
@@ -291,7 +291,7 @@ def test_test_inputs_without_a_test_set_are_refused(rig: Rig, client: TestClient
 def test_another_students_tablet_cannot_act_in_a_childs_test(rig: Rig, client: TestClient) -> None:
     mine, theirs = rig.add_student("mine"), rig.add_student("theirs")
     for student_id in ("mine", "theirs"):
-        tablet_tests.set_pending_test(rig.store, rig.store.get_student(student_id), "pretest")
+        rig.app.state.study.set_tablet_test(student_id, "pretest")
     with client.websocket_connect(f"/ws/tablet/{theirs}") as other:
         their_update = fill(other, start_test(other), {"q0": 8})
     their_saved = rig.store.get_pending_test("theirs")

@@ -21,6 +21,7 @@ def serve(
     policy_file: Path | None = typer.Option(None, "--policy", help="A saved policy (.json or .alpha); solved and cached if omitted (env ATPOMDP_POLICY_FILE)."),
     session_minutes: float | None = typer.Option(None, "--session-minutes", help="Session length (env ATPOMDP_SESSION_MINUTES, default 15).", callback=positive(MAX_SESSION_MINUTES)),
     time_limit: float | None = typer.Option(None, "--time-limit", help="Solver time limit at start-up (env ATPOMDP_SOLVER_TIME_LIMIT, default 20).", callback=positive(MAX_TIME_LIMIT_S)),
+    allow_demo: bool | None = typer.Option(None, "--demo/--no-demo", help="Offer demo sessions for throw-away students on the start page (env ATPOMDP_ALLOW_DEMO, default off; `make run` turns it on)."),
 ) -> None:
     """Start the tutor's web server (tablet pages, robot channel, dashboard).
 
@@ -33,14 +34,13 @@ def serve(
     from pydantic import ValidationError
 
     from atpomdp.domain import ParamsError
-    from atpomdp.runtime import build_runtime
-    from atpomdp.web import auth
+    from atpomdp.service import accounts
     from atpomdp.web.app import create_app
     from atpomdp.web.settings import Settings
 
     given = {
         "host": host, "port": port, "db": db, "params": params, "policy_file": policy_file,
-        "session_minutes": session_minutes, "solver_time_limit": time_limit,
+        "session_minutes": session_minutes, "solver_time_limit": time_limit, "allow_demo": allow_demo,
     }
     try:
         settings = Settings(**{name: value for name, value in given.items() if value is not None})
@@ -48,20 +48,12 @@ def serve(
         raise fail(str(exc)) from None
     try:
         with SolveProgress(settings.solver_time_limit) as progress:
-            runtime = build_runtime(
-                db=settings.db,
-                params=settings.params,
-                policy_file=settings.policy_file,
-                bank_file=settings.bank_file,
-                settings=settings.session_settings(),
-                time_limit=settings.solver_time_limit,
-                progress=progress,
-            )
+            runtime = settings.build_runtime(progress)
     except (ParamsError, ValueError, OSError) as exc:
         raise fail(str(exc)) from None
     app = create_app(settings, runtime)
     base_url = f"http://{_shown_host(settings.host)}:{settings.port}"
-    link = auth.setup_link(runtime.store, app.state.settings)
+    link = accounts.new_setup_link(runtime.store)
     if link is not None:
         console.print(
             f"No researcher account yet. Create the first one (this link works once): {base_url}{link}\n"
@@ -76,6 +68,7 @@ def serve(
         port=settings.port,
         ws_max_size=settings.max_message_bytes * WS_FRAME_HEADROOM,
         timeout_graceful_shutdown=5,
+        proxy_headers=False,  # the app reads forwarded headers itself (settings.forwarded_allow_ips)
         log_level="warning",
     )
 

@@ -18,19 +18,23 @@ from atpomdp.storage.db import (
 from atpomdp.storage.repository import (
     AttemptTimeRecord,
     BeliefRecord,
+    LoginSessionRecord,
     ResearcherRecord,
     SessionRecord,
     SqlStore,
     StaleStateError,
+    StudentActivity,
 )
 
 __all__ = [
     "AttemptTimeRecord",
     "BeliefRecord",
+    "LoginSessionRecord",
     "ResearcherRecord",
     "SessionRecord",
     "SqlStore",
     "StaleStateError",
+    "StudentActivity",
     "current_revision",
     "default_sqlite_url",
     "downgrade",

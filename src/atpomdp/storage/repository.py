@@ -13,10 +13,10 @@ import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from typing import Any, cast
 
-from sqlalchemy import CursorResult, Engine, Update, func, insert, select, update
+from sqlalchemy import CursorResult, Engine, Update, delete, func, insert, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -25,11 +25,14 @@ from atpomdp.storage.tables import (
     AttemptTimeRow,
     BeliefRow,
     EventRow,
+    LoginSessionRow,
     PendingTestRow,
     ResearcherRow,
     SessionRow,
+    SetupTokenRow,
     StudentRow,
     StudentStateRow,
+    StudySettingRow,
 )
 from atpomdp.tutoring.events import Event, EventType
 from atpomdp.tutoring.store import StudentRecord, UnknownStudentError
@@ -116,12 +119,40 @@ class AttemptTimeRecord:
 
 @dataclass(frozen=True)
 class ResearcherRecord:
-    """A dashboard account; ``password_hash`` is whatever the web layer's hasher produced."""
+    """A dashboard account; ``password_hash`` is whatever the service layer's hasher produced;
+    ``disabled_at`` is set while an administrator has disabled the account."""
 
     id: int
     username: str
     password_hash: str
     created_at: datetime
+    disabled_at: datetime | None = None
+
+
+@dataclass(frozen=True)
+class LoginSessionRecord:
+    """A researcher's login: ``id`` names it on the dashboard (never the cookie's token, of
+    which only ``token_digest`` is stored)."""
+
+    id: int
+    username: str
+    csrf_token: str
+    client: str
+    user_agent: str
+    created_at: datetime
+    last_seen_at: datetime
+    expires_at: datetime
+
+
+@dataclass(frozen=True)
+class StudentActivity:
+    """What a student has done so far: sessions ended, the open session's number (``None``:
+    none open), attempts and right attempts."""
+
+    sessions_done: int
+    open_session: int | None
+    attempts: int
+    right: int
 
 
 def utc_now() -> datetime:
@@ -153,12 +184,16 @@ class SqlStore:
 
     # --- students ----------------------------------------------------------------------
 
-    def add_student(self, student: StudentRecord) -> None:
-        """Register a student (with an empty snapshot at version 0).
+    def add_student(self, student: StudentRecord, *, events: Sequence[Event] = ()) -> None:
+        """Register a student (with an empty snapshot at version 0) and append ``events``
+        about them (a PRETEST entered with the student), in one transaction.
 
         Raises ``ValueError`` if the id or the join code is taken.
         """
         _check_student(student)
+        event_rows = [_event_columns(index, event) for index, event in enumerate(events)]
+        if any(event.student_id != student.student_id for event in events):
+            raise ValueError(f"Events added with student {student.student_id!r} must be about them.")
         now = self._now()
         try:
             with Session(self._writer) as session, session.begin():
@@ -174,6 +209,9 @@ class SqlStore:
                         student_id=student.student_id, state=None, version=0, updated_at=now
                     )
                 )
+                session.flush()
+                if event_rows:
+                    session.execute(insert(EventRow), event_rows)
         except IntegrityError as exc:  # a concurrent add_student won the race
             raise ValueError(
                 f"student {student.student_id!r} or join code {student.join_code!r} already exists"
@@ -197,6 +235,89 @@ class SqlStore:
                     setattr(row, name, value)
         except IntegrityError as exc:
             raise ValueError(f"join code {student.join_code!r} already exists") from exc
+
+    def record_test_result(
+        self, student: StudentRecord, event: Event, *, clear_pending_test: bool = False
+    ) -> bool:
+        """Save a student's test score and its PRETEST/POSTTEST event in one transaction (and
+        remove their pending tablet test with ``clear_pending_test``); returns whether the
+        event was appended.
+
+        Idempotent: when an event of that type is already logged for the student, only the
+        student's record is written (so a retry after a crash never logs the test twice). The
+        engine's snapshot is left as it is (its version too, so a session in memory can still
+        commit); its row is locked, keeping the student's events in commit order.
+        """
+        _check_student(student)
+        if event.student_id != student.student_id or event.type not in (
+            EventType.PRETEST,
+            EventType.POSTTEST,
+        ):
+            raise ValueError(
+                "record_test_result takes a PRETEST or POSTTEST event of the same student. "
+                f"Got a {event.type} event of student {event.student_id!r} instead."
+            )
+        row_values = _event_columns(0, event)
+        with Session(self._writer) as session, session.begin():
+            locked = _rows_matched(
+                session,
+                update(StudentStateRow)
+                .where(StudentStateRow.student_id == student.student_id)
+                .values(updated_at=self._now()),
+            )
+            row = session.get(StudentRow, student.student_id)
+            if not locked or row is None:
+                raise UnknownStudentError(student.student_id)
+            for name, value in _student_columns(student).items():
+                setattr(row, name, value)
+            logged = session.scalar(
+                select(EventRow.id).where(
+                    EventRow.student_id == student.student_id, EventRow.type == str(event.type)
+                )
+            )
+            if logged is None:
+                session.execute(insert(EventRow), [row_values])
+            if clear_pending_test:
+                session.execute(
+                    delete(PendingTestRow).where(PendingTestRow.student_id == student.student_id)
+                )
+            return logged is None
+
+    def student_activity(self) -> dict[str, StudentActivity]:
+        """Per student with sessions or attempts: what they have done (two queries, however
+        many students). Students who have done nothing are left out."""
+        sessions: dict[str, list[tuple[int, int | None]]] = {}
+        counts: dict[tuple[str, str], int] = {}
+        attempt_types = [str(kind) for kind in _ATTEMPT_TYPES]
+        with Session(self._engine) as session:
+            for row in session.scalars(select(SessionRow)):
+                sessions.setdefault(row.student_id, []).append((row.session_number, row.ended_ms))
+            grouped = (
+                select(EventRow.student_id, EventRow.type, func.count())
+                .where(EventRow.type.in_(attempt_types))
+                .group_by(EventRow.student_id, EventRow.type)
+            )
+            for student_id, type_, n in session.execute(grouped):
+                counts[(student_id, type_)] = int(n)
+        out = {}
+        for student_id in sorted(set(sessions) | {key[0] for key in counts}):
+            own = sessions.get(student_id, [])
+            open_numbers = [number for number, ended in own if ended is None]
+            right = counts.get((student_id, str(EventType.ATTEMPT_RIGHT)), 0)
+            wrong = counts.get((student_id, str(EventType.ATTEMPT_WRONG)), 0)
+            out[student_id] = StudentActivity(
+                sessions_done=sum(ended is not None for _, ended in own),
+                open_session=max(open_numbers) if open_numbers else None,
+                attempts=right + wrong,
+                right=right,
+            )
+        return out
+
+    def open_session_students(self) -> list[str]:
+        """Students with a session started and not ended, by id."""
+        query = select(SessionRow.student_id).where(SessionRow.ended_ms.is_(None)).distinct()
+        with Session(self._engine) as session:
+            return sorted(session.scalars(query))
 
     def list_students(self) -> list[StudentRecord]:
         """All students, by id (compared as Python strings)."""
@@ -344,6 +465,197 @@ class SqlStore:
                 select(ResearcherRow).where(ResearcherRow.username == username)
             ).first()
             return None if row is None else _researcher_record(row)
+
+    def list_researchers(self) -> list[ResearcherRecord]:
+        """Every account, by username."""
+        with Session(self._engine) as session:
+            rows = session.scalars(select(ResearcherRow))
+            return sorted((_researcher_record(row) for row in rows), key=lambda r: r.username)
+
+    def researcher_count(self) -> int:
+        with Session(self._engine) as session:
+            return int(session.scalar(select(func.count()).select_from(ResearcherRow)) or 0)
+
+    def set_password_hash(self, username: str, password_hash: str) -> int:
+        """Replace the account's password hash and end every login session of the account,
+        in one transaction; returns how many sessions ended. ``KeyError`` for an unknown
+        account."""
+        _check_text("password_hash", password_hash, f"researcher {username!r}", non_empty=True)
+        with Session(self._writer) as session, session.begin():
+            row = _researcher_row(session, username)
+            row.password_hash = password_hash
+            return _end_sessions_of(session, row.id)
+
+    def set_researcher_disabled(self, username: str, disabled: bool) -> int:
+        """Disable (ending every login session, in the same transaction) or enable the
+        account; returns how many sessions ended. ``KeyError`` for an unknown account."""
+        with Session(self._writer) as session, session.begin():
+            row = _researcher_row(session, username)
+            if not disabled:
+                row.disabled_at = None
+                return 0
+            row.disabled_at = row.disabled_at or self._now()
+            return _end_sessions_of(session, row.id)
+
+    def add_first_researcher(
+        self, *, setup_token_digest: str, username: str, password_hash: str
+    ) -> bool:
+        """Create the first account with a set-up token, and forget every set-up token, in one
+        transaction. Returns ``False`` (and writes nothing) if the token is unknown or an
+        account exists already; ``ValueError`` if the username is taken."""
+        _check_text("username", username, "the researcher", non_empty=True)
+        _check_text("password_hash", password_hash, f"researcher {username!r}", non_empty=True)
+        now = self._now()
+        with Session(self._writer) as session, session.begin():
+            token = session.get(SetupTokenRow, setup_token_digest, with_for_update=True)
+            if token is None or session.scalar(select(func.count()).select_from(ResearcherRow)):
+                return False
+            session.add(ResearcherRow(username=username, password_hash=password_hash, created_at=now))
+            session.execute(delete(SetupTokenRow))
+            return True
+
+    # --- set-up tokens and login sessions ----------------------------------------------------
+
+    def add_setup_token(self, token_digest: str, *, keep: int) -> None:
+        """Keep a new set-up token's digest, and only the ``keep`` newest digests."""
+        _check_text("token_digest", token_digest, "a set-up token", non_empty=True)
+        with Session(self._writer) as session, session.begin():
+            session.add(SetupTokenRow(token_digest=token_digest, created_at=self._now()))
+            session.flush()
+            newest = select(SetupTokenRow.token_digest).order_by(
+                SetupTokenRow.created_at.desc(), SetupTokenRow.token_digest
+            )
+            stale = list(session.scalars(newest.offset(keep)))
+            if stale:
+                session.execute(delete(SetupTokenRow).where(SetupTokenRow.token_digest.in_(stale)))
+
+    def has_setup_token(self, token_digest: str) -> bool:
+        with Session(self._engine) as session:
+            return session.get(SetupTokenRow, token_digest) is not None
+
+    def clear_setup_tokens(self) -> None:
+        with Session(self._writer) as session, session.begin():
+            session.execute(delete(SetupTokenRow))
+
+    def add_login_session(
+        self,
+        *,
+        token_digest: str,
+        username: str,
+        csrf_token: str,
+        client: str,
+        user_agent: str,
+        lifetime: timedelta,
+    ) -> LoginSessionRecord:
+        """Start a login session of an enabled account, ending ``lifetime`` from now (and drop
+        every expired one). ``KeyError`` for an unknown account, ``PermissionError`` for a
+        disabled one."""
+        now = self._now()
+        with Session(self._writer) as session, session.begin():
+            researcher = _researcher_row(session, username)
+            if researcher.disabled_at is not None:
+                raise PermissionError(f"The account {username!r} is disabled.")
+            session.execute(delete(LoginSessionRow).where(LoginSessionRow.expires_at <= now))
+            row = LoginSessionRow(
+                token_digest=token_digest,
+                researcher_id=researcher.id,
+                csrf_token=csrf_token,
+                client=client[:200],
+                user_agent=user_agent[:200],
+                created_at=now,
+                last_seen_at=now,
+                expires_at=now + lifetime,
+            )
+            session.add(row)
+            session.flush()
+            return _login_session_record(row, username)
+
+    def login_session(
+        self, token_digest: str, *, touch_after_s: float = 60.0
+    ) -> LoginSessionRecord | None:
+        """The live login session with this token digest, or ``None`` (unknown, expired, or its
+        account disabled). Its ``last_seen_at`` is brought up to now when older than
+        ``touch_after_s`` (so not every request writes)."""
+        now = self._now()
+        query = (
+            select(LoginSessionRow, ResearcherRow)
+            .join(ResearcherRow, ResearcherRow.id == LoginSessionRow.researcher_id)
+            .where(LoginSessionRow.token_digest == token_digest)
+        )
+        with Session(self._engine) as session:
+            found = session.execute(query).first()
+            if found is None:
+                return None
+            row, researcher = found
+            if researcher.disabled_at is not None or _as_utc(row.expires_at) <= now:
+                return None
+            record = _login_session_record(row, researcher.username)
+        if (now - record.last_seen_at).total_seconds() >= touch_after_s:
+            with Session(self._writer) as session, session.begin():
+                session.execute(
+                    update(LoginSessionRow)
+                    .where(LoginSessionRow.id == record.id)
+                    .values(last_seen_at=now)
+                )
+            record = LoginSessionRecord(**{**record.__dict__, "last_seen_at": now})
+        return record
+
+    def login_sessions(self, username: str) -> list[LoginSessionRecord]:
+        """The account's live login sessions, most recently seen first."""
+        now = self._now()
+        query = (
+            select(LoginSessionRow)
+            .join(ResearcherRow, ResearcherRow.id == LoginSessionRow.researcher_id)
+            .where(ResearcherRow.username == username)
+        )
+        with Session(self._engine) as session:
+            records = [_login_session_record(row, username) for row in session.scalars(query)]
+        live = [record for record in records if record.expires_at > now]
+        return sorted(live, key=lambda record: (record.last_seen_at, record.id), reverse=True)
+
+    def end_login_session(self, *, username: str, session_id: int | None = None,
+                          token_digest: str | None = None) -> bool:
+        """End one login session of the account, named by its id or its token digest;
+        returns whether there was one."""
+        where = [ResearcherRow.username == username]
+        if session_id is not None:
+            where.append(LoginSessionRow.id == session_id)
+        if token_digest is not None:
+            where.append(LoginSessionRow.token_digest == token_digest)
+        if len(where) == 1:
+            raise ValueError("end_login_session needs the session's id or its token digest.")
+        owned = (
+            select(LoginSessionRow.id)
+            .join(ResearcherRow, ResearcherRow.id == LoginSessionRow.researcher_id)
+            .where(*where)
+        )
+        with Session(self._writer) as session, session.begin():
+            ids = list(session.scalars(owned))
+            if ids:
+                session.execute(delete(LoginSessionRow).where(LoginSessionRow.id.in_(ids)))
+            return bool(ids)
+
+    # --- facts recorded with the study -------------------------------------------------------
+
+    def study_setting(self, name: str) -> Any:
+        """The JSON value recorded under ``name``, or ``None``."""
+        with Session(self._engine) as session:
+            text = session.scalar(select(StudySettingRow.value).where(StudySettingRow.name == name))
+        return None if text is None else json.loads(text)
+
+    def record_study_setting(self, name: str, value: Any) -> Any:
+        """Record ``value`` under ``name`` unless something is recorded already; returns what
+        is recorded now (the earlier value wins)."""
+        text = json.dumps(value, allow_nan=False)
+        try:
+            with Session(self._writer) as session, session.begin():
+                row = session.get(StudySettingRow, name, with_for_update=True)
+                if row is not None:
+                    return json.loads(row.value)
+                session.add(StudySettingRow(name=name, value=text, updated_at=self._now()))
+                return value
+        except IntegrityError:  # recorded by a concurrent call
+            return self.study_setting(name)
 
     # --- tests taken on the tablet -----------------------------------------------------------
 
@@ -537,7 +849,39 @@ def _student_record(row: StudentRow) -> StudentRecord:
 
 
 def _researcher_record(row: ResearcherRow) -> ResearcherRecord:
-    return ResearcherRecord(row.id, row.username, row.password_hash, _as_utc(row.created_at))
+    disabled = None if row.disabled_at is None else _as_utc(row.disabled_at)
+    return ResearcherRecord(
+        row.id, row.username, row.password_hash, _as_utc(row.created_at), disabled
+    )
+
+
+def _researcher_row(session: Session, username: str) -> ResearcherRow:
+    row = session.scalars(
+        select(ResearcherRow).where(ResearcherRow.username == username).with_for_update()
+    ).first()
+    if row is None:
+        raise KeyError(f"There is no researcher account {username!r}.")
+    return row
+
+
+def _end_sessions_of(session: Session, researcher_id: int) -> int:
+    result = session.execute(
+        delete(LoginSessionRow).where(LoginSessionRow.researcher_id == researcher_id)
+    )
+    return cast(CursorResult[Any], result).rowcount
+
+
+def _login_session_record(row: LoginSessionRow, username: str) -> LoginSessionRecord:
+    return LoginSessionRecord(
+        id=row.id,
+        username=username,
+        csrf_token=row.csrf_token,
+        client=row.client,
+        user_agent=row.user_agent,
+        created_at=_as_utc(row.created_at),
+        last_seen_at=_as_utc(row.last_seen_at),
+        expires_at=_as_utc(row.expires_at),
+    )
 
 
 def _pending_test_record(row: PendingTestRow) -> PendingTestRecord:

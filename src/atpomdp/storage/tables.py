@@ -136,7 +136,8 @@ class AttemptTimeRow(Base):
 
 
 class ResearcherRow(Base):
-    """A dashboard account. Only a password hash is stored; hashing happens in the web layer."""
+    """A dashboard account. Only a password hash is stored; hashing happens in the service
+    layer. ``disabled_at`` set: the account cannot log in (an administrator disabled it)."""
 
     __tablename__ = "researchers"
 
@@ -144,6 +145,46 @@ class ResearcherRow(Base):
     username: Mapped[str] = mapped_column(String, unique=True)
     password_hash: Mapped[str] = mapped_column(String)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    disabled_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+
+
+class LoginSessionRow(Base):
+    """A researcher's login on the dashboard. The cookie carries a random token; only its
+    SHA-256 digest is kept here, so the table alone cannot be used to log in. Deleting the row
+    ends the session (logout, password change, account disabled, ended from another session)."""
+
+    __tablename__ = "login_sessions"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    token_digest: Mapped[str] = mapped_column(String, unique=True)
+    researcher_id: Mapped[int] = mapped_column(ForeignKey("researchers.id"), index=True)
+    csrf_token: Mapped[str] = mapped_column(String)
+    client: Mapped[str] = mapped_column(String)
+    user_agent: Mapped[str] = mapped_column(String)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    last_seen_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    expires_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+
+
+class SetupTokenRow(Base):
+    """A one-time link that creates the first researcher account (the SHA-256 digest of its
+    token). All rows are deleted once an account exists."""
+
+    __tablename__ = "setup_tokens"
+
+    token_digest: Mapped[str] = mapped_column(String, primary_key=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+
+
+class StudySettingRow(Base):
+    """Facts recorded with the study, by name (``allocation_seed``: the seed of a reproducible
+    randomisation, when a researcher asked for one); ``value`` is JSON text."""
+
+    __tablename__ = "study_settings"
+
+    name: Mapped[str] = mapped_column(String, primary_key=True)
+    value: Mapped[str] = mapped_column(Text)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
 
 
 class PendingTestRow(Base):

@@ -4,7 +4,14 @@ engine built once at start-up.
 ``create_app()`` migrates the database, loads or solves the policy (cached on disk) and builds
 the engine; ``create_app(runtime=...)`` uses a runtime built elsewhere (tests build one whose
 policy they control). Shared objects live on ``app.state``: ``settings`` (with the secret key
-resolved), ``runtime`` (store, engine, params, model, policy) and ``hub`` (the live sessions).
+resolved), ``runtime`` (store, engine, params, model, policy), ``hub`` (the live sessions),
+``study`` (the study service), ``dashboard_auth`` (cookie signer, login limiter) and the
+start page's limiters (``join_failures``, ``demo_starts``).
+
+Forwarded headers (``X-Forwarded-Proto``, ``X-Forwarded-For``) are believed only from the
+proxies in ``forwarded_allow_ips``; then the request's scheme and client address are the
+ones the proxy saw, so cookies are ``Secure`` behind a TLS proxy and limits count the real
+addresses.
 """
 
 from __future__ import annotations
@@ -16,12 +23,16 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
-from atpomdp.runtime import Runtime, build_runtime
+from atpomdp.runtime import Runtime
+from atpomdp.service.study import StudyService
 from atpomdp.web import STATIC_DIR, dashboard, robot, tablet
+from atpomdp.web.auth import DashboardAuth
 from atpomdp.web.hub import SessionHub
+from atpomdp.web.joining import SlowLanes
+from atpomdp.web.limits import SlidingWindowLimiter
 from atpomdp.web.settings import Settings
-from atpomdp.web.tablet import FailedJoinLimiter
 
 
 class RequestSizeLimit:
@@ -90,15 +101,11 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None)
     """
     settings = (settings or Settings()).with_secret_key()
     if runtime is None:
-        runtime = build_runtime(
-            db=settings.db,
-            params=settings.params,
-            policy_file=settings.policy_file,
-            bank_file=settings.bank_file,
-            settings=settings.session_settings(),
-            time_limit=settings.solver_time_limit,
-        )
-    hub = SessionHub(runtime, settings)
+        runtime = settings.build_runtime()
+    study = StudyService(
+        runtime.store, runtime.engine.clock, allocation_seed=settings.randomisation_seed
+    )
+    hub = SessionHub(runtime, settings, study)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
@@ -112,8 +119,13 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None)
     app.state.settings = settings
     app.state.runtime = runtime
     app.state.hub = hub
-    app.state.join_limiter = FailedJoinLimiter(settings.join_attempts_per_minute)
+    app.state.study = study
+    app.state.dashboard_auth = DashboardAuth(settings.secret(), secure_cookies=settings.secure_cookies)
+    app.state.join_failures = SlidingWindowLimiter(settings.join_failures_per_minute, 60.0)
+    app.state.demo_starts = SlidingWindowLimiter(settings.demo_starts_per_minute, 60.0)
+    app.state.join_lanes = SlowLanes()
     app.add_middleware(RequestSizeLimit, max_bytes=settings.max_request_bytes)
+    app.add_middleware(ProxyHeadersMiddleware, trusted_hosts=settings.trusted_proxies())
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     app.include_router(tablet.router)
     app.include_router(robot.router)

@@ -4,13 +4,16 @@ Every page and data route needs a logged-in researcher (:func:`auth.require_rese
 only the login and first-account set-up pages and the dashboard's own script and style sheet
 are public. Children's data leaves the server only through the authenticated exports.
 
+Routes parse the request, call one function of the study service
+(:class:`atpomdp.service.study.StudyService`) or of :mod:`atpomdp.service.accounts`, and
+render; the study's rules (who may take the posttest, how conditions are balanced) live there.
+
 Study set-up
     Students are pseudonymous: a generated (or researcher-given) id and a short join code the
-    child types on the tablet. The condition is set by hand or by balanced randomisation
-    (:func:`balanced_condition`). A pretest score (entered here as a number, or as the points
-    of each of the 8 questions, or taken by the child on the tablet) sets the knowledge level
-    the first session's belief starts from and is logged as a PRETEST event; a posttest is
-    entered or taken the same way (see :mod:`atpomdp.web.tablet_tests`).
+    child types on the tablet. The condition is set by hand or by balanced randomisation. A
+    pretest score (entered here as a number, or as the points of each of the 8 questions, or
+    taken by the child on the tablet) sets the knowledge level the first session's belief
+    starts from and is logged as a PRETEST event; a posttest is entered or taken the same way.
 Live view
     The sessions in progress (those the store holds without an end, marked with whether a
     tablet is connected, from the session hub), and per student the belief over knowledge and
@@ -19,6 +22,9 @@ Live view
 Export
     The event log as CSV in the deployed tutor's columns or as JSON lines, and the study
     analysis report as a zip where the server has the study package.
+Account
+    A researcher's own login sessions (where and when each was last seen; end any of the
+    others), and changing the password (which ends them all).
 
 Demo students (the start page's throw-away sessions) are left out of the study: not listed,
 not counted in the randomisation, not exported; their open sessions show in the live view,
@@ -30,12 +36,11 @@ from __future__ import annotations
 import importlib
 import io
 import math
-import secrets
+import string
 import tempfile
 import zipfile
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -43,42 +48,28 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Request, Response
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse
+from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 from fastapi.routing import APIRoute
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
-from sqlalchemy import func, select
-from sqlalchemy.orm import Session
 
 from atpomdp.runtime import Runtime
-from atpomdp.storage import SqlStore
+from atpomdp.service import accounts
+from atpomdp.service.study import DEMO_PREFIX, StudyRuleError, StudyService, TestResult, is_demo
 from atpomdp.storage.repository import PendingTestRecord
-from atpomdp.storage.tables import EventRow, SessionRow
 from atpomdp.tutoring.actions import HelpAction
-from atpomdp.tutoring.assessment import (
-    TEST_QUESTIONS,
-    TestRun,
-    TestScore,
-    knowledge_level_for_score,
-)
+from atpomdp.tutoring.assessment import TEST_QUESTIONS, TestRun, TestScore
 from atpomdp.tutoring.events import Event, EventType, write_csv, write_jsonl
-from atpomdp.tutoring.session import TutorSession
 from atpomdp.tutoring.store import StudentRecord
-from atpomdp.web import PAGE_SECURITY_HEADERS, STATIC_DIR, auth, tablet_tests, templates
+from atpomdp.web import PAGE_SECURITY_HEADERS, STATIC_DIR, auth, templates
 from atpomdp.web.auth import FormFields, ResearcherDep
-from atpomdp.web.tablet import DEMO_PREFIX, JOIN_CODE_ALPHABET
-from atpomdp.web.tablet_tests import log_test
+from atpomdp.web.deps import HubDep, RuntimeDep, StoreDep, StudyDep
 
-#: The study's conditions, in the order a seeded tie-break indexes them.
-CONDITIONS: tuple[str, str] = ("pomdp", "fixed")
-DIFFICULTY_GROUPS: tuple[str, str] = ("easy", "hard")
-
-JOIN_CODE_LENGTH = 6
-GENERATED_ID_LENGTH = 6
-STUDENT_ID_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"
+STUDENT_ID_MAX = 32
+STUDENT_ID_CHARACTERS = frozenset(string.ascii_letters + string.digits + "_-")
 MAX_BATCH = 100
-#: Seeds the tie-breaks of the balanced randomisation (settings ``randomisation_seed``).
-DEFAULT_RANDOMISATION_SEED = 2019
 REFRESH_SECONDS = 5
+#: Form fields whose values are never shown back in a message.
+SECRET_FIELDS = frozenset({"password", "password_again", "current_password", "new_password", "new_password_again"})
 
 
 class _SecureRoute(APIRoute):
@@ -118,30 +109,47 @@ class _StudyForm(_Form):
 
 
 class LoginForm(_Form):
-    username: str = Field(min_length=1, max_length=auth.USERNAME_MAX)
-    password: str = Field(min_length=1, max_length=auth.PASSWORD_MAX)
+    username: str = Field(min_length=1, max_length=accounts.USERNAME_MAX)
+    password: str = Field(min_length=1)
     next: str | None = Field(default=None, max_length=500)
 
 
 class SetupForm(_Form):
-    username: str = Field(max_length=auth.USERNAME_MAX)
-    password: str = Field(max_length=auth.PASSWORD_MAX)
-    password_again: str = Field(max_length=auth.PASSWORD_MAX)
+    username: str
+    password: str
+    password_again: str
 
     @field_validator("username")
     @classmethod
     def _username(cls, value: str) -> str:
-        return auth.check_username(value)
+        return accounts.check_username(value)
 
     @field_validator("password")
     @classmethod
     def _password(cls, value: str) -> str:
-        return auth.check_password(value)
+        return accounts.check_password(value)
 
     @model_validator(mode="after")
     def _same_twice(self) -> SetupForm:
         if self.password != self.password_again:
             raise ValueError("The two passwords differ; type the same password twice.")
+        return self
+
+
+class ChangePasswordForm(_Form):
+    current_password: str = Field(min_length=1)
+    new_password: str
+    new_password_again: str
+
+    @field_validator("new_password")
+    @classmethod
+    def _password(cls, value: str) -> str:
+        return accounts.check_password(value)
+
+    @model_validator(mode="after")
+    def _same_twice(self) -> ChangePasswordForm:
+        if self.new_password != self.new_password_again:
+            raise ValueError("The two new passwords differ; type the same new password twice.")
         return self
 
 
@@ -194,17 +202,17 @@ class _TestEntry(_StudyForm):
             return points.score
         return self.test_score if self.test_entry == "score" else None
 
-    def event_data(self) -> dict[str, Any] | None:
-        """The PRETEST/POSTTEST event's data: the points and score, or just the score."""
+    def result(self) -> TestResult | None:
+        """The result to record: the points and score, or just the score (``None``: later)."""
         points = self.question_points()
         if points is not None:
-            return points.to_dict()
+            return TestResult.from_score(points)
         score = self.score()
-        return None if score is None else {"score": score}
+        return None if score is None else TestResult(score, {"score": score})
 
 
 class NewStudentForm(_TestEntry):
-    student_id: str | None = Field(default=None, pattern=STUDENT_ID_PATTERN)
+    student_id: str | None = None
     difficulty_group: Literal["easy", "hard"]
     condition: Literal["balanced", "pomdp", "fixed"] = "balanced"
 
@@ -212,8 +220,14 @@ class NewStudentForm(_TestEntry):
 
     @field_validator("student_id")
     @classmethod
-    def _not_demo(cls, value: str | None) -> str | None:
-        if value is not None and value.startswith(DEMO_PREFIX):
+    def _plain_code(cls, value: str | None) -> str | None:
+        if value is None:
+            return value
+        if not 1 <= len(value) <= STUDENT_ID_MAX or not set(value) <= STUDENT_ID_CHARACTERS:
+            raise ValueError(
+                f"a student code has 1 to {STUDENT_ID_MAX} letters, digits, - and _ (no spaces)"
+            )
+        if value.startswith(DEMO_PREFIX):
             raise ValueError(
                 f"a student code must not start with {DEMO_PREFIX!r} (kept for demo sessions)"
             )
@@ -238,7 +252,8 @@ class TabletTestForm(_StudyForm):
 
 
 def validation_messages(error: ValidationError) -> list[str]:
-    """One sentence per problem, naming the field and the value given."""
+    """One sentence per problem, naming the field and the value given (never the value of a
+    password field, nor any part of it)."""
     messages = []
     for item in error.errors(include_url=False):
         where = ".".join(str(part) for part in item["loc"] if part != "points")
@@ -249,7 +264,8 @@ def validation_messages(error: ValidationError) -> list[str]:
             given = item.get("input")
             shown = (
                 ""
-                if isinstance(given, dict) or given is None
+                if isinstance(given, dict) or given is None or where in SECRET_FIELDS
+                or not item["loc"]
                 else f" Got {str(given)[:60]!r} instead."
             )
             messages.append(f"The {where!r} field: {text[:1].lower() + text[1:]}.{shown}")
@@ -272,18 +288,6 @@ def _validated(
 # --- shared objects ------------------------------------------------------------------------
 
 
-def runtime_of(request: Request) -> Runtime:
-    return request.app.state.runtime
-
-
-def store_of(request: Request) -> SqlStore:
-    return runtime_of(request).store
-
-
-def settings_of(request: Request) -> object:
-    return getattr(request.app.state, "settings", None)
-
-
 def render(
     request: Request, template: str, context: dict[str, Any] | None = None, status_code: int = 200
 ) -> HTMLResponse:
@@ -301,144 +305,7 @@ def render(
     return response
 
 
-def is_demo(student_id: str) -> bool:
-    return student_id.startswith(DEMO_PREFIX)
-
-
-# --- study set-up --------------------------------------------------------------------------
-
-
-def random_code(length: int = JOIN_CODE_LENGTH) -> str:
-    """A code of letters and digits children do not confuse, from the operating system's
-    secure randomness: a join code lets a tablet act for a child, so it must not be guessable
-    from earlier ones."""
-    return "".join(secrets.choice(JOIN_CODE_ALPHABET) for _ in range(length))
-
-
-def balanced_condition(students: Sequence[StudentRecord], group: str, seed: int) -> str:
-    """The condition for the next student of ``group``: balanced randomisation in blocks of two.
-
-    Within each difficulty group the condition with fewer students so far comes next; when
-    both have as many, a generator seeded with (seed, group, number of students in the group)
-    draws one. So the conditions stay within one student of each other in every group, the
-    sequence is reproducible from the seed, and conditions set by hand count toward the
-    balance. ``students`` are the study's students so far (demo students left out).
-    """
-    if group not in DIFFICULTY_GROUPS:
-        raise ValueError(f"The 'group' must be 'easy' or 'hard'. Got {group!r} instead.")
-    counts = Counter(s.condition for s in students if s.difficulty_group == group)
-    pomdp, fixed = counts["pomdp"], counts["fixed"]
-    if pomdp != fixed:
-        return "pomdp" if pomdp < fixed else "fixed"
-    rng = np.random.default_rng([seed, DIFFICULTY_GROUPS.index(group), pomdp + fixed])
-    return CONDITIONS[int(rng.integers(len(CONDITIONS)))]
-
-
-def study_students(store: SqlStore) -> list[StudentRecord]:
-    """Every student but the demo ones, by id."""
-    return [s for s in store.list_students() if not is_demo(s.student_id)]
-
-
-def add_study_student(
-    store: SqlStore,
-    *,
-    group: str,
-    condition: str,
-    seed: int,
-    student_id: str | None = None,
-    pretest_score: float | None = None,
-) -> StudentRecord:
-    """Add a student with a fresh join code (and a generated id unless one is given).
-
-    ``condition`` is ``"pomdp"``, ``"fixed"`` or ``"balanced"`` (:func:`balanced_condition`).
-    Raises ``ValueError`` if the given id is taken. Callers serialise calls (the balance
-    counts the students added so far).
-    """
-    if condition == "balanced":
-        condition = balanced_condition(study_students(store), group, seed)
-    level = 0 if pretest_score is None else knowledge_level_for_score(pretest_score)
-    taken = f"The student code {student_id!r} is already taken; choose another or leave it empty."
-    if student_id is not None and store.get_student(student_id) is not None:
-        raise ValueError(taken)
-    for _ in range(20):
-        record = StudentRecord(
-            student_id=student_id or "S" + random_code(GENERATED_ID_LENGTH),
-            condition=condition,  # type: ignore[arg-type]
-            pretest_level=level,
-            difficulty_group=group,  # type: ignore[arg-type]
-            pretest_score=pretest_score,
-            join_code=random_code(),
-        )
-        try:
-            store.add_student(record)
-            return record
-        except ValueError:
-            if student_id is not None and store.get_student(student_id) is not None:
-                raise ValueError(taken) from None
-            # the generated id or the join code was taken: draw again
-    raise RuntimeError("Could not draw an unused student code and join code in 20 tries.")
-
-
-def _randomisation_seed(request: Request) -> int:
-    return int(auth.setting(settings_of(request), "randomisation_seed", DEFAULT_RANDOMISATION_SEED))
-
-
 # --- reading the store ---------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class StudentSummary:
-    """A student with their counts, for the overview table."""
-
-    record: StudentRecord
-    sessions_done: int
-    open_session: int | None
-    attempts: int
-    right: int
-
-
-def student_summaries(store: SqlStore) -> list[StudentSummary]:
-    """Every study student with sessions done, the open session and attempt counts (three
-    queries, however many students)."""
-    sessions: dict[str, list[SessionRow]] = {}
-    counts: Counter[tuple[str, str]] = Counter()
-    attempt_types = [EventType.ATTEMPT_RIGHT.value, EventType.ATTEMPT_WRONG.value]
-    with Session(store.engine) as db:
-        for row in db.scalars(select(SessionRow)):
-            sessions.setdefault(row.student_id, []).append(row)
-        grouped = (
-            select(EventRow.student_id, EventRow.type, func.count())
-            .where(EventRow.type.in_(attempt_types))
-            .group_by(EventRow.student_id, EventRow.type)
-        )
-        for student_id, type_, n in db.execute(grouped):
-            counts[(student_id, type_)] = int(n)
-    out = []
-    for record in study_students(store):
-        own = sessions.get(record.student_id, [])
-        open_numbers = [s.session_number for s in own if s.ended_ms is None]
-        right = counts[(record.student_id, EventType.ATTEMPT_RIGHT.value)]
-        wrong = counts[(record.student_id, EventType.ATTEMPT_WRONG.value)]
-        out.append(
-            StudentSummary(
-                record,
-                sessions_done=sum(s.ended_ms is not None for s in own),
-                open_session=max(open_numbers) if open_numbers else None,
-                attempts=right + wrong,
-                right=right,
-            )
-        )
-    return out
-
-
-def open_session_students(store: SqlStore) -> list[str]:
-    """Students with a session started and not ended, by id."""
-    with Session(store.engine) as db:
-        return sorted(
-            db.scalars(
-                select(SessionRow.student_id).where(SessionRow.ended_ms.is_(None)).distinct()
-            )
-        )
 
 
 def accuracy(events: Sequence[Event], session_number: int | None = None) -> dict[str, Any]:
@@ -462,12 +329,12 @@ def accuracy(events: Sequence[Event], session_number: int | None = None) -> dict
 
 
 def live_state(runtime: Runtime, student: StudentRecord) -> dict[str, Any] | None:
-    """Where the student's session in progress stands, from the committed snapshot
-    (``None`` when no session is in progress). Reads only: never starts or changes a session."""
-    state = runtime.store.load_state(student.student_id)
-    if not state or state.get("active") is None:
+    """Where the student's session in progress stands, as last committed (``None`` when no
+    session is in progress). Reads only: never starts or changes a session."""
+    session = runtime.engine.session_in_progress(student.student_id)
+    if session is None:
         return None
-    view = TutorSession(runtime.engine, student, state).view()
+    view = session.view()
     problem = view.get("problem") or {}
     help_view = view.get("help") or {}
     return {
@@ -519,8 +386,8 @@ def decision_timeline(events: Sequence[Event]) -> list[dict[str, Any]]:
     return out
 
 
-def _student_or_404(store: SqlStore, student_id: str) -> StudentRecord:
-    student = store.get_student(student_id) if len(student_id) <= 64 else None
+def _student_or_404(study: StudyService, student_id: str) -> StudentRecord:
+    student = study.student(student_id)
     if student is None:
         raise HTTPException(404, f"There is no student {student_id[:64]!r}.")
     return student
@@ -539,12 +406,9 @@ def _student_json(student: StudentRecord) -> dict[str, Any]:
     }
 
 
-async def connected_students(request: Request) -> dict[str, int]:
-    """Tablets connected now, per student, from the session hub (empty without one). Runs on
-    the event loop, where the hub's state belongs."""
-    hub = getattr(request.app.state, "hub", None)
-    if hub is None or not hasattr(hub, "live_sessions"):
-        return {}
+async def connected_students(hub: HubDep) -> dict[str, int]:
+    """Tablets connected now, per student, from the session hub. Runs on the event loop,
+    where the hub's state belongs."""
     return {info.student_id: int(info.tablets) for info in hub.live_sessions()}
 
 
@@ -567,7 +431,12 @@ def _login_page(
     name: str = "",
     status_code: int = 200,
 ) -> HTMLResponse:
-    context = {"next": next_path, "errors": list(errors), "login_name": name[: auth.USERNAME_MAX]}
+    context = {
+        "next": next_path,
+        "errors": list(errors),
+        "login_name": name[: accounts.USERNAME_MAX],
+        "password_changed": request.query_params.get("changed") == "1",
+    }
     return render(request, "dashboard/login.html", context, status_code)
 
 
@@ -592,8 +461,8 @@ def login(request: Request, fields: FormFields) -> Response:
         page = _login_page(request, next_path, [message], form.username, 429)
         page.headers["Retry-After"] = str(math.ceil(wait))
         return page
-    if not auth.authenticate(store_of(request), form.username, form.password):
-        limiter.record_failure(key)
+    if not accounts.authenticate(auth.store_of(request), form.username, form.password):
+        limiter.record(key)
         return _login_page(request, next_path, ["Wrong username or password."], form.username, 401)
     limiter.reset(key)
     response = RedirectResponse(next_path, status_code=303)
@@ -608,38 +477,35 @@ def logout(request: Request) -> Response:
     return response
 
 
-def _setup_or_404(request: Request, token: str) -> None:
-    if not auth.setup_token_valid(store_of(request), settings_of(request), token):
-        raise HTTPException(
-            404,
-            "This set-up link is not valid: it was used already, or an account exists. Log in instead.",
-        )
+_SETUP_GONE = "This set-up link is not valid: it was used already, or an account exists. Log in instead."
+
+
+def _setup_or_404(store: StoreDep, token: str) -> None:
+    if not accounts.setup_token_valid(store, token):
+        raise HTTPException(404, _SETUP_GONE)
 
 
 @router.get("/setup/{token}", response_class=HTMLResponse)
-def setup_page(request: Request, token: str) -> HTMLResponse:
-    _setup_or_404(request, token)
+def setup_page(request: Request, token: str, store: StoreDep) -> HTMLResponse:
+    _setup_or_404(store, token)
     return render(request, "dashboard/setup.html", {"token": token})
 
 
 @router.post(
     "/setup/{token}", response_class=HTMLResponse, dependencies=[Depends(auth.require_csrf)]
 )
-def setup(request: Request, token: str, fields: FormFields) -> Response:
-    _setup_or_404(request, token)
+def setup(request: Request, token: str, fields: FormFields, store: StoreDep) -> Response:
+    _setup_or_404(store, token)
     values, form, errors = _validated(fields, SetupForm)
     if form is None:
         context = {
             "token": token,
             "errors": errors,
-            "login_name": values.get("username", "")[: auth.USERNAME_MAX],
+            "login_name": values.get("username", "")[: accounts.USERNAME_MAX],
         }
         return render(request, "dashboard/setup.html", context, 422)
-    store = store_of(request)
-    with auth.dashboard_auth(request).account_lock:
-        _setup_or_404(request, token)
-        auth.create_researcher(store, form.username, form.password)
-        auth.finish_setup(store, settings_of(request))
+    if not accounts.create_first_researcher(store, token, form.username, form.password):
+        raise HTTPException(404, _SETUP_GONE)
     response = RedirectResponse("/dashboard", status_code=303)
     auth.log_in(request, response, form.username)
     return response
@@ -650,6 +516,7 @@ def setup(request: Request, token: str, fields: FormFields) -> Response:
 
 def _overview(
     request: Request,
+    study: StudyService,
     *,
     errors: Sequence[str] = (),
     form: dict[str, str] | None = None,
@@ -657,7 +524,7 @@ def _overview(
 ) -> HTMLResponse:
     created = request.query_params.get("created", "")
     context = {
-        "students": student_summaries(store_of(request)),
+        "students": study.summaries(),
         "errors": list(errors),
         "form": form or {},
         "created": int(created) if created.isdigit() and len(created) < 4 else 0,
@@ -669,69 +536,63 @@ def _overview(
 
 
 @router.get("", response_class=HTMLResponse)
-def overview(request: Request, researcher: ResearcherDep) -> HTMLResponse:
-    return _overview(request)
+def overview(request: Request, researcher: ResearcherDep, study: StudyDep) -> HTMLResponse:
+    return _overview(request, study)
 
 
 @router.post("/students", response_class=HTMLResponse)
-def create_student(request: Request, researcher: ResearcherDep, fields: FormFields) -> Response:
+def create_student(
+    request: Request, researcher: ResearcherDep, fields: FormFields, study: StudyDep
+) -> Response:
     values, form, errors = _validated(fields, NewStudentForm)
     if form is None:
-        return _overview(request, errors=errors, form=values, status_code=422)
-    runtime = runtime_of(request)
-    with auth.dashboard_auth(request).account_lock:
-        try:
-            student = add_study_student(
-                runtime.store,
-                group=form.difficulty_group,
-                condition=form.condition,
-                seed=_randomisation_seed(request),
-                student_id=form.student_id,
-                pretest_score=form.score(),
-            )
-        except ValueError as exc:
-            return _overview(request, errors=[str(exc)], form=values, status_code=409)
-    data = form.event_data()
-    if data is not None:
-        log_test(runtime.store, runtime.engine.clock.now_ms(), student, EventType.PRETEST, 0, data)
+        return _overview(request, study, errors=errors, form=values, status_code=422)
+    try:
+        student = study.create_student(
+            group=form.difficulty_group,
+            condition=form.condition,
+            student_id=form.student_id,
+            pretest=form.result(),
+        )
+    except StudyRuleError as exc:
+        return _overview(request, study, errors=[str(exc)], form=values, status_code=409)
     return RedirectResponse(f"/dashboard/students/{student.student_id}?created=1", status_code=303)
 
 
 @router.post("/students/batch", response_class=HTMLResponse)
-def create_students(request: Request, researcher: ResearcherDep, fields: FormFields) -> Response:
+def create_students(
+    request: Request, researcher: ResearcherDep, fields: FormFields, study: StudyDep
+) -> Response:
     values, form, errors = _validated(fields, BatchForm)
     if form is None:
-        return _overview(request, errors=errors, form=values, status_code=422)
-    store, seed = store_of(request), _randomisation_seed(request)
-    with auth.dashboard_auth(request).account_lock:
-        for _ in range(form.count):
-            add_study_student(
-                store, group=form.difficulty_group, condition=form.condition, seed=seed
-            )
+        return _overview(request, study, errors=errors, form=values, status_code=422)
+    try:
+        study.create_students(form.count, group=form.difficulty_group, condition=form.condition)
+    except StudyRuleError as exc:
+        return _overview(request, study, errors=[str(exc)], form=values, status_code=409)
     return RedirectResponse(f"/dashboard?created={form.count}#students", status_code=303)
 
 
 def _student_page(
-    request: Request, student: StudentRecord, *, errors: Sequence[str] = (), status_code: int = 200
+    request: Request,
+    study: StudyService,
+    student: StudentRecord,
+    *,
+    errors: Sequence[str] = (),
+    status_code: int = 200,
 ) -> HTMLResponse:
-    runtime = runtime_of(request)
-    sessions = runtime.store.sessions(student.student_id)
-    in_progress = any(s.ended_ms is None for s in sessions)
-    pending = runtime.store.get_pending_test(student.student_id)
-    can_enter_pretest = not sessions and student.pretest_score is None and pending is None
-    can_enter_posttest = (
-        bool(sessions) and not in_progress and student.posttest_score is None and pending is None
-    )
+    runtime: Runtime = request.app.state.runtime
+    sessions = study.store.sessions(student.student_id)
     context = {
         "student": student,
         "sessions": sessions,
-        "in_progress": in_progress,
+        "in_progress": any(s.ended_ms is None for s in sessions),
         "errors": list(errors),
         "created": request.query_params.get("created") == "1",
         "test_questions": TEST_QUESTIONS,
-        "can_enter_pretest": can_enter_pretest,
-        "can_enter_posttest": can_enter_posttest,
-        "pending_test": _pending_test_summary(pending),
+        "can_enter_pretest": study.test_refusal(student, "pretest") is None,
+        "can_enter_posttest": study.test_refusal(student, "posttest") is None,
+        "pending_test": _pending_test_summary(study.store.get_pending_test(student.student_id)),
         "knowledge_levels": list(runtime.params.knowledge_states),
     }
     return render(request, "dashboard/student.html", context, status_code)
@@ -753,135 +614,241 @@ def _pending_test_summary(pending: PendingTestRecord | None) -> dict[str, Any] |
     }
 
 
+def _back_to_student(student_id: str) -> RedirectResponse:
+    return RedirectResponse(f"/dashboard/students/{student_id}", status_code=303)
+
+
 @router.get("/students/{student_id}", response_class=HTMLResponse)
-def student_page(request: Request, student_id: str, researcher: ResearcherDep) -> HTMLResponse:
-    return _student_page(request, _student_or_404(store_of(request), student_id))
+def student_page(
+    request: Request, student_id: str, researcher: ResearcherDep, study: StudyDep
+) -> HTMLResponse:
+    return _student_page(request, study, _student_or_404(study, student_id))
 
 
 @router.post("/students/{student_id}/tests", response_class=HTMLResponse)
 def enter_test(
-    request: Request, student_id: str, researcher: ResearcherDep, fields: FormFields
+    request: Request, student_id: str, researcher: ResearcherDep, fields: FormFields, study: StudyDep
 ) -> Response:
-    """Enter the pretest (before the first session, whose belief starts from it) or the
-    posttest (once the student has had a session and none is in progress); one of each."""
-    runtime = runtime_of(request)
-    student = _student_or_404(runtime.store, student_id)
+    """Enter the pretest or the posttest score (the study service says when each may be)."""
+    student = _student_or_404(study, student_id)
     _, form, errors = _validated(fields, TestForm)
-    score = None if form is None else form.score()
-    if form is None or score is None:
-        return _student_page(request, student, errors=errors, status_code=422)
-    sessions = runtime.store.sessions(student.student_id)
-    pending = runtime.store.get_pending_test(student.student_id)
-    if pending is not None:
-        message = (
-            f"A {pending.kind} is waiting to be taken on the student's tablet; withdraw it first "
-            "to enter a score instead."
-        )
-        return _student_page(request, student, errors=[message], status_code=409)
-    if form.test == "pretest":
-        if student.pretest_score is not None:
-            message = "The pretest has already been entered; a student has one pretest."
-            return _student_page(request, student, errors=[message], status_code=409)
-        if sessions:
-            message = (
-                "The pretest can only be entered before the first session: that session's belief "
-                "has already started from the pretest level entered earlier."
-            )
-            return _student_page(request, student, errors=[message], status_code=409)
-        updated = replace(
-            student, pretest_score=score, pretest_level=knowledge_level_for_score(score)
-        )
-        kind, number = EventType.PRETEST, 0
-    else:
-        if student.posttest_score is not None:
-            message = "The posttest has already been entered; a student has one posttest."
-            return _student_page(request, student, errors=[message], status_code=409)
-        if not sessions or any(s.ended_ms is None for s in sessions):
-            message = "The posttest can be entered once the student has had a session and none is in progress."
-            return _student_page(request, student, errors=[message], status_code=409)
-        updated = replace(student, posttest_score=score)
-        kind, number = EventType.POSTTEST, max(s.session_number for s in sessions) + 1
-    runtime.store.update_student(updated)
-    log_test(
-        runtime.store,
-        runtime.engine.clock.now_ms(),
-        updated,
-        kind,
-        number,
-        form.event_data() or {"score": score},
-    )
-    return RedirectResponse(f"/dashboard/students/{student.student_id}", status_code=303)
-
-
-async def _tell_hub_test_changed(request: Request, student_id: str) -> None:
-    """Let the child's connected tablets show the test just set (or drop the one withdrawn)."""
-    hub = getattr(request.app.state, "hub", None)
-    if hub is not None and hasattr(hub, "pending_test_changed"):
-        await hub.pending_test_changed(student_id)
+    result = None if form is None else form.result()
+    if form is None or result is None:
+        return _student_page(request, study, student, errors=errors, status_code=422)
+    try:
+        study.enter_test(student.student_id, form.test, result)
+    except StudyRuleError as exc:
+        return _student_page(request, study, student, errors=[str(exc)], status_code=409)
+    return _back_to_student(student.student_id)
 
 
 @router.post("/students/{student_id}/tablet-test", response_class=HTMLResponse)
 async def set_tablet_test(
-    request: Request, student_id: str, researcher: ResearcherDep, fields: FormFields
+    request: Request,
+    student_id: str,
+    researcher: ResearcherDep,
+    fields: FormFields,
+    study: StudyDep,
+    hub: HubDep,
 ) -> Response:
-    """Set the pretest (before the first session) or the posttest (once the student has had
-    a session and none is in progress) for the child to take on their tablet, the next time
+    """Set the pretest or the posttest for the child to take on their tablet, the next time
     it connects (at once if it is connected and no session is running)."""
-    runtime = runtime_of(request)
-    student = await run_in_threadpool(_student_or_404, runtime.store, student_id)
+    student = await run_in_threadpool(_student_or_404, study, student_id)
     _, form, errors = _validated(fields, TabletTestForm)
-    if form is None:
-        return await run_in_threadpool(_student_page, request, student, errors=errors, status_code=422)
     try:
-        await run_in_threadpool(tablet_tests.set_pending_test, runtime.store, student, form.test)
-    except ValueError as exc:
-        return await run_in_threadpool(_student_page, request, student, errors=[str(exc)], status_code=409)
-    await _tell_hub_test_changed(request, student.student_id)
-    return RedirectResponse(f"/dashboard/students/{student.student_id}", status_code=303)
+        if form is None:
+            raise StudyRuleError(" ".join(errors))
+        await run_in_threadpool(study.set_tablet_test, student.student_id, form.test)
+    except StudyRuleError as exc:
+        status = 422 if form is None else 409
+        return await run_in_threadpool(
+            _student_page, request, study, student, errors=errors or [str(exc)], status_code=status
+        )
+    await hub.pending_test_changed(student.student_id)
+    return _back_to_student(student.student_id)
 
 
 @router.post("/students/{student_id}/tablet-test/withdraw", response_class=HTMLResponse)
-async def withdraw_tablet_test(request: Request, student_id: str, researcher: ResearcherDep) -> Response:
+async def withdraw_tablet_test(
+    request: Request, student_id: str, researcher: ResearcherDep, study: StudyDep, hub: HubDep
+) -> Response:
     """Withdraw the test waiting on the child's tablet (with any answers given so far)."""
-    runtime = runtime_of(request)
-    student = await run_in_threadpool(_student_or_404, runtime.store, student_id)
-    removed = await run_in_threadpool(runtime.store.clear_pending_test, student.student_id)
-    if not removed:
-        message = "No test is waiting on this student's tablet."
-        return await run_in_threadpool(_student_page, request, student, errors=[message], status_code=409)
-    await _tell_hub_test_changed(request, student.student_id)
-    return RedirectResponse(f"/dashboard/students/{student.student_id}", status_code=303)
+    student = await run_in_threadpool(_student_or_404, study, student_id)
+    try:
+        await run_in_threadpool(study.withdraw_tablet_test, student.student_id)
+    except StudyRuleError as exc:
+        return await run_in_threadpool(
+            _student_page, request, study, student, errors=[str(exc)], status_code=409
+        )
+    await hub.pending_test_changed(student.student_id)
+    return _back_to_student(student.student_id)
 
 
 @router.post("/students/{student_id}/stop", response_class=HTMLResponse)
-async def stop_session(request: Request, student_id: str, researcher: ResearcherDep) -> Response:
+async def stop_session(
+    student_id: str, researcher: ResearcherDep, study: StudyDep, hub: HubDep
+) -> Response:
     """End the student's session in progress now (through the hub, which tells the tablets)."""
-    runtime = runtime_of(request)
-    student = await run_in_threadpool(_student_or_404, runtime.store, student_id)
-    hub = getattr(request.app.state, "hub", None)
-    if hub is not None and hasattr(hub, "end_session"):
-        await hub.end_session(student.student_id, "stopped by researcher")
-    else:
-        await run_in_threadpool(_end_from_store, runtime, student)
-    return RedirectResponse(f"/dashboard/students/{student.student_id}", status_code=303)
+    student = await run_in_threadpool(_student_or_404, study, student_id)
+    await hub.end_session(student.student_id, "stopped by researcher")
+    return _back_to_student(student.student_id)
 
 
-def _end_from_store(runtime: Runtime, student: StudentRecord) -> None:
-    state = runtime.store.load_state(student.student_id)
-    if state and state.get("active") is not None:
-        TutorSession(runtime.engine, student, state).end("stopped by researcher")
+# --- the researcher's own account ------------------------------------------------------------
 
+
+def _account_page(
+    request: Request,
+    researcher: auth.Researcher,
+    *,
+    errors: Sequence[str] = (),
+    notice: str | None = None,
+    status_code: int = 200,
+) -> HTMLResponse:
+    sessions = auth.store_of(request).login_sessions(researcher.username)
+    context = {
+        "login_sessions": sessions,
+        "this_session": researcher.session_id,
+        "errors": list(errors),
+        "notice": notice or {"ended": "That login session has ended."}.get(
+            request.query_params.get("done", ""), None
+        ),
+    }
+    return render(request, "dashboard/account.html", context, status_code)
+
+
+@router.get("/account", response_class=HTMLResponse)
+def account_page(request: Request, researcher: ResearcherDep) -> HTMLResponse:
+    """The researcher's active login sessions and the password form."""
+    return _account_page(request, researcher)
+
+
+@router.post("/account/sessions/{session_id}/end", response_class=HTMLResponse)
+def end_login_session(
+    request: Request, session_id: int, researcher: ResearcherDep, store: StoreDep
+) -> Response:
+    """End one of the researcher's other login sessions (a browser left logged in elsewhere)."""
+    if session_id == researcher.session_id:
+        message = "That is this browser's session; use Log out to end it."
+        return _account_page(request, researcher, errors=[message], status_code=409)
+    if not accounts.end_other_login(store, researcher.username, session_id):
+        message = "That login session has already ended."
+        return _account_page(request, researcher, errors=[message], status_code=404)
+    return RedirectResponse("/dashboard/account?done=ended", status_code=303)
+
+
+@router.post("/account/password", response_class=HTMLResponse)
+def change_password(
+    request: Request, researcher: ResearcherDep, fields: FormFields, store: StoreDep
+) -> Response:
+    """Change the password; every login session of the account ends, so log in again."""
+    _, form, errors = _validated(fields, ChangePasswordForm)
+    if form is None:
+        return _account_page(request, researcher, errors=errors, status_code=422)
+    try:
+        accounts.change_password(store, researcher.username, form.current_password, form.new_password)
+    except accounts.AccountError as exc:
+        return _account_page(request, researcher, errors=[str(exc)], status_code=409)
+    response = RedirectResponse(f"{auth.LOGIN_PATH}?changed=1", status_code=303)
+    response.delete_cookie(auth.SESSION_COOKIE, path=auth.COOKIE_PATH)
+    return response
 
 # --- JSON for the live views ---------------------------------------------------------------
 
 
-@router.get("/api/live")
-def live(request: Request, researcher: ResearcherDep, connected: ConnectedDep) -> JSONResponse:
+class Accuracy(BaseModel):
+    attempts: int
+    right: int
+    accuracy: float | None
+    first_attempts: int
+    first_attempt_accuracy: float | None
+
+
+class LiveState(BaseModel):
+    session_number: int
+    phase: str
+    attempt: int
+    time_left_s: float
+    problem_id: str | None
+    problem: str | None
+    help_action: str | None
+
+
+class LiveSession(LiveState, Accuracy):
+    student_id: str
+    demo: bool
+    condition: str
+    difficulty_group: str
+    tablets: int
+
+
+class LiveSessions(BaseModel):
+    now_ms: int
+    sessions: list[LiveSession]
+
+
+class StudentJSON(BaseModel):
+    student_id: str
+    join_code: str | None
+    condition: str
+    difficulty_group: str
+    pretest_score: float | None
+    pretest_level: int
+    posttest_score: float | None
+    demo: bool
+
+
+class SessionSummary(Accuracy):
+    session_number: int
+    started_ms: int
+    ended_ms: int | None
+    actions: dict[str, int]
+
+
+class Decision(BaseModel):
+    timestamp_ms: int
+    session_number: int
+    problem_id: str | None
+    attempt: int | None
+    action: str | None
+    alternative_action: str | None
+    action_values: dict[str, float]
+    highest_value_action: str | None
+    reason: str
+
+
+class StudentData(BaseModel):
+    student: StudentJSON
+    live: LiveState | None
+    tablets: int
+    accuracy: Accuracy
+    sessions: list[SessionSummary]
+    decisions: list[Decision]
+    actions: list[str]
+
+
+class BeliefPoint(BaseModel):
+    timestamp_ms: int
+    kind: Literal["start", "attempt"]
+    session_number: int
+    knowledge: list[float]
+    engaged: float
+
+
+class Beliefs(BaseModel):
+    knowledge_levels: list[str]
+    engagement_levels: list[str]
+    points: list[BeliefPoint]
+
+
+@router.get("/api/live", response_model=LiveSessions)
+def live(
+    researcher: ResearcherDep, connected: ConnectedDep, runtime: RuntimeDep, study: StudyDep
+) -> dict[str, Any]:
     """The sessions in progress: who, where they are, accuracy, time left, tablets connected."""
-    runtime = runtime_of(request)
     sessions = []
-    for student_id in open_session_students(runtime.store):
-        student = runtime.store.get_student(student_id)
+    for student_id in runtime.store.open_session_students():
+        student = study.student(student_id)
         state = None if student is None else live_state(runtime, student)
         if student is None or state is None:
             continue
@@ -896,16 +863,19 @@ def live(request: Request, researcher: ResearcherDep, connected: ConnectedDep) -
                 **accuracy(runtime.store.events(student_id), state["session_number"]),
             }
         )
-    return JSONResponse({"now_ms": runtime.engine.clock.now_ms(), "sessions": sessions})
+    return {"now_ms": runtime.engine.clock.now_ms(), "sessions": sessions}
 
 
-@router.get("/api/students/{student_id}")
+@router.get("/api/students/{student_id}", response_model=StudentData)
 def student_data(
-    request: Request, student_id: str, researcher: ResearcherDep, connected: ConnectedDep
-) -> JSONResponse:
+    student_id: str,
+    researcher: ResearcherDep,
+    connected: ConnectedDep,
+    runtime: RuntimeDep,
+    study: StudyDep,
+) -> dict[str, Any]:
     """One student's set-up, live state, sessions with accuracy, and the decision timeline."""
-    runtime = runtime_of(request)
-    student = _student_or_404(runtime.store, student_id)
+    student = _student_or_404(study, student_id)
     events = runtime.store.events(student_id)
     sessions = []
     for s in runtime.store.sessions(student_id):
@@ -923,25 +893,24 @@ def student_data(
                 "actions": dict(Counter(str(e.data.get("action")) for e in decisions)),
             }
         )
-    return JSONResponse(
-        {
-            "student": _student_json(student),
-            "live": live_state(runtime, student),
-            "tablets": connected.get(student_id, 0),
-            "accuracy": accuracy(events),
-            "sessions": sessions,
-            "decisions": decision_timeline(events),
-            "actions": [a.label for a in HelpAction],
-        }
-    )
+    return {
+        "student": _student_json(student),
+        "live": live_state(runtime, student),
+        "tablets": connected.get(student_id, 0),
+        "accuracy": accuracy(events),
+        "sessions": sessions,
+        "decisions": decision_timeline(events),
+        "actions": [a.label for a in HelpAction],
+    }
 
 
-@router.get("/api/students/{student_id}/beliefs")
-def student_beliefs(request: Request, student_id: str, researcher: ResearcherDep) -> JSONResponse:
+@router.get("/api/students/{student_id}/beliefs", response_model=Beliefs)
+def student_beliefs(
+    student_id: str, researcher: ResearcherDep, runtime: RuntimeDep, study: StudyDep
+) -> dict[str, Any]:
     """The belief over knowledge levels and engagement at each session start (from the
     SESSION_START events) and after every attempt (the belief history), in time order."""
-    runtime = runtime_of(request)
-    _student_or_404(runtime.store, student_id)
+    _student_or_404(study, student_id)
     points: list[tuple[int, int, str, int, list[float]]] = [
         (e.timestamp_ms, 0, "start", e.session_number, e.data["belief"])
         for e in runtime.store.events(student_id)
@@ -953,30 +922,23 @@ def student_beliefs(request: Request, student_id: str, researcher: ResearcherDep
     ]
     points.sort(key=lambda p: (p[0], p[1]))
     knowledge, engaged = belief_summary(runtime, [p[4] for p in points])
-    return JSONResponse(
-        {
-            "knowledge_levels": list(runtime.params.knowledge_states),
-            "engagement_levels": list(runtime.params.engagement_states),
-            "points": [
-                {
-                    "timestamp_ms": p[0],
-                    "kind": p[2],
-                    "session_number": p[3],
-                    "knowledge": k,
-                    "engaged": e,
-                }
-                for p, k, e in zip(points, knowledge.tolist(), engaged.tolist(), strict=True)
-            ],
-        }
-    )
+    return {
+        "knowledge_levels": list(runtime.params.knowledge_states),
+        "engagement_levels": list(runtime.params.engagement_states),
+        "points": [
+            {
+                "timestamp_ms": p[0],
+                "kind": p[2],
+                "session_number": p[3],
+                "knowledge": k,
+                "engaged": e,
+            }
+            for p, k, e in zip(points, knowledge.tolist(), engaged.tolist(), strict=True)
+        ],
+    }
 
 
 # --- exports -------------------------------------------------------------------------------
-
-
-def study_events(store: SqlStore) -> list[Event]:
-    """The event log without the demo students' events."""
-    return [e for e in store.events() if not is_demo(e.student_id)]
 
 
 def _download(content: bytes | str, filename: str, media_type: str) -> Response:
@@ -992,18 +954,18 @@ def _stamp() -> str:
 
 
 @router.get("/export/events.csv")
-def export_csv(request: Request, researcher: ResearcherDep) -> Response:
+def export_csv(researcher: ResearcherDep, study: StudyDep) -> Response:
     """The study's event log in the deployed tutor's columns."""
     out = io.StringIO()
-    write_csv(study_events(store_of(request)), out)
+    write_csv(study.study_events(), out)
     return _download(out.getvalue(), f"atpomdp-events-{_stamp()}.csv", "text/csv; charset=utf-8")
 
 
 @router.get("/export/events.jsonl")
-def export_jsonl(request: Request, researcher: ResearcherDep) -> Response:
+def export_jsonl(researcher: ResearcherDep, study: StudyDep) -> Response:
     """The study's event log, one JSON object per line."""
     out = io.StringIO()
-    write_jsonl(study_events(store_of(request)), out)
+    write_jsonl(study.study_events(), out)
     return _download(out.getvalue(), f"atpomdp-events-{_stamp()}.jsonl", "application/x-ndjson")
 
 
@@ -1017,7 +979,7 @@ def report_writer() -> Callable[[list[Event], Path], Path] | None:
 
 
 @router.get("/export/report.zip")
-def export_report(request: Request, researcher: ResearcherDep) -> Response:
+def export_report(researcher: ResearcherDep, study: StudyDep) -> Response:
     """The study analysis report on the data so far: a zip of everything the report writer
     made (report.md, figures, tables)."""
     write_report = report_writer()
@@ -1026,7 +988,7 @@ def export_report(request: Request, researcher: ResearcherDep) -> Response:
             404,
             "The study report is not available on this server (atpomdp.study.report is missing).",
         )
-    events = study_events(store_of(request))
+    events = study.study_events()
     buffer = io.BytesIO()
     with tempfile.TemporaryDirectory(prefix="atpomdp-report-") as folder:
         out_dir = Path(folder) / "report"

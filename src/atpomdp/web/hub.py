@@ -37,7 +37,7 @@ finite, over ``max_attempt_seconds``, or longer than the question has been on sc
 
 Tests on the tablet
 -------------------
-When a researcher has set a pretest or posttest for the child (:mod:`atpomdp.web.tablet_tests`)
+When a researcher has set a pretest or posttest for the child (:mod:`atpomdp.service.study`)
 and no session is running, the tablet takes the test instead: updates then have ``event``
 ``test``, ``view`` null and a ``test`` field (``TestRun.view()``: the question, its empty box
 structure, the entries so far; never the right values), with ``kind`` one of
@@ -75,6 +75,7 @@ from fastapi import WebSocket
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from atpomdp.runtime import Runtime
+from atpomdp.service.study import StudyService
 from atpomdp.storage import SqlStore
 from atpomdp.storage.repository import PendingTestRecord, StalePendingTestError
 from atpomdp.tutoring import script
@@ -83,7 +84,7 @@ from atpomdp.tutoring.assessment import InvalidTestInput, TestRun
 from atpomdp.tutoring.help.tictactoe import ROBOT_TURN_LINE
 from atpomdp.tutoring.session import Reply, SessionEndedError, TutorSession, WrongPhaseError
 from atpomdp.tutoring.store import StudentRecord
-from atpomdp.web import robot, tablet_tests
+from atpomdp.web import robot
 from atpomdp.web.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -332,7 +333,7 @@ class LiveStudent:
     position: str = ""
     position_since: float = field(default_factory=time.monotonic)
     last_view: dict[str, Any] | None = None
-    test: TestRun | None = None  # the test set for the child (tablet_tests), as saved
+    test: TestRun | None = None  # the test set for the child (the study service's pending test), as saved
     test_version: int = 0
 
     @property
@@ -418,9 +419,10 @@ def resume_lines(session: TutorSession) -> list[Utterance]:
 class SessionHub:
     """Live sessions by student, their sockets, and the periodic end-of-time check."""
 
-    def __init__(self, runtime: Runtime, settings: Settings) -> None:
+    def __init__(self, runtime: Runtime, settings: Settings, study: StudyService) -> None:
         self.runtime = runtime
         self.settings = settings
+        self.study = study
         self.tokens = TokenDirectory(settings.secret(), runtime.store)
         self.epoch = secrets.token_hex(4)
         self._pool = ThreadPoolExecutor(max_workers=settings.worker_threads, thread_name_prefix="tutor-engine")
@@ -707,8 +709,7 @@ class SessionHub:
     async def _finish_test(self, live: LiveStudent, run: TestRun) -> None:
         """Record the finished test; after a pretest the first session starts at once."""
         score, student_id, kind = run.score(), live.student_id, run.kind
-        now_ms = self.runtime.engine.clock.now_ms()
-        await self._call(lambda: tablet_tests.record_result(self.runtime.store, now_ms, student_id, kind, score))
+        await self._call(lambda: self.study.record_tablet_result(student_id, kind, score))
         live.test, live.test_version = None, 0
         closing = run.closing()
         if kind == "pretest" and (live.session is None or live.session.phase == "ended"):

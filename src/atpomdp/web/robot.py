@@ -12,13 +12,15 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Form, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 
 from atpomdp.tutoring import script
 from atpomdp.web import secure_page_headers, templates
+from atpomdp.web.auth import FormFields
+from atpomdp.web.joining import JOIN_CODE_MAX, join_code_refusal, try_join_code
 
 PROTOCOL = "atpomdp-robot"
 PROTOCOL_VERSION = 1
@@ -154,17 +156,14 @@ def robot_page(request: Request, session: str | None = None) -> Response:
 
 
 @router.post("/robot", response_class=HTMLResponse)
-def robot_join(request: Request, code: Annotated[str, Form(max_length=64)] = "") -> Response:
-    hub = request.app.state.hub
-    limiter = request.app.state.join_limiter
-    client = request.client.host if request.client else "unknown"
-    if limiter.blocked(client):
-        return _robot_form(request, "Too many wrong codes. Please wait a minute, then try again.", 429)
-    student = hub.student_by_join_code(code)
-    if student is None:
-        limiter.failed(client)
-        return _robot_form(request, "That join code is not known. Check it and try again.", 404)
-    key = hub.tokens.robot_key(student.student_id)
+async def robot_join(request: Request, fields: FormFields) -> Response:
+    """The robot screen for the child whose join code is typed (the same limits as the
+    tablet's join form)."""
+    code = fields.get("code", "")[: JOIN_CODE_MAX]
+    attempt = await try_join_code(request, code)
+    if attempt.student is None:
+        return _robot_form(request, join_code_refusal(attempt), 429 if attempt.slowed else 404)
+    key = request.app.state.hub.tokens.robot_key(attempt.student.student_id)
     return RedirectResponse(f"/robot?session={key}", status_code=303)
 
 

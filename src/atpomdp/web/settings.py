@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import secrets
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from pydantic import Field, SecretStr, field_validator
@@ -17,7 +18,8 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 from sqlalchemy import make_url
 
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT
-from atpomdp.runtime import database_url
+from atpomdp.pomdp.solvers import BoundsSnapshot
+from atpomdp.runtime import Runtime, build_runtime, database_url
 from atpomdp.tutoring.session import SessionSettings
 from atpomdp.tutoring.speed import MAX_ATTEMPT_SECONDS
 
@@ -64,11 +66,34 @@ class Settings(BaseSettings):
     caption_ms_per_char, caption_min_ms
         How long a caption stays up when the browser cannot speak (per character, and at least).
     allow_demo
-        Whether the start page offers a demo session for a throw-away student.
-    join_attempts_per_minute
-        Wrong join codes one client address may try per minute before being told to wait.
+        Whether the start page offers a demo session for a throw-away student (off unless
+        asked for; ``make run`` asks for it).
+    demo_starts_per_minute
+        Demo sessions one client address may start per minute (each one adds a student row).
+    join_failures_per_minute
+        Wrong join codes one client address may try per minute at full speed. Beyond that its
+        join attempts are answered one at a time, each after ``join_slow_seconds``: guessing
+        is slowed to a crawl, while a correct code is still accepted (a whole class behind one
+        school address is never locked out by other children's typos).
+    join_slow_seconds
+        How long each join attempt of a slowed address takes.
+    randomisation_seed
+        Unset (the default): the balanced randomisation's tie-breaks are concealed (drawn from
+        the operating system's cryptographic random source). A number: a reproducible
+        allocation from that seed, recorded with the study; a study recorded with one seed
+        refuses another.
+    secure_cookies
+        Mark the dashboard's cookies ``Secure`` always. They are marked anyway when the request
+        came over TLS, directly or through a trusted proxy (``forwarded_allow_ips``).
+    forwarded_allow_ips
+        Comma-separated addresses of reverse proxies whose ``X-Forwarded-Proto`` and
+        ``X-Forwarded-For`` headers are believed (``*``: any); requests from elsewhere keep
+        their own scheme and address.
     worker_threads
         Threads running engine calls (database commits) beside the event loop.
+    cache_dir
+        Where solved policies are cached (unset: the domain's default, ``$XDG_CACHE_HOME`` or
+        ``~/.cache``, under ``atpomdp``).
     """
 
     model_config = SettingsConfigDict(env_prefix="ATPOMDP_", extra="ignore")
@@ -89,9 +114,15 @@ class Settings(BaseSettings):
     time_check_seconds: float = Field(1.0, gt=0)
     caption_ms_per_char: float = Field(55.0, ge=0)
     caption_min_ms: int = Field(1200, ge=0)
-    allow_demo: bool = True
-    join_attempts_per_minute: int = Field(20, ge=1)
+    allow_demo: bool = False
+    demo_starts_per_minute: int = Field(5, ge=1)
+    join_failures_per_minute: int = Field(60, ge=1)
+    join_slow_seconds: float = Field(1.0, ge=0, le=60)
+    randomisation_seed: int | None = Field(None, ge=0, le=2**63 - 1)
+    secure_cookies: bool = False
+    forwarded_allow_ips: str = "127.0.0.1"
     worker_threads: int = Field(8, ge=1, le=64)
+    cache_dir: Path | None = None
 
     @field_validator("secret_key")
     @classmethod
@@ -109,6 +140,23 @@ class Settings(BaseSettings):
 
     def session_settings(self) -> SessionSettings:
         return SessionSettings(session_minutes=self.session_minutes)
+
+    def trusted_proxies(self) -> list[str]:
+        """``forwarded_allow_ips`` as a list of addresses (or ``["*"]``)."""
+        return [part.strip() for part in self.forwarded_allow_ips.split(",") if part.strip()]
+
+    def build_runtime(self, progress: Callable[[BoundsSnapshot], None] | None = None) -> Runtime:
+        """The tutor these settings describe: database migrated, policy loaded or solved."""
+        return build_runtime(
+            db=self.db,
+            params=self.params,
+            policy_file=self.policy_file,
+            bank_file=self.bank_file,
+            settings=self.session_settings(),
+            time_limit=self.solver_time_limit,
+            progress=progress,
+            cache_dir=self.cache_dir,
+        )
 
     def default_secret_key_file(self) -> Path:
         url = make_url(self.database_url)

@@ -9,56 +9,22 @@ for the messages).
 
 from __future__ import annotations
 
-import secrets
-import threading
-import time
-from collections import defaultdict, deque
-from typing import Annotated, Any
+import math
+from typing import Any
 
-from fastapi import APIRouter, Form, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
-from atpomdp.tutoring.store import StudentRecord
+from atpomdp.service.study import DEMO_PREFIX
 from atpomdp.web import secure_page_headers, templates
+from atpomdp.web.auth import FormFields, client_address
+from atpomdp.web.deps import HubDep, SettingsDep, StudyDep
 from atpomdp.web.hub import CLOSE_UNKNOWN_TOKEN
-
-#: Demo students are marked by this id prefix, so exports and the dashboard can leave them out.
-DEMO_PREFIX = "demo-"
-#: Letters and digits a child cannot confuse (no 0/O, 1/I/L).
-JOIN_CODE_ALPHABET = "ABCDEFGHJKMNPQRSTUVWXYZ23456789"
-DEMO_JOIN_CODE_LENGTH = 6
+from atpomdp.web.joining import JOIN_CODE_MAX, join_code_refusal, try_join_code
+from atpomdp.web.limits import SlidingWindowLimiter
 
 router = APIRouter()
-
-
-class FailedJoinLimiter:
-    """Counts wrong join codes per client address over the last minute, so short codes cannot
-    be tried one after another."""
-
-    def __init__(self, per_minute: int) -> None:
-        self.per_minute = per_minute
-        self._failures: dict[str, deque[float]] = defaultdict(deque)
-        self._lock = threading.Lock()
-
-    def _recent(self, client: str, now: float) -> deque[float]:
-        times = self._failures[client]
-        while times and now - times[0] > 60.0:
-            times.popleft()
-        return times
-
-    def blocked(self, client: str) -> bool:
-        with self._lock:
-            return len(self._recent(client, time.monotonic())) >= self.per_minute
-
-    def failed(self, client: str) -> None:
-        with self._lock:
-            now = time.monotonic()
-            self._recent(client, now).append(now)
-
-
-def _client(request: Request) -> str:
-    return request.client.host if request.client else "unknown"
 
 
 def _page(request: Request, name: str, context: dict[str, Any], status_code: int = 200) -> Response:
@@ -78,50 +44,42 @@ def start_page(request: Request) -> Response:
 
 
 @router.post("/demo")
-def start_demo(request: Request) -> Response:
-    """Create a throw-away demo student and open their tablet."""
-    if not request.app.state.settings.allow_demo:
+def start_demo(request: Request, settings: SettingsDep, study: StudyDep, hub: HubDep) -> Response:
+    """Create a throw-away demo student and open their tablet (a few per address a minute)."""
+    if not settings.allow_demo:
         return _page(request, "index.html", {"error": "Demo sessions are switched off on this server."}, 403)
-    hub = request.app.state.hub
-    store = request.app.state.runtime.store
-    for _ in range(10):
-        student = StudentRecord(
-            student_id=DEMO_PREFIX + secrets.token_hex(6),
-            condition="pomdp",
-            pretest_level=1,
-            difficulty_group="easy",
-            join_code="".join(secrets.choice(JOIN_CODE_ALPHABET) for _ in range(DEMO_JOIN_CODE_LENGTH)),
-        )
-        try:
-            store.add_student(student)
-        except ValueError:  # the id or the code was taken: draw again
-            continue
-        return RedirectResponse(f"/tablet/{hub.tokens.tablet_token(student.student_id)}", status_code=303)
-    raise RuntimeError("Could not draw an unused demo student id and join code in 10 tries.")
+    starts: SlidingWindowLimiter = request.app.state.demo_starts
+    client = client_address(request)
+    wait = starts.retry_after(client)
+    if wait is not None:
+        message = "Many demos were started from here just now. Please wait a minute, then try again."
+        page = _page(request, "index.html", {"error": message}, 429)
+        page.headers["Retry-After"] = str(math.ceil(wait))
+        return page
+    starts.record(client)
+    student = study.create_demo_student()
+    return RedirectResponse(f"/tablet/{hub.tokens.tablet_token(student.student_id)}", status_code=303)
 
 
 @router.get("/join", response_class=HTMLResponse)
 def join_page(request: Request, code: str = "") -> Response:
-    return _page(request, "join.html", {"code": code[:64]})
+    return _page(request, "join.html", {"code": code[:JOIN_CODE_MAX]})
 
 
 @router.post("/join", response_class=HTMLResponse)
-def join(request: Request, code: Annotated[str, Form(max_length=64)] = "") -> Response:
+async def join(request: Request, fields: FormFields, hub: HubDep) -> Response:
     """Turn the join code a researcher gave into the child's tablet page."""
-    limiter: FailedJoinLimiter = request.app.state.join_limiter
-    client = _client(request)
-    if limiter.blocked(client):
-        message = "Too many wrong codes. Please wait a minute, then try again."
-        return _page(request, "join.html", {"code": code, "error": message}, 429)
+    code = fields.get("code", "")
+    if len(code) > JOIN_CODE_MAX:
+        message = "A join code has 6 letters and digits. Type the code you were given."
+        return _page(request, "join.html", {"code": "", "error": message}, 422)
     if not code.strip():
         return _page(request, "join.html", {"code": code, "error": "Type the join code you were given."}, 422)
-    hub = request.app.state.hub
-    student = hub.student_by_join_code(code)
-    if student is None:
-        limiter.failed(client)
-        message = "That join code is not known. Check it with your teacher and try again."
-        return _page(request, "join.html", {"code": code, "error": message}, 404)
-    return RedirectResponse(f"/tablet/{hub.tokens.tablet_token(student.student_id)}", status_code=303)
+    attempt = await try_join_code(request, code)
+    if attempt.student is None:
+        status = 429 if attempt.slowed else 404
+        return _page(request, "join.html", {"code": code, "error": join_code_refusal(attempt)}, status)
+    return RedirectResponse(f"/tablet/{hub.tokens.tablet_token(attempt.student.student_id)}", status_code=303)
 
 
 @router.get("/tablet/{token}", response_class=HTMLResponse)

@@ -83,7 +83,7 @@ def only_student(rig: Any) -> str:
 
 
 def test_a_demo_child_answers_wrong_then_right_with_the_keyboard_only(make_rig, sqlite_db_url, thread_server, page: Page, shoot, assert_accessible) -> None:
-    rig = make_rig(sqlite_db_url, **FAST_CAPTIONS)
+    rig = make_rig(sqlite_db_url, allow_demo=True, **FAST_CAPTIONS)
     with thread_server(rig.app) as server:
         page.goto(server.url + "/")
         assert_accessible(page, "the start page")

@@ -1,6 +1,7 @@
 """The dashboard in a real browser (Debian's chromium, headless): a researcher logs in, adds a
-student, watches the belief chart fill in as the child answers, and downloads the log; every
-page passes axe-core without serious or critical violations. Screenshots go to
+student, watches the belief chart fill in as the child answers, and downloads the log; sees
+where they are logged in and ends a login left open on another computer; every page passes
+axe-core without serious or critical violations. Screenshots go to
 ``artifacts/screenshots/``."""
 
 from __future__ import annotations
@@ -15,10 +16,10 @@ import pytest
 from playwright.sync_api import Browser, expect
 
 from atpomdp.runtime import Runtime
+from atpomdp.service import accounts
 from atpomdp.storage import SqlStore, default_sqlite_url, make_engine, upgrade
 from atpomdp.tutoring.events import EventType
 from atpomdp.tutoring.session import ManualClock, TutorEngine, TutorSession
-from atpomdp.web import auth
 from atpomdp.web.app import create_app
 from atpomdp.web.settings import Settings
 
@@ -54,7 +55,7 @@ def runtime(paper_params, paper_model, paper_policy, tmp_path: Path) -> Iterator
 @pytest.fixture
 def server(runtime: Runtime, tmp_path: Path, thread_server):
     app = create_app(Settings(db=str(tmp_path / "tutor.db"), secret_key=SECRET), runtime)
-    auth.create_researcher(runtime.store, USERNAME, PASSWORD)
+    accounts.create_researcher(runtime.store, USERNAME, PASSWORD)
     with thread_server(app) as live:
         yield live
 
@@ -168,3 +169,48 @@ def test_researcher_logs_in_adds_a_student_sees_the_belief_chart_and_exports(
     assert page.request.get(server.url + "/dashboard/api/live").status == 401
     assert errors == []
     context.close()
+
+
+def log_in(page, url: str, password: str = PASSWORD) -> None:
+    page.goto(url + "/dashboard/login")
+    page.get_by_label("Username").fill(USERNAME)
+    page.get_by_label("Password", exact=True).fill(password)
+    page.get_by_role("button", name="Log in").click()
+    expect(page.get_by_role("heading", name="Study overview")).to_be_visible()
+
+
+def test_researcher_sees_their_logins_ends_another_and_changes_the_password(
+    server, browser: Browser, assert_accessible, shoot
+) -> None:
+    office = browser.new_context(user_agent="Office computer", viewport={"width": 1280, "height": 900})
+    laptop = browser.new_context(user_agent="Laptop left at school", viewport={"width": 1280, "height": 900})
+    page, other = office.new_page(), laptop.new_page()
+    log_in(page, server.url)
+    log_in(other, server.url)
+
+    page.get_by_role("link", name="Account").click()
+    expect(page.get_by_role("heading", name="Where you are logged in")).to_be_visible()
+    rows = page.locator("#login-sessions tbody tr")
+    expect(rows).to_have_count(2)
+    expect(rows.filter(has_text="Office computer")).to_contain_text("this browser")
+    laptop_row = rows.filter(has_text="Laptop left at school")
+    expect(laptop_row.get_by_role("button", name="End this session")).to_be_visible()
+    assert_accessible(page, "account")
+    shoot(page, "account-sessions")
+
+    laptop_row.get_by_role("button", name="End this session").click()
+    expect(page.get_by_role("status")).to_have_text("That login session has ended.")
+    expect(rows).to_have_count(1)
+    other.reload()
+    expect(other).to_have_url(re.compile(r"/dashboard/login"))  # the laptop's cookie is worthless
+
+    new = "another long enough password"
+    page.get_by_label("Current password").fill(PASSWORD)
+    page.get_by_label("New password", exact=True).fill(new)
+    page.get_by_label("New password again").fill(new)
+    page.get_by_role("button", name="Change password").click()
+    expect(page.get_by_role("status")).to_contain_text("Your password was changed")
+    shoot(page, "password-changed")
+    log_in(page, server.url, new)
+    office.close()
+    laptop.close()

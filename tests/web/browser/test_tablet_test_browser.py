@@ -13,7 +13,6 @@ from playwright.sync_api import Page, expect
 from atpomdp.tutoring.assessment import TEST_QUESTIONS
 from atpomdp.tutoring.content.division import long_division_layout
 from atpomdp.tutoring.events import EventType
-from atpomdp.web import tablet_tests
 
 FAST_CAPTIONS = {"caption_ms_per_char": 2.0, "caption_min_ms": 120}
 
@@ -51,7 +50,7 @@ def test_a_child_takes_the_pretest_by_keyboard_and_the_first_session_starts_from
 ) -> None:
     rig: Any = make_rig(sqlite_db_url, **FAST_CAPTIONS)
     token = rig.add_student("k01", join_code="KEYBRD", difficulty_group="easy")
-    tablet_tests.set_pending_test(rig.store, rig.store.get_student("k01"), "pretest")
+    rig.app.state.study.set_tablet_test("k01", "pretest")
     # Question 2: boxes right, answer wrong (0, 1). Question 3: skipped (0, 0). The rest right.
     accuracy, strategy = [1, 0, 0, 1, 1, 1, 1, 1], [1, 1, 0, 1, 1, 1, 1, 1]
     with thread_server(rig.app) as server:
