@@ -150,10 +150,11 @@ def _run(search, model, trials: int) -> list[tuple[float, float]]:
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_compiled_search_agrees_with_reference(seed: int) -> None:
-    from atpomdp.pomdp.solvers.point_based import _compiled_search, _Search
+    from atpomdp.pomdp.solvers.point_based import build_search
+    from atpomdp.pomdp.sparse import as_sparse
 
     model = random_pomdp(np.random.default_rng(seed), 5, 3, 3, discount=0.9, sparsity=0.4) if seed else build_model(load_params("paper"))
-    reference, compiled = _Search(model), _compiled_search(model)
+    reference, compiled = build_search(as_sparse(model), "reference"), build_search(as_sparse(model))
     ref, comp = _run(reference, model, 40), _run(compiled, model, 40)
     np.testing.assert_allclose(np.array(comp), np.array(ref), rtol=0, atol=1e-9)
     assert compiled.n_vectors == reference.n_vectors and compiled.n_points == reference.n_points

@@ -48,19 +48,36 @@ class LowerBound:
         self._actions[self.n] = action
         self.n += 1
 
-    def prune(self, beliefs: np.ndarray) -> None:
-        """Keep only vectors that are maximal at some belief in ``beliefs`` (K, S).
-
-        Every belief's value is unchanged, so the bound at those beliefs is unchanged.
-        """
-        if self.n <= 1 or len(beliefs) == 0:
+    def prune(self) -> None:
+        """Drop the vectors another vector dominates entry by entry (see :func:`undominated`)."""
+        if self.n <= 1:
             return
-        winners = np.unique((beliefs @ self.alphas.T).argmax(axis=1))
+        winners = np.flatnonzero(undominated(self.alphas))
         keep_alphas = self.alphas[winners].copy()
         keep_actions = self.actions[winners].copy()
         self.n = len(winners)
         self._alphas[: self.n] = keep_alphas
         self._actions[: self.n] = keep_actions
+
+
+def undominated(alphas: np.ndarray) -> np.ndarray:
+    """Which rows of ``alphas`` (n, S) no other row dominates entry by entry (of equal rows,
+    the first is kept), shape (n,) bool.
+
+    Only such pruning keeps the max-vector policy's value at least the bound at every belief:
+    each vector was backed up from the best vectors of its successors, and after dropping
+    dominated ones the best value at every successor belief is unchanged. (Dropping vectors
+    that are not best at some sampled beliefs would not keep that guarantee.)
+    """
+    n = len(alphas)
+    keep = np.ones(n, dtype=bool)
+    for j in range(n):
+        at_least = np.all(alphas >= alphas[j], axis=1)
+        strictly = np.any(alphas > alphas[j], axis=1)
+        at_least[j] = False
+        dominating = at_least & (strictly | (np.arange(n) < j))
+        keep[j] = not dominating.any()
+    return keep
 
 
 class UpperBound:

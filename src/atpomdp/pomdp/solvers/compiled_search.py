@@ -7,21 +7,30 @@ flat arrays so whole trials run without returning to Python:
 - blocks ``x`` have ``size[x]`` states, padded to ``width``;
 - ``rewards[x, a, :]`` is R restricted to block x;
 - block x's (action, class) pairs are ``pair_lo[x]:pair_hi[x]``, each with ``pair_action``,
-  ``pair_target`` (the block it leads into) and ``pair_step[p]`` (width, width): T O from x's
-  states to the target's states;
+  ``pair_target`` (the block it leads into) and its step T O from x's states to the target's
+  states as a sparse matrix: row s of pair p is ``step_col[q]``, ``step_val[q]`` for q in
+  ``step_ptr[p, s]:step_ptr[p, s + 1]`` (so memory follows the model's nonzeros);
 - lower bound of block x: ``alpha[x, :n_alpha[x]]`` with root actions ``alpha_action``;
-- upper bound of block x: corners ``corner[x]``, points ``point[x, :n_point[x]]`` stored also
-  sparsely (``support_index``, ``support_value``, ``support_size``), their values and deltas.
+- upper bound of block x: corners ``corner[x]``, points stored sparsely (``support_index``,
+  ``support_value``, ``support_size``), their values and deltas, ``n_point[x]`` of them.
+
+A block whose vectors or points fill their capacity skips further additions until Python
+grows the arrays between trials (a skipped addition loses nothing but tightness).
 """
 
 from __future__ import annotations
 
+import time
+from typing import Any
+
 import numpy as np
+import scipy.sparse as sp
 from numba import njit
 
-from atpomdp.pomdp.model import TabularPOMDP
+from atpomdp.pomdp.solvers import kernels
 from atpomdp.pomdp.solvers.kernels import sawtooth_value as _upper_value
 from atpomdp.pomdp.solvers.structure import BlockedModel
+from atpomdp.pomdp.sparse import SparsePOMDP
 
 _TOL = 1e-12
 
@@ -29,8 +38,8 @@ _TOL = 1e-12
 class CompiledSearch:
     """Bounds and trials for one model, in flat arrays; grown from Python when nearly full."""
 
-    def __init__(self, model: TabularPOMDP, blocks: BlockedModel, initial_alphas: np.ndarray,
-                 initial_actions: np.ndarray, corner: np.ndarray, capacity: int = 1024) -> None:
+    def __init__(self, model: SparsePOMDP, blocks: BlockedModel, initial_alphas: np.ndarray,
+                 initial_actions: np.ndarray, corner: np.ndarray, capacity: int = 0) -> None:
         self.model = model
         self.blocks = blocks
         self.gamma = float(model.discount)
@@ -41,25 +50,38 @@ class CompiledSearch:
         self.rewards = np.zeros((nb, n_a, width))
         for x, r in enumerate(blocks.rewards):
             self.rewards[x, :, : r.shape[1]] = r
-        actions, targets, steps, lo, hi = [], [], [], [], []
+        actions, targets, lo, hi = [], [], [], []
+        self.pair_of = np.full((nb, n_a, blocks.n_classes), -1, dtype=np.int64)
+        ptr_rows, cols, vals, offset = [], [], [], 0
         for x in range(nb):
             lo.append(len(actions))
             for tr in blocks.transitions[x]:
-                for (a, _), step in zip(tr.pairs, tr.step):
-                    padded = np.zeros((width, width))
-                    padded[: step.shape[0], : step.shape[1]] = step
+                for (a, c), step in zip(tr.pairs, tr.steps):
+                    self.pair_of[x, a, c] = len(actions)
                     actions.append(int(a))
                     targets.append(tr.target)
-                    steps.append(padded)
+                    row_ptr = np.full(width + 1, step.indptr[-1], dtype=np.int64)
+                    row_ptr[: len(step.indptr)] = step.indptr
+                    ptr_rows.append(row_ptr + offset)
+                    cols.append(step.indices.astype(np.int64))
+                    vals.append(step.data)
+                    offset += int(step.indptr[-1])
             hi.append(len(actions))
         self.pair_action = np.array(actions, dtype=np.int64)
         self.pair_target = np.array(targets, dtype=np.int64)
-        self.pair_step = np.ascontiguousarray(np.array(steps).reshape(-1, width, width))
+        self.step_ptr = np.array(ptr_rows, dtype=np.int64).reshape(-1, width + 1)
+        self.step_col = np.concatenate(cols) if cols else np.zeros(0, dtype=np.int64)
+        self.step_val = np.concatenate(vals) if vals else np.zeros(0)
         self.pair_lo = np.array(lo, dtype=np.int64)
         self.pair_hi = np.array(hi, dtype=np.int64)
-        max_pairs = int((self.pair_hi - self.pair_lo).max())
+        max_pairs = max(1, int((self.pair_hi - self.pair_lo).max()))
         self.scratch_belief = np.zeros((max_pairs, width))
+        self.scratch_support = np.zeros((max_pairs, width), dtype=np.int64)
+        self.scratch_count = np.zeros(max_pairs, dtype=np.int64)
+        self.mark = np.zeros(width + 1, dtype=np.int64)
         self.n_actions = n_a
+        if capacity <= 0:  # about 16 MB per array to start with, 64..1024 entries per block
+            capacity = int(min(1024, max(64, 2**21 // (nb * width))))
 
         k = len(initial_alphas)
         cap = max(capacity, 2 * k)
@@ -72,7 +94,6 @@ class CompiledSearch:
         self.corner = np.zeros((nb, width))
         for x, xs in enumerate(blocks.states):
             self.corner[x, : len(xs)] = corner[xs]
-        self.point = np.zeros((nb, capacity, width))
         self.support_index = np.zeros((nb, capacity, width), dtype=np.int64)
         self.support_value = np.zeros((nb, capacity, width))
         self.support_size = np.zeros((nb, capacity), dtype=np.int64)
@@ -85,18 +106,16 @@ class CompiledSearch:
 
     # ------------------------------------------------------------------ capacity
     def reserve(self, extra: int) -> None:
-        """Make room for ``extra`` more vectors and points in every block."""
+        """Make room for ``extra`` more vectors and points in every block (a block that fills
+        up anyway skips additions, see the module notes)."""
         if int(self.n_alpha.max()) + extra > self.alpha.shape[1]:
             new = max(2 * self.alpha.shape[1], int(self.n_alpha.max()) + extra)
             self.alpha = _grow(self.alpha, new)
             self.alpha_action = _grow(self.alpha_action, new)
-        if int(self.n_point.max()) + extra > self.point.shape[1]:
-            new = max(2 * self.point.shape[1], int(self.n_point.max()) + extra)
-            for name in ("point", "support_index", "support_value", "support_size", "point_value", "delta"):
+        if int(self.n_point.max()) + extra > self.support_index.shape[1]:
+            new = max(2 * self.support_index.shape[1], int(self.n_point.max()) + extra)
+            for name in _POINT_ARRAYS:
                 setattr(self, name, _grow(getattr(self, name), new))
-        if self.path_block.shape[0] < extra + 1:
-            self.path_block = np.zeros(extra + 1, dtype=np.int64)
-            self.path_belief = np.zeros((extra + 1, self.width))
 
     # ------------------------------------------------------------------ operations
     def split(self, belief: np.ndarray) -> tuple[int, np.ndarray]:
@@ -132,8 +151,16 @@ class CompiledSearch:
                 self.prune_upper(x)
                 upper_at[x] = self.n_point[x]
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the search's arrays."""
+        return int(sum(v.nbytes for v in vars(self).values() if isinstance(v, np.ndarray)))
+
     def trial(self, belief: np.ndarray, epsilon: float, max_depth: int, follow_lower: bool = False) -> int:
-        self.reserve(max_depth + 2)
+        self.reserve(min(max_depth + 2, 64))
+        if self.path_block.shape[0] < max_depth + 2:
+            self.path_block = np.zeros(max_depth + 2, dtype=np.int64)
+            self.path_belief = np.zeros((max_depth + 2, self.width))
         x, b = self.split(belief)
         return int(_trial(x, b, epsilon, max_depth, follow_lower, self.gamma, self._arrays()))
 
@@ -142,39 +169,59 @@ class CompiledSearch:
         x, b = self.split(belief)
         _backup(x, b, self.gamma, self._arrays())
 
-    def _arrays(self) -> tuple:
+    def _arrays(self) -> tuple[Any, ...]:
         return (
-            self.rewards, self.pair_lo, self.pair_hi, self.pair_action, self.pair_target, self.pair_step,
+            self.rewards, self.pair_lo, self.pair_hi, self.pair_action, self.pair_target,
+            self.step_ptr, self.step_col, self.step_val,
             self.alpha, self.alpha_action, self.n_alpha,
-            self.corner, self.point, self.support_index, self.support_value, self.support_size,
+            self.corner, self.support_index, self.support_value, self.support_size,
             self.point_value, self.delta, self.n_point,
-            self.scratch_belief, self.path_block, self.path_belief, self.n_actions,
+            self.scratch_belief, self.scratch_support, self.scratch_count, self.mark,
+            self.path_block, self.path_belief, self.n_actions,
+        )
+
+    def simulate(self, episodes: int, horizon: int, seed: int) -> np.ndarray:
+        """Discounted returns (episodes,) of the policy the current vectors define (the action
+        of the best vector of the belief's block), each episode at most ``horizon`` steps and
+        ended early in a state every action keeps with reward 0. Rewards are the expected
+        ``R_as[a, s]``, which leaves the mean unchanged."""
+        model = self.model
+        T = sp.vstack(model.T, format="csr")
+        O = sp.vstack(model.O, format="csr")
+        n_s = model.n_states
+        stays = np.ones(n_s, dtype=bool)
+        for a in range(model.n_actions):
+            stays &= np.isclose(model.T[a].diagonal(), 1.0, rtol=0.0, atol=1e-12)
+        terminal = stays & np.all(model.R_as == 0.0, axis=0)
+        x0, start = self.split(model.b0)
+        class_of = np.zeros((model.n_actions, model.n_observations), dtype=np.int64)
+        for a, groups in enumerate(self.blocks.classes):
+            for c, group in enumerate(groups):
+                class_of[a, group] = c
+        return _simulate(
+            self._arrays(), self.gamma, T.indptr.astype(np.int64), T.indices.astype(np.int64), T.data,
+            O.indptr.astype(np.int64), O.indices.astype(np.int64), O.data, np.ascontiguousarray(model.R_as),
+            np.cumsum(model.b0), x0, start, class_of, self.pair_of,
+            terminal, int(episodes), int(horizon), int(seed),
         )
 
     # ------------------------------------------------------------------ pruning (Python)
     def finalize(self, b0: np.ndarray) -> None:
-        """Prune every block's vectors to those best somewhere it has been (and at b0)."""
-        x0, root = self.split(b0)
+        """Drop every block's dominated vectors."""
         for x in range(self.blocks.n_blocks):
-            self.prune_lower(x, extra=root[None, :] if x == x0 else None)
+            self.prune_lower(x)
 
-    def prune_lower(self, x: int, extra: np.ndarray | None = None) -> None:
-        """Keep block x's vectors that are best at one of its points or corners (or ``extra``)."""
-        n, m = int(self.n_alpha[x]), int(self.n_point[x])
-        if n <= 1 or (m == 0 and extra is None):
+    def prune_lower(self, x: int) -> None:
+        """Drop block x's vectors that another one dominates entry by entry."""
+        n = int(self.n_alpha[x])
+        if n <= 1:
             return
-        beliefs = np.vstack([self.point[x, :m], self.corner_beliefs(x), *([] if extra is None else [extra])])
-        winners = np.unique((beliefs @ self.alpha[x, :n].T).argmax(axis=1))
+        winners = np.flatnonzero(kernels.undominated(self.alpha[x], n, int(self.size[x])))
         keep_a = self.alpha[x, winners].copy()
         keep_act = self.alpha_action[x, winners].copy()
         self.n_alpha[x] = len(winners)
         self.alpha[x, : len(winners)] = keep_a
         self.alpha_action[x, : len(winners)] = keep_act
-
-    def corner_beliefs(self, x: int) -> np.ndarray:
-        eye = np.zeros((int(self.size[x]), self.width))
-        eye[np.arange(self.size[x]), np.arange(self.size[x])] = 1.0
-        return eye
 
     def prune_upper(self, x: int) -> None:
         """Drop block x's points that the others already imply."""
@@ -182,9 +229,9 @@ class CompiledSearch:
         if m < 2:
             return
         keep = _implied_points(self.support_index[x], self.support_value[x], self.support_size[x],
-                               self.delta[x], self.point_value[x], m, self.corner[x], self.point[x])
+                               self.delta[x], self.point_value[x], m, self.corner[x], self.width)
         idx = np.flatnonzero(keep)
-        for name in ("point", "support_index", "support_value", "support_size", "point_value", "delta"):
+        for name in _POINT_ARRAYS:
             array = getattr(self, name)
             array[x, : len(idx)] = array[x, idx]
         self.n_point[x] = len(idx)
@@ -199,6 +246,9 @@ class CompiledSearch:
             rows.append(full)
             acts.append(self.alpha_action[x, :n].copy())
         return np.vstack(rows), np.concatenate(acts)
+
+
+_POINT_ARRAYS = ("support_index", "support_value", "support_size", "point_value", "delta")
 
 
 def _grow(array: np.ndarray, rows: int) -> np.ndarray:
@@ -220,15 +270,21 @@ def _lower_value(alpha, n, b):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _implied_points(support_index, support_value, support_size, delta, value, m, corner, point):  # pragma: no cover
+def _implied_points(support_index, support_value, support_size, delta, value, m, corner, width):  # pragma: no cover
     """Which of m points to keep: visiting them from the highest value down, a point is
     dropped when the points still kept (and the corners) already bound it as tightly."""
     live = delta[:m].copy()  # a dropped point gets delta 0, which removes it from the sawtooth
     keep = np.ones(m, dtype=np.bool_)
+    point = np.zeros(width)
     for i in np.argsort(-value[:m]):
+        for j in range(support_size[i]):
+            point[support_index[i, j]] = support_value[i, j]
         saved = live[i]
         live[i] = 0.0
-        if _upper_value(support_index, support_value, support_size, live, m, corner, point[i]) > value[i] + _TOL:
+        implied = _upper_value(support_index, support_value, support_size, live, m, corner, point)
+        for j in range(support_size[i]):
+            point[support_index[i, j]] = 0.0
+        if implied > value[i] + _TOL:
             live[i] = saved
         else:
             keep[i] = False
@@ -239,9 +295,10 @@ def _implied_points(support_index, support_value, support_size, delta, value, m,
 def _expand(x, b, gamma, arrays, upper_out, lower_out, prob_out, best_out):  # pragma: no cover
     """Lower and upper Q(b, a); per pair of block x: probability, successor belief (in the
     scratch array), its lower value and best vector, and (for candidate actions) upper value."""
-    (rewards, pair_lo, pair_hi, pair_action, pair_target, pair_step, alpha, alpha_action, n_alpha,
-     corner, point, support_index, support_value, support_size, point_value, delta, n_point,
-     scratch, path_block, path_belief, n_actions) = arrays
+    (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
+     alpha, alpha_action, n_alpha, corner, support_index, support_value, support_size,
+     point_value, delta, n_point, scratch, support, count, mark, path_block, path_belief,
+     n_actions) = arrays
     width = b.shape[0]
     immediate = np.zeros(n_actions)
     for a in range(n_actions):
@@ -255,14 +312,27 @@ def _expand(x, b, gamma, arrays, upper_out, lower_out, prob_out, best_out):  # p
     for p in range(lo, hi):
         k = p - lo
         y = pair_target[p]
+        # successor g = b @ step_p, kept dense in scratch[k] with its support listed
+        for j in range(count[k]):
+            scratch[k, support[k, j]] = 0.0
+        n = 0
+        mark[width] += 1  # the last entry is the stamp: mark[t] == stamp when t is listed
+        stamp = mark[width]
+        for s in range(width):
+            w = b[s]
+            if w == 0.0:
+                continue
+            for q in range(step_ptr[p, s], step_ptr[p, s + 1]):
+                t = step_col[q]
+                if mark[t] != stamp:
+                    mark[t] = stamp
+                    support[k, n] = t
+                    n += 1
+                scratch[k, t] += w * step_val[q]
+        count[k] = n
         total = 0.0
-        for t in range(width):
-            g = 0.0
-            for s in range(width):
-                if b[s] != 0.0:
-                    g += b[s] * pair_step[p, s, t]
-            scratch[k, t] = g
-            total += g
+        for j in range(n):
+            total += scratch[k, support[k, j]]
         prob_out[k] = total
         a = pair_action[p]
         if total > 0.0:
@@ -270,18 +340,20 @@ def _expand(x, b, gamma, arrays, upper_out, lower_out, prob_out, best_out):  # p
             arg = 0
             for i in range(n_alpha[y]):
                 v = 0.0
-                for t in range(width):
+                for j in range(n):
+                    t = support[k, j]
                     v += alpha[y, i, t] * scratch[k, t]
                 if v > best:
                     best = v
                     arg = i
             lin = 0.0
-            for t in range(width):
+            for j in range(n):
+                t = support[k, j]
                 lin += corner[y, t] * scratch[k, t]
             q_lower[a] += gamma * best
             q_base[a] += gamma * lin
-            for t in range(width):
-                scratch[k, t] /= total
+            for j in range(n):
+                scratch[k, support[k, j]] /= total
             lower_out[k] = best / total
             best_out[k] = arg
         else:
@@ -312,9 +384,10 @@ def _expand(x, b, gamma, arrays, upper_out, lower_out, prob_out, best_out):  # p
 
 @njit(cache=True, nogil=True)
 def _backup(x, b, gamma, arrays):  # pragma: no cover - compiled
-    (rewards, pair_lo, pair_hi, pair_action, pair_target, pair_step, alpha, alpha_action, n_alpha,
-     corner, point, support_index, support_value, support_size, point_value, delta, n_point,
-     scratch, path_block, path_belief, n_actions) = arrays
+    (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
+     alpha, alpha_action, n_alpha, corner, support_index, support_value, support_size,
+     point_value, delta, n_point, scratch, support, count, mark, path_block, path_belief,
+     n_actions) = arrays
     n_pairs = pair_hi[x] - pair_lo[x]
     upper_out = np.empty(n_pairs)
     lower_out = np.empty(n_pairs)
@@ -340,15 +413,14 @@ def _backup(x, b, gamma, arrays):  # pragma: no cover - compiled
                 corner[x, last] = value
             for i in range(n_point[x]):
                 base = 0.0
-                for s in range(width):
-                    base += point[x, i, s] * corner[x, s]
+                for j in range(support_size[x, i]):
+                    base += support_value[x, i, j] * corner[x, support_index[x, i, j]]
                 delta[x, i] = min(point_value[x, i] - base, 0.0)
-        else:
+        elif n_point[x] < support_index.shape[1]:
             i = n_point[x]
             base = 0.0
             j = 0
             for s in range(width):
-                point[x, i, s] = b[s]
                 base += b[s] * corner[x, s]
                 if b[s] > 0.0:
                     support_index[x, i, j] = s
@@ -363,7 +435,7 @@ def _backup(x, b, gamma, arrays):  # pragma: no cover - compiled
     for a in range(n_actions):
         if q_lower[a] > q_lower[a_best]:
             a_best = a
-    if q_lower[a_best] > _lower_value(alpha[x], n_alpha[x], b) + _TOL:
+    if q_lower[a_best] > _lower_value(alpha[x], n_alpha[x], b) + _TOL and n_alpha[x] < alpha.shape[1]:
         i = n_alpha[x]
         for s in range(width):
             alpha[x, i, s] = rewards[x, a_best, s]
@@ -375,8 +447,8 @@ def _backup(x, b, gamma, arrays):  # pragma: no cover - compiled
             j = best_out[p - lo]
             for s in range(width):
                 acc = 0.0
-                for t in range(width):
-                    acc += pair_step[p, s, t] * alpha[y, j, t]
+                for q in range(step_ptr[p, s], step_ptr[p, s + 1]):
+                    acc += step_val[q] * alpha[y, j, step_col[q]]
                 alpha[x, i, s] += gamma * acc
         alpha_action[x, i] = a_best
         n_alpha[x] = i + 1
@@ -384,9 +456,10 @@ def _backup(x, b, gamma, arrays):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _trial(x0, b0, epsilon, max_depth, follow_lower, gamma, arrays):  # pragma: no cover - compiled
-    (rewards, pair_lo, pair_hi, pair_action, pair_target, pair_step, alpha, alpha_action, n_alpha,
-     corner, point, support_index, support_value, support_size, point_value, delta, n_point,
-     scratch, path_block, path_belief, n_actions) = arrays
+    (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
+     alpha, alpha_action, n_alpha, corner, support_index, support_value, support_size,
+     point_value, delta, n_point, scratch, support, count, mark, path_block, path_belief,
+     n_actions) = arrays
     width = b0.shape[0]
     path_block[0] = x0
     for s in range(width):
@@ -432,13 +505,113 @@ def _trial(x0, b0, epsilon, max_depth, follow_lower, gamma, arrays):  # pragma: 
     return length
 
 
-def warm_up() -> None:
-    """Compile (or load from cache) the search kernels on a one-state model."""
-    from atpomdp.pomdp.model import TabularPOMDP as _Model
+@njit(cache=True, nogil=True)
+def _simulate(arrays, gamma, T_ptr, T_col, T_val, O_ptr, O_col, O_val, R_as, b0_cum, x0, start,
+              class_of, pair_of, terminal, episodes, horizon, seed):  # pragma: no cover
+    """Discounted returns (E,) of the max-vector policy: the true state moves by the model's
+    T and O (stacked CSR, row a*S + s), the belief by the block steps it was solved with."""
+    (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
+     alpha, alpha_action, n_alpha, corner, support_index, support_value, support_size,
+     point_value, delta, n_point, scratch, support, count, mark, path_block, path_belief,
+     n_actions) = arrays
+    np.random.seed(seed)
+    n_states = b0_cum.shape[0]
+    width = scratch.shape[1]
+    out = np.zeros(episodes)
+    b = np.zeros(width)  # the belief over block x's states, its support listed in held[:n]
+    held = np.zeros(width, dtype=np.int64)
+    seen = np.full(width, -1, dtype=np.int64)
+    start_support = np.flatnonzero(start)
+    nxt_index = np.zeros(width, dtype=np.int64)
+    nxt_value = np.zeros(width)
+    slot = np.zeros(width, dtype=np.int64)
+    for e in range(episodes):
+        s = min(np.searchsorted(b0_cum, np.random.random() * b0_cum[-1], side="right"), n_states - 1)
+        x = x0
+        b[:] = start
+        n = len(start_support)
+        held[:n] = start_support
+        weight = 1.0
+        ret = 0.0
+        for step in range(horizon):
+            if terminal[s]:
+                break
+            best = -np.inf
+            a = 0
+            for i in range(n_alpha[x]):
+                v = 0.0
+                for j in range(n):
+                    v += alpha[x, i, held[j]] * b[held[j]]
+                if v > best:
+                    best = v
+                    a = alpha_action[x, i]
+            ret += weight * R_as[a, s]
+            weight *= gamma
+            row = a * n_states + s
+            u = np.random.random()
+            acc = 0.0
+            s2 = T_col[T_ptr[row + 1] - 1]
+            for q in range(T_ptr[row], T_ptr[row + 1]):
+                acc += T_val[q]
+                if u < acc:
+                    s2 = T_col[q]
+                    break
+            row = a * n_states + s2
+            u = np.random.random()
+            acc = 0.0
+            o = O_col[O_ptr[row + 1] - 1]
+            for q in range(O_ptr[row], O_ptr[row + 1]):
+                acc += O_val[q]
+                if u < acc:
+                    o = O_col[q]
+                    break
+            p = pair_of[x, a, class_of[a, o]]
+            # b' = b @ step_p, normalised; the old entries are zeroed as they are read
+            m = 0
+            stamp = e * horizon + step
+            for j in range(n):
+                i = held[j]
+                w = b[i]
+                b[i] = 0.0
+                for q in range(step_ptr[p, i], step_ptr[p, i + 1]):
+                    t = step_col[q]
+                    if seen[t] != stamp:
+                        seen[t] = stamp
+                        nxt_index[m] = t
+                        nxt_value[m] = 0.0
+                        slot[t] = m
+                        m += 1
+                    nxt_value[slot[t]] += w * step_val[q]
+            total = 0.0
+            for j in range(m):
+                total += nxt_value[j]
+            for j in range(m):
+                held[j] = nxt_index[j]
+                b[nxt_index[j]] = nxt_value[j] / total
+            n = m
+            x = pair_target[p]
+            s = s2
+        out[e] = ret
+    return out
 
-    tiny = _Model(T=np.ones((1, 1, 1)), O=np.ones((1, 1, 1)), R=np.zeros((1, 1)), b0=np.ones(1), discount=0.5)
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every kernel on a one-state model; returns the
+    seconds it took. Solvers call it before starting their clock, so time limits measure the
+    search, not the compiler."""
+    from atpomdp.pomdp.sparse import SparsePOMDP
+
+    start = time.perf_counter()
+    one = np.ones((1, 1))
+    kernels.sawtooth(np.zeros((1, 1), dtype=np.int64), one, np.ones(1, dtype=np.int64), -np.ones(1), 1, np.ones(1), one)
+    kernels.step_bounds(np.ones(1), np.ones((1, 1, 1)), one, np.ones(1))
+    kernels.undominated(one, 1, 1)
+    tiny = SparsePOMDP(T=(one,), O=(one,), R_as=np.zeros((1, 1)), b0=np.ones(1), discount=0.5)
     blocks = BlockedModel.from_model(tiny)
     search = CompiledSearch(tiny, blocks, np.zeros((1, 1)), np.zeros((1, 1), dtype=np.int64), np.ones(1), capacity=4)
     search.trial(tiny.b0, 1.0, 2, False)
+    search.backup(tiny.b0)
     search.bounds(tiny.b0)
     search.prune_upper(0)
+    search.simulate(2, 2, 0)
+    return time.perf_counter() - start

@@ -5,26 +5,30 @@ The tests check that every compiled kernel agrees with its reference implementat
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 from numba import njit
 
 
-def warm_up() -> float:
-    """Compile (or load from numba's cache) every kernel; returns the seconds it took.
-
-    Solvers call this before starting their clock, so time limits and reported times measure
-    the search, not the compiler.
-    """
-    start = time.perf_counter()
-    one = np.ones((1, 1))
-    sawtooth(np.zeros((1, 1), dtype=np.int64), one, np.ones(1, dtype=np.int64), -np.ones(1), 1, np.ones(1), one)
-    step_bounds(np.ones(1), np.ones((1, 1, 1)), one, np.ones(1))
-    from atpomdp.pomdp.solvers.compiled_search import warm_up as warm_up_search
-
-    warm_up_search()
-    return time.perf_counter() - start
+@njit(cache=True, nogil=True)
+def undominated(alpha: np.ndarray, n: int, size: int) -> np.ndarray:  # pragma: no cover - compiled
+    """Compiled :func:`atpomdp.pomdp.solvers.bounds.undominated` over ``alpha[:n, :size]``."""
+    keep = np.ones(n, dtype=np.bool_)
+    for j in range(n):
+        for k in range(n):
+            if k == j:
+                continue
+            at_least = True
+            strictly = False
+            for s in range(size):
+                if alpha[k, s] < alpha[j, s]:
+                    at_least = False
+                    break
+                if alpha[k, s] > alpha[j, s]:
+                    strictly = True
+            if at_least and (strictly or k < j):
+                keep[j] = False
+                break
+    return keep
 
 
 def sawtooth_reference(points: np.ndarray, delta: np.ndarray, corner: np.ndarray, beliefs: np.ndarray) -> np.ndarray:

@@ -13,7 +13,12 @@ Every function iterates from the side its bound is on (upper bounds from the con
 max R / (1 - γ), lower bounds from min R / (1 - γ)). The operators are monotone, so every
 iterate, converged or not, is a valid bound. Iteration stops when the iterate is within ``tol``
 of the operator's fixed point in the sup norm: with Bellman residual
-δ = ||alpha_{k+1} - alpha_k||∞, the fixed point is within γδ / (1 - γ) of alpha_{k+1}.
+δ = ||alpha_{k+1} - alpha_k||∞, the fixed point is within γδ / (1 - γ) of alpha_{k+1}, or
+when a ``deadline`` (a :func:`time.perf_counter` value) passes: every iterate is a valid bound,
+so a solver can stop them whenever its time is up.
+
+The operators work on sparse matrices (:class:`~atpomdp.pomdp.sparse.SparsePOMDP`), one sparse
+product per iteration, so they cost time and memory in proportion to the model's nonzeros.
 """
 
 from __future__ import annotations
@@ -24,9 +29,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy
+from atpomdp.pomdp.sparse import SparsePOMDP, as_sparse
+
+Model = TabularPOMDP | SparsePOMDP
 
 #: Default distance, in the sup norm, between returned vectors and their fixed point.
 DEFAULT_TOLERANCE = 1e-10
@@ -56,32 +66,37 @@ class FixedPoint:
 
 
 def mdp_value_iteration(
-    model: TabularPOMDP, tol: float = DEFAULT_TOLERANCE, max_iter: int = DEFAULT_MAX_ITERATIONS
+    model: Model, tol: float = DEFAULT_TOLERANCE, max_iter: int = DEFAULT_MAX_ITERATIONS
 ) -> np.ndarray:
     """Q-values of the fully observable MDP, shape (A, S): ``Q[a, s]``.
 
     Iterates Q <- R + γ T max_a Q from above, so the result is never below the MDP's Q*, and
     is within ``tol`` of it (sup norm) unless ``max_iter`` was reached (then a warning says so).
     """
-    return _mdp_fixed_point(model, tol, max_iter).vectors
+    return _mdp_fixed_point(MDPOperators(model), tol, max_iter).vectors
 
 
-def qmdp_vectors(model: TabularPOMDP, tol: float = DEFAULT_TOLERANCE) -> np.ndarray:
+def qmdp_vectors(model: Model, tol: float = DEFAULT_TOLERANCE) -> np.ndarray:
     """QMDP vectors, shape (A, S); ``max_a alpha_a · b`` is an upper bound on V*(b)."""
     return mdp_value_iteration(model, tol)
 
 
-def fib_vectors(model: TabularPOMDP, tol: float = DEFAULT_TOLERANCE) -> np.ndarray:
+def fib_vectors(
+    model: Model, tol: float = DEFAULT_TOLERANCE, deadline: float | None = None
+) -> np.ndarray:
     """Fast Informed Bound vectors, shape (A, S); never above the QMDP vectors.
 
     alpha_a(s) = R(s, a) + γ Σ_o max_a' Σ_s' T(s, a, s') O(a, s', o) alpha_a'(s').
     """
-    return _fib_fixed_point(model, tol, DEFAULT_MAX_ITERATIONS).vectors
+    return _fib_fixed_point(MDPOperators(model), tol, DEFAULT_MAX_ITERATIONS, deadline).vectors
 
 
-def blind_lower_bound_vectors(model: TabularPOMDP, tol: float = DEFAULT_TOLERANCE) -> np.ndarray:
+def blind_lower_bound_vectors(
+    model: Model, tol: float = DEFAULT_TOLERANCE, deadline: float | None = None
+) -> np.ndarray:
     """Blind-policy vectors, shape (A, S): alpha_a = R_a + γ T_a alpha_a, each a lower bound."""
-    return _blind_fixed_point(model, tol, DEFAULT_MAX_ITERATIONS).vectors
+    operators = MDPOperators(model)
+    return _blind_fixed_point(operators, tol, DEFAULT_MAX_ITERATIONS, deadline).vectors
 
 
 # --------------------------------------------------------------------------- solvers
@@ -104,7 +119,7 @@ class QMDPSolver:
 
     def solve(self, model: TabularPOMDP) -> AlphaVectorPolicy:
         start = time.perf_counter()
-        result = _mdp_fixed_point(model, self.tol, DEFAULT_MAX_ITERATIONS)
+        result = _mdp_fixed_point(MDPOperators(model), self.tol, DEFAULT_MAX_ITERATIONS)
         return _one_vector_per_action(model, result, "qmdp", time.perf_counter() - start)
 
 
@@ -125,12 +140,12 @@ class FIBSolver:
 
     def solve(self, model: TabularPOMDP) -> AlphaVectorPolicy:
         start = time.perf_counter()
-        result = _fib_fixed_point(model, self.tol, DEFAULT_MAX_ITERATIONS)
+        result = _fib_fixed_point(MDPOperators(model), self.tol, DEFAULT_MAX_ITERATIONS)
         return _one_vector_per_action(model, result, "fib", time.perf_counter() - start)
 
 
 def _one_vector_per_action(
-    model: TabularPOMDP, result: FixedPoint, name: str, seconds: float
+    model: Model, result: FixedPoint, name: str, seconds: float
 ) -> AlphaVectorPolicy:
     return AlphaVectorPolicy(
         alphas=result.vectors,
@@ -149,58 +164,117 @@ def _one_vector_per_action(
 
 
 # --------------------------------------------------------------------------- operators
-def mdp_backup(model: TabularPOMDP, q: np.ndarray) -> np.ndarray:
+class MDPOperators:
+    """The three backups of one model, with the sparse products they need built once.
+
+    ``stacked_T`` is (A*S, S): row a*S + s is T[a][s, :]. ``stacked_TO`` is (K*S, S) over the
+    K (action, observation) pairs with a nonzero observation column: row k*S + s is
+    T[a_k][s, :] * O[a_k][:, o_k]; ``pair_action`` (K,) is a_k.
+    """
+
+    def __init__(self, model: Model) -> None:
+        sparse = as_sparse(model)
+        self.model = sparse
+        self.n_actions, self.n_states = sparse.n_actions, sparse.n_states
+        self.discount = sparse.discount
+        self.R_as = sparse.R_as
+        self.stacked_T = sp.vstack(sparse.T, format="csr")
+        self._dense_T = self.stacked_T.toarray() if sparse.n_states <= 400 else None
+        blocks, actions = [], []
+        for a in range(sparse.n_actions):
+            columns = sparse.O[a].tocsc()
+            for o in np.flatnonzero(np.diff(columns.indptr)):
+                weights = columns[:, int(o)].toarray().ravel()
+                blocks.append(sparse.T[a].multiply(weights[None, :]).tocsr())
+                actions.append(a)
+        self.stacked_TO = sp.vstack(blocks, format="csr")
+        self.pair_action = np.array(actions, dtype=np.int64)
+        # (A, K) indicator: sums the pairs of each action
+        self.by_action = sp.csr_matrix(
+            (np.ones(len(actions)), (self.pair_action, np.arange(len(actions)))),
+            shape=(sparse.n_actions, len(actions)),
+        )
+
+    def evaluate(self, per_state: np.ndarray) -> np.ndarray:
+        """Exact value (S,) of the policy taking action ``per_state[s]`` in state s."""
+        rows = per_state * self.n_states + np.arange(self.n_states)
+        reward = self.R_as[per_state, np.arange(self.n_states)]
+        if self._dense_T is not None:
+            return np.linalg.solve(np.eye(self.n_states) - self.discount * self._dense_T[rows], reward)
+        system = sp.identity(self.n_states, format="csc") - self.discount * self.stacked_T[rows].tocsc()
+        return np.asarray(spla.spsolve(system, reward))
+
+    def mdp_upper(self, max_rounds: int = 100) -> np.ndarray:
+        """MDP Q-values (A, S) by policy iteration, raised by their Bellman residual / (1 - γ):
+        then they lie above Q* and their backup lies below them, as FIB's start needs."""
+        policy = self.R_as.argmax(axis=0)
+        for _ in range(max_rounds):
+            q = self.mdp(np.broadcast_to(self.evaluate(policy), (self.n_actions, self.n_states)))
+            improved = np.where(q.max(axis=0) > q[policy, np.arange(self.n_states)] + 1e-12, q.argmax(axis=0), policy)
+            if np.array_equal(improved, policy):
+                break
+            policy = improved
+        residual = float(np.abs(self.mdp(q) - q).max())
+        scale = max(1.0, float(np.abs(q).max()))
+        return q + (residual / (1.0 - self.discount) + 1e-12 * scale) if self.discount < 1 else q
+
+    def mdp(self, q: np.ndarray) -> np.ndarray:
+        """One Bellman backup of MDP Q-values (A, S) -> (A, S): R + γ T max_a q."""
+        future = (self.stacked_T @ q.max(axis=0)).reshape(self.n_actions, self.n_states)
+        return self.R_as + self.discount * future
+
+    def fib(self, alphas: np.ndarray) -> np.ndarray:
+        """One FIB backup (A, S) -> (A, S): R + γ Σ_o max_a' TO[a, o] @ alphas[a']."""
+        projected = np.asarray(self.stacked_TO @ alphas.T)  # (K*S, A)
+        best = projected.max(axis=1).reshape(len(self.pair_action), self.n_states)
+        return self.R_as + self.discount * np.asarray(self.by_action @ best)
+
+    def blind(self, alphas: np.ndarray) -> np.ndarray:
+        """One backup of every blind policy's value (A, S) -> (A, S): R_a + γ T_a alpha_a."""
+        future = np.stack([self.model.T[a] @ alphas[a] for a in range(self.n_actions)])
+        return self.R_as + self.discount * future
+
+
+def mdp_backup(model: Model, q: np.ndarray) -> np.ndarray:
     """One Bellman backup of MDP Q-values (A, S) -> (A, S): R + γ T max_a q."""
-    return model.R_as + model.discount * (model.T @ q.max(axis=0))
+    return MDPOperators(model).mdp(q)
 
 
-def fib_backup(model: TabularPOMDP, alphas: np.ndarray) -> np.ndarray:
+def fib_backup(model: Model, alphas: np.ndarray) -> np.ndarray:
     """One FIB backup (A, S) -> (A, S): R + γ Σ_o max_a' TO[a, o] @ alphas[a']."""
-    n_a, n_o, n_s = model.n_actions, model.n_observations, model.n_states
-    # projected[a, o, s, a'] = Σ_s' T(s, a, s') O(a, s', o) alphas[a', s']
-    projected = (model.TO.reshape(n_a * n_o * n_s, n_s) @ alphas.T).reshape(n_a, n_o, n_s, n_a)
-    return model.R_as + model.discount * projected.max(axis=3).sum(axis=1)
+    return MDPOperators(model).fib(alphas)
 
 
-def blind_backup(model: TabularPOMDP, alphas: np.ndarray) -> np.ndarray:
+def blind_backup(model: Model, alphas: np.ndarray) -> np.ndarray:
     """One backup of every blind policy's value (A, S) -> (A, S): R_a + γ T_a alpha_a."""
-    return model.R_as + model.discount * np.einsum("ast,at->as", model.T, alphas)
+    return MDPOperators(model).blind(alphas)
 
 
-def _mdp_fixed_point(model: TabularPOMDP, tol: float, max_iter: int) -> FixedPoint:
-    start = np.full((model.n_actions, model.n_states), _reward_extreme(model, np.max))
-    return _iterate(
-        lambda q: mdp_backup(model, q), start, model.discount, tol, max_iter, "MDP value iteration"
-    )
+def _mdp_fixed_point(
+    operators: MDPOperators, tol: float, max_iter: int, deadline: float | None = None
+) -> FixedPoint:
+    start = np.full((operators.n_actions, operators.n_states), _reward_extreme(operators, np.max))
+    return _iterate(operators.mdp, start, operators.discount, tol, max_iter, "MDP value iteration", deadline)
 
 
-def _fib_fixed_point(model: TabularPOMDP, tol: float, max_iter: int) -> FixedPoint:
-    # Starting from the QMDP vectors (an upper bound with H(q) <= q) keeps every FIB iterate
-    # between V* and QMDP, and converges faster than the constant start.
-    qmdp = _mdp_fixed_point(model, tol, max_iter)
-    result = _iterate(
-        lambda a: fib_backup(model, a), qmdp.vectors, model.discount, tol, max_iter, "FIB iteration"
-    )
-    return FixedPoint(
-        result.vectors, qmdp.iterations + result.iterations, result.distance_bound, result.converged
-    )
+def _fib_fixed_point(
+    operators: MDPOperators, tol: float, max_iter: int, deadline: float | None = None
+) -> FixedPoint:
+    # Starting from (nearly) the QMDP vectors, an upper bound with H(q) <= q, keeps every FIB
+    # iterate between V* and QMDP, and converges faster than the constant start.
+    return _iterate(operators.fib, operators.mdp_upper(), operators.discount, tol, max_iter, "FIB iteration", deadline)
 
 
-def _blind_fixed_point(model: TabularPOMDP, tol: float, max_iter: int) -> FixedPoint:
-    start = np.full((model.n_actions, model.n_states), _reward_extreme(model, np.min))
-    return _iterate(
-        lambda a: blind_backup(model, a),
-        start,
-        model.discount,
-        tol,
-        max_iter,
-        "blind-policy iteration",
-    )
+def _blind_fixed_point(
+    operators: MDPOperators, tol: float, max_iter: int, deadline: float | None = None
+) -> FixedPoint:
+    start = np.full((operators.n_actions, operators.n_states), _reward_extreme(operators, np.min))
+    return _iterate(operators.blind, start, operators.discount, tol, max_iter, "blind-policy iteration", deadline)
 
 
-def _reward_extreme(model: TabularPOMDP, extreme: Callable[[np.ndarray], float]) -> float:
+def _reward_extreme(operators: MDPOperators, extreme: Callable[[np.ndarray], float]) -> float:
     """max R / (1 - γ) or min R / (1 - γ): the value of always getting the best/worst reward."""
-    return float(extreme(model.R_as)) / (1.0 - model.discount)
+    return float(extreme(operators.R_as)) / (1.0 - operators.discount)
 
 
 def _iterate(
@@ -210,8 +284,10 @@ def _iterate(
     tol: float,
     max_iter: int,
     name: str,
+    deadline: float | None = None,
 ) -> FixedPoint:
-    """Apply a γ-contraction until the iterate is provably within ``tol`` of its fixed point."""
+    """Apply a γ-contraction until the iterate is provably within ``tol`` of its fixed point,
+    or until ``deadline`` passes (then quietly: the caller asked for that)."""
     _check_tolerance(name, tol)
     current = np.array(start, dtype=float)
     if discount == 0.0:
@@ -224,6 +300,8 @@ def _iterate(
         current = new
         if distance <= tol:
             return FixedPoint(current, iteration, distance, True)
+        if deadline is not None and time.perf_counter() > deadline:
+            return FixedPoint(current, iteration, distance, False)
     warnings.warn(
         f"{name} stopped after {max_iter} iterations {distance:.3g} from its fixed point, "
         f"above the tolerance {tol:.3g}; the vectors are still a valid bound.",

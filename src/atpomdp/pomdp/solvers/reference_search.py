@@ -1,0 +1,168 @@
+"""The point-based search in plain numpy: the reference the compiled search is tested against.
+
+Same algorithm and data as :class:`atpomdp.pomdp.solvers.compiled_search.CompiledSearch`, one
+Python object per block (:class:`LowerBound`, :class:`UpperBound`) and dense block steps, so it
+is meant for small models and for checking the compiled search.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from atpomdp.pomdp.solvers import kernels
+from atpomdp.pomdp.solvers.bounds import LowerBound, UpperBound
+from atpomdp.pomdp.solvers.structure import BlockedModel, BlockTransitions
+from atpomdp.pomdp.sparse import SparsePOMDP
+
+
+class ReferenceSearch:
+    """The per-block bounds and the belief operations on them, for one model.
+
+    A belief is handled as (block x, vector over x's states); see :mod:`.structure`.
+    """
+
+    def __init__(self, model: SparsePOMDP, blocks: BlockedModel, initial: np.ndarray,
+                 initial_actions: np.ndarray, corner: np.ndarray) -> None:
+        self.model = model
+        self.gamma = model.discount
+        self.blocks = blocks
+        self._steps = [[tr.step for tr in row] for row in blocks.transitions]  # dense, per block
+        self.lower = [
+            LowerBound(initial[:, xs], initial_actions[:, x]) for x, xs in enumerate(self.blocks.states)
+        ]
+        self.upper = [UpperBound(corner[xs]) for xs in self.blocks.states]
+        self._lower_pruned_at = [b.n for b in self.lower]
+        self._upper_pruned_at = [1 for _ in self.upper]
+
+    @property
+    def n_vectors(self) -> int:
+        return sum(lb.n for lb in self.lower)
+
+    @property
+    def n_points(self) -> int:
+        return sum(ub.m for ub in self.upper)
+
+    # ------------------------------------------------------------- bounds at a belief
+    def bounds(self, belief: np.ndarray) -> tuple[float, float]:
+        """Proven (lower, upper) at a full-length belief lying in one block."""
+        x, b = self.blocks.split(belief)
+        return float(self.lower[x].values(b[None, :])[0]), float(self.upper[x].values(b[None, :])[0])
+
+    def expand(self, x: int, b: np.ndarray) -> _Expansion:
+        """Successors of (x, b) under every action and observation class, with both bounds."""
+        immediate = self.blocks.rewards[x] @ b
+        q_lower = immediate.copy()
+        q_base = immediate.copy()
+        steps = []
+        for tr, step in zip(self.blocks.transitions[x], self._steps[x]):
+            G, prob, best, score, base = kernels.step_bounds(
+                b, step, self.lower[tr.target].alphas, self.upper[tr.target].corner
+            )
+            np.add.at(q_lower, tr.pairs[:, 0], self.gamma * score)
+            np.add.at(q_base, tr.pairs[:, 0], self.gamma * base)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                steps.append(_Step(tr, step, G / prob[:, None], prob, best, score / prob, np.full(len(prob), np.nan)))
+        # an action whose linear (corner) bound is below the best lower Q-value cannot be
+        # optimal: its linear bound stands, and the sawtooth is evaluated only for the others
+        candidates = q_base >= q_lower.max()
+        q_upper = q_base.copy()
+        q_upper[candidates] = immediate[candidates]
+        for st in steps:
+            use = candidates[st.transition.pairs[:, 0]] & (st.probability > 0)
+            if use.any():
+                st.upper[use] = self.upper[st.transition.target].values(st.beliefs[use])
+                np.add.at(q_upper, st.transition.pairs[use, 0], self.gamma * st.probability[use] * st.upper[use])
+        return _Expansion(q_lower, q_upper, steps)
+
+    def backup(self, belief: np.ndarray) -> None:
+        self._backup(*self.blocks.split(belief))
+
+    def _backup(self, x: int, b: np.ndarray) -> None:
+        expansion = self.expand(x, b)
+        self.upper[x].add(b, float(expansion.q_upper.max()))
+        a = int(expansion.q_lower.argmax())
+        if expansion.q_lower[a] > float(self.lower[x].values(b[None, :])[0]) + 1e-12:
+            alpha = self.blocks.rewards[x][a].copy()
+            for st in expansion.steps:
+                mine = st.transition.pairs[:, 0] == a
+                if mine.any():
+                    chosen = self.lower[st.transition.target].alphas[st.best[mine]]  # (P_a, |y|)
+                    alpha += self.gamma * np.einsum("pst,pt->s", st.step[mine], chosen)
+            self.lower[x].add(alpha, a)
+
+    def trial(self, b0: np.ndarray, epsilon: float, max_depth: int, follow_lower: bool = False) -> None:
+        """One HSVI trial from b0; with ``follow_lower`` it takes the lower bound's greedy
+        action instead of the upper bound's, refining the beliefs the current policy visits."""
+        x, b = self.blocks.split(b0)
+        path = [(x, b)]
+        for depth in range(max_depth):
+            expansion = self.expand(x, b)
+            a = int((expansion.q_lower if follow_lower else expansion.q_upper).argmax())
+            threshold = epsilon * self.gamma ** -(depth + 1)
+            best_excess, best_next = 0.0, None
+            for st in expansion.steps:
+                mine = (st.transition.pairs[:, 0] == a) & (st.probability > 0)
+                if not mine.any():
+                    continue
+                excess = st.probability * (st.upper - st.lower - threshold)
+                excess[~mine] = -np.inf
+                i = int(excess.argmax())
+                if excess[i] > best_excess:
+                    best_excess, best_next = float(excess[i]), (st.transition.target, st.beliefs[i])
+            if best_next is None:
+                break
+            x, b = best_next
+            path.append((x, b))
+        for x, b in reversed(path):
+            self._backup(x, b)
+
+    def maintain(self) -> None:
+        """Prune a block's bounds once they have doubled since its last pruning: dominated
+        vectors, and points the others imply."""
+        for x in range(self.blocks.n_blocks):
+            if self.lower[x].n > 2 * self._lower_pruned_at[x] + 64:
+                self.lower[x].prune()
+                self._lower_pruned_at[x] = self.lower[x].n
+            if self.upper[x].m > 2 * self._upper_pruned_at[x] + 256:
+                self.upper[x].prune()
+                self._upper_pruned_at[x] = self.upper[x].m
+
+    def finalize(self, b0: np.ndarray) -> None:
+        """Drop every block's dominated vectors."""
+        for lower in self.lower:
+            lower.prune()
+
+    def policy_vectors(self) -> tuple[np.ndarray, np.ndarray]:
+        """Full-length vectors (N, S) and actions (N,): each block's vectors, padded elsewhere
+        with a value below every vector entry so that, at any belief lying in one block, only
+        that block's vectors can attain the maximum."""
+        floor = min(float(lb.alphas.min()) for lb in self.lower) - 1.0
+        rows, actions = [], []
+        for xs, lb in zip(self.blocks.states, self.lower):
+            full = np.full((lb.n, self.model.n_states), floor)
+            full[:, xs] = lb.alphas
+            rows.append(full)
+            actions.append(lb.actions)
+        return np.vstack(rows), np.concatenate(actions)
+
+
+@dataclass(frozen=True)
+class _Step:
+    """Successors of one belief into one target block, one row per (action, class) pair."""
+
+    transition: BlockTransitions
+    step: np.ndarray  # (P, |x|, |y|) the transition's steps, dense
+    beliefs: np.ndarray  # (P, |y|) normalised successor beliefs (NaN rows where probability is 0)
+    probability: np.ndarray  # (P,)
+    best: np.ndarray  # (P,) index of the best lower-bound vector of the target block
+    lower: np.ndarray  # (P,) lower bound at each successor belief
+    upper: np.ndarray  # (P,) upper bound at each successor belief (NaN where not needed)
+
+
+@dataclass(frozen=True)
+class _Expansion:
+    q_lower: np.ndarray  # (A,)
+    q_upper: np.ndarray  # (A,)
+    steps: list[_Step]
