@@ -35,13 +35,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks")
     parser.add_argument("names", nargs="*", help="benchmarks to run (default: all): " + ", ".join(_names()))
     parser.add_argument("--quick", action="store_true", help="shorter runs (a smoke test, not for quoting)")
-    args = parser.parse_args()
+    args, extra = parser.parse_known_args()  # options after a benchmark's name are its own
     console = Console(width=max(Console().width, 200))
     console.print(version_table())
     for name in args.names or _names():
         module = importlib.import_module(f"benchmarks.bench_{name}")
         console.rule(name)
-        module.main(quick=args.quick, console=console)
+        if extra:
+            module.main(quick=args.quick, console=console, argv=extra)
+        else:
+            module.main(quick=args.quick, console=console)
 
 
 def _names() -> list[str]:
