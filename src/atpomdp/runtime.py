@@ -12,7 +12,7 @@ from pathlib import Path
 from atpomdp.domain import ATPOMDPParams, build_model, load_params
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, solve_cached
 from atpomdp.pomdp.model import TabularPOMDP
-from atpomdp.pomdp.policy import AlphaVectorPolicy
+from atpomdp.pomdp.policy import AlphaVectorPolicy, LookaheadPolicy
 from atpomdp.pomdp.solvers import BoundsSnapshot
 from atpomdp.storage import SqlStore, default_sqlite_url, make_engine, upgrade
 from atpomdp.tutoring.content.bank import ProblemBank
@@ -73,5 +73,7 @@ def build_runtime(
     upgrade(sql)
     store = SqlStore(sql)
     bank = ProblemBank.from_file(bank_file) if bank_file else ProblemBank.default()
-    engine = TutorEngine(params=p, model=model, policy=policy, store=store, bank=bank, settings=settings, clock=clock)
+    engine = TutorEngine(
+        params=p, model=model, policy=LookaheadPolicy(model, policy), store=store, bank=bank, settings=settings, clock=clock
+    )
     return Runtime(p, model, policy, store, engine)

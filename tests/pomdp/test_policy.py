@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from atpomdp.pomdp.generate import random_pomdp
 from atpomdp.pomdp.model import TabularPOMDP
-from atpomdp.pomdp.policy import JSON_FORMAT, AlphaVectorPolicy, PolicyFileError
+from atpomdp.pomdp.policy import JSON_FORMAT, AlphaVectorPolicy, LookaheadPolicy, Policy, PolicyFileError
 
 finite_floats = st.floats(allow_nan=False, allow_infinity=False)
 
@@ -404,3 +404,17 @@ def test_empty_alpha_file_is_rejected(tmp_path: Path, text: str) -> None:
 
 def test_policy_file_error_is_a_value_error() -> None:
     assert issubclass(PolicyFileError, ValueError)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000))
+def test_lookahead_policy_acts_greedily_on_its_action_values(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    model = random_pomdp(rng, 5, 3, 2, discount=0.8, sparsity=0.3)
+    vectors = AlphaVectorPolicy(rng.normal(size=(4, 5)), rng.integers(3, size=4), actions=model.actions)
+    policy: Policy = LookaheadPolicy(model, vectors)
+    belief = rng.dirichlet(np.ones(5))
+    values = policy.action_values(belief)
+    np.testing.assert_array_equal(values, vectors.lookahead_values(model, belief))
+    assert policy.action(belief) == int(np.argmax(values))
+    assert policy.value(belief) == float(values.max())

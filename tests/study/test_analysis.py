@@ -14,6 +14,7 @@ import scipy.stats
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from atpomdp.pomdp.policy import LookaheadPolicy
 from atpomdp.study.analysis import (
     ACTIONS,
     ALL_ACTIONS,
@@ -584,7 +585,7 @@ def test_the_engine_log_is_read_as_the_engine_meant_it(paper_params, paper_model
 
     store = InMemoryStore()
     clock = ManualClock(0)
-    engine = TutorEngine(params=paper_params, model=paper_model, policy=paper_policy, store=store,
+    engine = TutorEngine(params=paper_params, model=paper_model, policy=LookaheadPolicy(paper_model, paper_policy), store=store,
                          settings=SessionSettings(session_minutes=4.0), clock=clock)
     pattern = [False, False, True, False, True, False, False, False, True, True]
     given_actions: dict[str, list[tuple[str, str]]] = {}

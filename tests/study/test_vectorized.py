@@ -16,7 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from atpomdp.domain.model import A1, A2
+from atpomdp.domain.model import A1, A2, LAYOUT
+from atpomdp.pomdp.policy import LookaheadPolicy
 from atpomdp.study.simulate import (
     StudyConfig,
     build_context,
@@ -24,14 +25,13 @@ from atpomdp.study.simulate import (
     run_study,
     session_start_ms,
 )
-from atpomdp.domain.model import LAYOUT
 from atpomdp.study.vectorized import LookaheadTable, run_vectorized
 from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.content.division import DivisionProblem
 from atpomdp.tutoring.events import Event, EventType, to_csv_text
-from atpomdp.tutoring.session import ManualClock, TutorEngine
 from atpomdp.tutoring.rules import SpeedSettings
+from atpomdp.tutoring.session import ManualClock, TutorEngine
 from atpomdp.tutoring.speed import classify_time
 from atpomdp.tutoring.store import InMemoryStore, StudentRecord
 
@@ -126,7 +126,7 @@ def _replay(
     engine = TutorEngine(
         params=context.planner_params,
         model=context.planner_model,
-        policy=context.policy,
+        policy=LookaheadPolicy(context.planner_model, context.policy),
         store=store,
         bank=context.bank,
         settings=context.settings,

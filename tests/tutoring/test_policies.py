@@ -8,6 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from atpomdp.domain.model import A0R, A0W, A1, A2, LAYOUT
+from atpomdp.pomdp.policy import LookaheadPolicy
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.policies import DecisionContext, FixedPolicy, POMDPTutorPolicy
 from atpomdp.tutoring.rules import FIXED_PROGRESSION, attempt_kinds, carry_over_beliefs
@@ -90,7 +91,7 @@ def test_attempt_kind_is_known_and_raises_when_spread() -> None:
 
 
 def test_pomdp_policy_takes_the_best_lookahead_action(paper_model, paper_policy) -> None:
-    tutor = POMDPTutorPolicy(paper_model, paper_policy)
+    tutor = POMDPTutorPolicy(paper_model, LookaheadPolicy(paper_model, paper_policy))
     tutor.observe(HelpAction.NO_ACTION, "W-fast")  # now on a second attempt
     action, values = tutor.choose(DecisionContext(2, 0, SESSION))
     assert values.shape == (6,)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from atpomdp.domain.model import A0W, A1, A2
+from atpomdp.pomdp.policy import AlphaVectorPolicy, LookaheadPolicy
 from atpomdp.storage import SqlStore, default_sqlite_url, make_engine, upgrade
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.events import EventType
@@ -24,18 +25,22 @@ from atpomdp.tutoring.store import InMemoryStore, StudentRecord
 
 
 class ForcedPolicy:
-    """Wraps a solved policy so a test can dictate the help: the next forced action gets the
-    highest lookahead value (the engine itself is untouched)."""
+    """A policy (the toolkit's ``Policy``) that lets a test dictate the help: the paper's
+    lookahead policy, except that the next forced action gets the highest action value on a
+    second or third attempt (the engine itself is untouched)."""
 
-    def __init__(self, policy, actions: list[HelpAction]) -> None:
-        self.inner = policy
+    def __init__(self, model, value_function, actions: list[HelpAction]) -> None:
+        self.inner = LookaheadPolicy(model, value_function)
         self.actions = list(actions)
 
-    def check_model(self, model) -> None:
-        self.inner.check_model(model)
+    def action(self, belief) -> int:
+        return int(np.argmax(self.action_values(belief)))
 
-    def lookahead_values(self, model, belief):
-        values = self.inner.lookahead_values(model, belief)
+    def value(self, belief) -> float:
+        return self.inner.value(belief)
+
+    def action_values(self, belief):
+        values = self.inner.action_values(belief)
         if self.actions and np.flatnonzero(belief.reshape(-1, 4).sum(0))[0] >= 2:
             values = values.copy()
             values[int(self.actions.pop(0))] = values.max() + 1.0
@@ -43,6 +48,8 @@ class ForcedPolicy:
 
 
 def make_engine_for(paper_params, paper_model, policy, store, minutes: float = 15.0, clock=None):
+    if isinstance(policy, AlphaVectorPolicy):
+        policy = LookaheadPolicy(paper_model, policy)
     return TutorEngine(
         params=paper_params, model=paper_model, policy=policy, store=store,
         settings=SessionSettings(session_minutes=minutes), clock=clock or ManualClock(1_000_000),
@@ -135,7 +142,7 @@ def test_each_help_action_runs(paper_params, paper_model, paper_policy) -> None:
               HelpAction.BREAK, HelpAction.NO_ACTION]
     store = InMemoryStore()
     store.add_student(StudentRecord("kid", condition="pomdp", pretest_level=0))
-    eng = make_engine_for(paper_params, paper_model, ForcedPolicy(paper_policy, forced), store)
+    eng = make_engine_for(paper_params, paper_model, ForcedPolicy(paper_model, paper_policy, forced), store)
     s = eng.open_session("kid")
     seen = []
     while len(seen) < len(forced):
@@ -213,7 +220,7 @@ def test_reopening_resumes_bit_for_bit(engine) -> None:
 def test_wrong_phase_input_is_refused_and_changes_nothing(paper_params, paper_model, paper_policy) -> None:
     store = InMemoryStore()
     store.add_student(StudentRecord("k"))
-    eng = make_engine_for(paper_params, paper_model, ForcedPolicy(paper_policy, [HelpAction.BREAK]), store)
+    eng = make_engine_for(paper_params, paper_model, ForcedPolicy(paper_model, paper_policy, [HelpAction.BREAK]), store)
     s = eng.open_session("k")
     s.submit_answer(wrong_answer(s), 20)
     assert s.phase == "help"
@@ -228,7 +235,7 @@ CHILD = textwrap.dedent(
     """
     import json, sys
     from atpomdp.domain import build_model, load_params
-    from atpomdp.pomdp.policy import AlphaVectorPolicy
+    from atpomdp.pomdp.policy import AlphaVectorPolicy, LookaheadPolicy
     from atpomdp.storage import SqlStore, make_engine, upgrade
     from atpomdp.tutoring.session import ManualClock, TutorEngine
     from atpomdp.tutoring.store import StudentRecord
@@ -238,7 +245,7 @@ CHILD = textwrap.dedent(
     sql = make_engine(url); upgrade(sql); store = SqlStore(sql)
     store.add_student(StudentRecord("crash", pretest_level=1))
     clock = ManualClock(5_000)
-    engine = TutorEngine(params=params, model=model, policy=AlphaVectorPolicy.load(policy_path), store=store, clock=clock)
+    engine = TutorEngine(params=params, model=model, policy=LookaheadPolicy(model, AlphaVectorPolicy.load(policy_path)), store=store, clock=clock)
     session = engine.open_session("crash")
     for i, (text, seconds) in enumerate(answers):
         clock.advance(seconds)
@@ -302,7 +309,7 @@ def test_time_up_after_a_finished_problem_skips_nothing(paper_params, paper_mode
     store = InMemoryStore()
     store.add_student(StudentRecord("t2", pretest_level=1))
     clock = ManualClock(0)
-    eng = make_engine_for(paper_params, paper_model, ForcedPolicy(paper_policy, [HelpAction.HINT]), store,
+    eng = make_engine_for(paper_params, paper_model, ForcedPolicy(paper_model, paper_policy, [HelpAction.HINT]), store,
                           minutes=1.0, clock=clock)
     s = eng.open_session("t2")
     first = s.problem

@@ -29,7 +29,7 @@ from sqlalchemy import Engine
 
 from atpomdp.domain.params import ATPOMDPParams
 from atpomdp.pomdp.model import TabularPOMDP
-from atpomdp.pomdp.policy import AlphaVectorPolicy
+from atpomdp.pomdp.policy import AlphaVectorPolicy, LookaheadPolicy, Policy
 from atpomdp.runtime import Runtime, database_url
 from atpomdp.storage import SqlStore, default_sqlite_url, make_engine, upgrade
 from atpomdp.tutoring.actions import HelpAction
@@ -77,7 +77,7 @@ class ScriptedPolicy:
     in the server lets a client choose actions.
     """
 
-    def __init__(self, policy: AlphaVectorPolicy) -> None:
+    def __init__(self, policy: Policy) -> None:
         self._policy = policy
         self.queued: deque[HelpAction] = deque()
         self.lock = threading.Lock()
@@ -86,11 +86,14 @@ class ScriptedPolicy:
         with self.lock:
             self.queued.extend(actions)
 
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._policy, name)
+    def action(self, belief: np.ndarray) -> int:
+        return int(np.argmax(self.action_values(belief)))
 
-    def lookahead_values(self, model: TabularPOMDP, belief: np.ndarray) -> np.ndarray:
-        values = np.array(self._policy.lookahead_values(model, belief), dtype=float)
+    def value(self, belief: np.ndarray) -> float:
+        return self._policy.value(belief)
+
+    def action_values(self, belief: np.ndarray) -> np.ndarray:
+        values = np.array(self._policy.action_values(belief), dtype=float)
         with self.lock:
             forced = self.queued.popleft() if self.queued else None
         if forced is not None:
@@ -146,12 +149,12 @@ def make_rig(
         engines.append(sql)
         upgrade(sql)
         store = SqlStore(sql)
-        policy = ScriptedPolicy(paper_policy)
+        policy = ScriptedPolicy(LookaheadPolicy(paper_model, paper_policy))
         engine = TutorEngine(
-            params=paper_params, model=paper_model, policy=policy, store=store,  # type: ignore[arg-type]
+            params=paper_params, model=paper_model, policy=policy, store=store,
             settings=SessionSettings(session_minutes=session_minutes), clock=clock or SystemClock(),
         )
-        runtime = Runtime(paper_params, paper_model, policy, store, engine)  # type: ignore[arg-type]
+        runtime = Runtime(paper_params, paper_model, paper_policy, store, engine)
         chosen = make_settings(db_url, session_minutes=session_minutes, **settings)
         return Rig(create_app(chosen, runtime), runtime, chosen, policy, db_url)
 

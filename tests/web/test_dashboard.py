@@ -22,6 +22,7 @@ from fastapi.testclient import TestClient
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from atpomdp.pomdp.policy import LookaheadPolicy
 from atpomdp.runtime import Runtime
 from atpomdp.service import accounts
 from atpomdp.service.study import JOIN_CODE_LENGTH, balanced_condition
@@ -73,7 +74,7 @@ def runtime_on(solved: tuple, url: str) -> Runtime:
     upgrade(engine)
     store = SqlStore(engine)
     tutor = TutorEngine(
-        params=params, model=model, policy=policy, store=store, clock=ManualClock(START_MS)
+        params=params, model=model, policy=LookaheadPolicy(model, policy), store=store, clock=ManualClock(START_MS)
     )
     return Runtime(params, model, policy, store, tutor)
 

@@ -19,6 +19,7 @@ from websockets.asyncio.client import connect as async_connect
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from atpomdp.pomdp.policy import LookaheadPolicy
 from atpomdp.runtime import database_url
 from atpomdp.storage import SqlStore, make_engine, upgrade
 from atpomdp.tutoring.actions import HelpAction
@@ -138,7 +139,7 @@ def test_a_killed_server_restarts_and_the_child_continues_with_nothing_lost(
     # The reference: an engine that never stopped, fed the same inputs.
     reference_store = InMemoryStore()
     reference_store.add_student(student)
-    reference = TutorEngine(params=paper_params, model=paper_model, policy=paper_policy, store=reference_store, clock=ManualClock(0))
+    reference = TutorEngine(params=paper_params, model=paper_model, policy=LookaheadPolicy(paper_model, paper_policy), store=reference_store, clock=ManualClock(0))
     uninterrupted = driver.replay(reference, "kid")
     final = store.load_state("kid")
     assert final["belief"] == [float(x) for x in uninterrupted.belief]  # exact, float for float

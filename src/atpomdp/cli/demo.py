@@ -9,7 +9,14 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from atpomdp.cli.common import MAX_SESSION_MINUTES, MAX_TIME_LIMIT_S, SolveProgress, console, fail, positive
+from atpomdp.cli.common import (
+    MAX_SESSION_MINUTES,
+    MAX_TIME_LIMIT_S,
+    SolveProgress,
+    console,
+    fail,
+    positive,
+)
 from atpomdp.domain import ParamsError, build_model, load_params
 from atpomdp.domain.model import StateLayout
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, solve_cached

@@ -22,6 +22,10 @@ class Policy(Protocol):
 
     def value(self, belief: np.ndarray) -> float: ...
 
+    def action_values(self, belief: np.ndarray) -> np.ndarray:
+        """A value for each action at ``belief``, shape (A,), that explains the choice."""
+        ...
+
 
 class PolicyFileError(ValueError):
     """A policy file cannot be read; the message names the file and line."""
@@ -235,6 +239,30 @@ class AlphaVectorPolicy:
             return cls(np.array(rows), np.array(acts), actions=tuple(actions), states=tuple(states))
         except ValueError as exc:
             raise PolicyFileError(f"{origin}: {exc}") from None
+
+
+@dataclass(frozen=True, eq=False)
+class LookaheadPolicy:
+    """The greedy one-step lookahead on a value function: ``action_values(b)`` is
+    ``value_function.lookahead_values(model, b)`` and ``action(b)`` its first maximum.
+
+    A :class:`Policy` that explains every action, including those it did not choose.
+    """
+
+    model: TabularPOMDP
+    value_function: AlphaVectorPolicy
+
+    def __post_init__(self) -> None:
+        self.value_function.check_model(self.model)
+
+    def action_values(self, belief: np.ndarray) -> np.ndarray:
+        return self.value_function.lookahead_values(self.model, belief)
+
+    def action(self, belief: np.ndarray) -> int:
+        return int(np.argmax(self.action_values(belief)))
+
+    def value(self, belief: np.ndarray) -> float:
+        return float(np.max(self.action_values(belief)))
 
 
 def _is_number(value: object) -> bool:

@@ -43,7 +43,7 @@ import numpy as np
 from atpomdp.domain import ATPOMDPParams, ParamsError, build_model, load_params
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, solve_cached
 from atpomdp.pomdp.model import TabularPOMDP
-from atpomdp.pomdp.policy import AlphaVectorPolicy
+from atpomdp.pomdp.policy import AlphaVectorPolicy, LookaheadPolicy
 from atpomdp.pomdp.solvers import BoundsSnapshot
 from atpomdp.study.student import SimulatedStudent, StudentPopulation
 from atpomdp.tutoring import rules
@@ -474,7 +474,7 @@ def simulate_student(
     engine = TutorEngine(
         params=context.planner_params,
         model=context.planner_model,
-        policy=context.policy,
+        policy=LookaheadPolicy(context.planner_model, context.policy),
         store=store,
         bank=context.bank,
         settings=context.settings,

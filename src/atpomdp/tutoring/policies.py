@@ -13,7 +13,7 @@ from typing import Any, Literal
 import numpy as np
 
 from atpomdp.pomdp.model import TabularPOMDP
-from atpomdp.pomdp.policy import AlphaVectorPolicy
+from atpomdp.pomdp.policy import Policy
 from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
 
@@ -98,20 +98,21 @@ class FixedPolicy:
 
 @dataclass
 class POMDPTutorPolicy:
-    """A solved AT-POMDP policy and one child's belief it acts on.
+    """A policy of the AT-POMDP (the toolkit's :class:`~atpomdp.pomdp.policy.Policy`; the tutor
+    runs a :class:`~atpomdp.pomdp.policy.LookaheadPolicy` on the solver's proven lower bound)
+    and one child's belief it acts on.
 
-    Chooses the action with the highest one-step lookahead value on the solver's proven lower
-    bound (:func:`~atpomdp.tutoring.rules.greedy_actions`), records every action's value so a
+    Chooses the action with the highest of the policy's action values
+    (:func:`~atpomdp.tutoring.rules.greedy_actions`), records every action's value so a
     researcher can see why, and updates the belief by
     :func:`~atpomdp.tutoring.rules.update_beliefs` (both with a batch of one).
     """
 
     model: TabularPOMDP
-    policy: AlphaVectorPolicy
+    policy: Policy
     belief: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
-        self.policy.check_model(self.model)
         self.belief = np.array(self.model.b0, dtype=float)
 
     def reset(self, belief: np.ndarray) -> None:
@@ -127,7 +128,7 @@ class POMDPTutorPolicy:
         self.belief = b
 
     def values(self) -> np.ndarray:
-        return self.policy.lookahead_values(self.model, self.belief)
+        return self.policy.action_values(self.belief)
 
     def choose(self, context: DecisionContext) -> tuple[HelpAction, np.ndarray]:
         values = self.values()

@@ -33,7 +33,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atpomdp.domain.model import A0R, A0W, A1, A2, NEXT_ATTEMPT_AFTER_WRONG, StateLayout, deployed_initial_belief
+from atpomdp.domain.model import (
+    A0R,
+    A0W,
+    A1,
+    A2,
+    NEXT_ATTEMPT_AFTER_WRONG,
+    StateLayout,
+    deployed_initial_belief,
+)
 from atpomdp.domain.params import ATPOMDPParams
 from atpomdp.pomdp.belief import ImpossibleObservationError
 from atpomdp.pomdp.model import TabularPOMDP

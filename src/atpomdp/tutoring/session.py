@@ -24,7 +24,7 @@ import numpy as np
 from atpomdp.domain.model import StateLayout
 from atpomdp.domain.params import ATPOMDPParams
 from atpomdp.pomdp.model import TabularPOMDP
-from atpomdp.pomdp.policy import AlphaVectorPolicy
+from atpomdp.pomdp.policy import Policy
 from atpomdp.tutoring import rules, script
 from atpomdp.tutoring.actions import HelpAction, Utterance
 from atpomdp.tutoring.content.answers import NotAnAnswer, parse_answer
@@ -163,13 +163,12 @@ class TutorEngine:
         *,
         params: ATPOMDPParams,
         model: TabularPOMDP,
-        policy: AlphaVectorPolicy,
+        policy: Policy,
         store: TutorStore,
         bank: ProblemBank | None = None,
         settings: SessionSettings | None = None,
         clock: Clock | None = None,
     ) -> None:
-        policy.check_model(model)
         self.params = params
         self.model = model
         self.layout = StateLayout.of(params)

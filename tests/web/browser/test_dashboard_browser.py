@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import Browser, expect
 
+from atpomdp.pomdp.policy import LookaheadPolicy
 from atpomdp.runtime import Runtime
 from atpomdp.service import accounts
 from atpomdp.storage import SqlStore, default_sqlite_url, make_engine, upgrade
@@ -44,7 +45,7 @@ def runtime(paper_params, paper_model, paper_policy, tmp_path: Path) -> Iterator
     engine = TutorEngine(
         params=paper_params,
         model=paper_model,
-        policy=paper_policy,
+        policy=LookaheadPolicy(paper_model, paper_policy),
         store=store,
         clock=ManualClock(1_700_000_000_000),
     )
