@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import threading
+from datetime import UTC, datetime
 from importlib import resources
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.config import main as alembic_main
 from alembic.runtime.migration import MigrationContext
-from sqlalchemy import Engine, inspect
+from sqlalchemy import Engine, inspect, text
 
 from atpomdp.storage import (
     SqlStore,
@@ -183,3 +184,33 @@ def test_the_command_line_without_a_url_says_how_to_give_one(
 )
 def test_the_migration_files_are_inside_the_package(relative: str) -> None:
     assert PACKAGE.joinpath(relative).is_file()
+
+
+def test_migration_0003_moves_pending_setup_tokens_to_their_own_table_and_back_out(
+    database_url: str,
+) -> None:
+    # Before 0003, a set-up token was a placeholder researcher "@setup:<digest>" whose
+    # password hash was "sha256$<digest>"; a link printed then must keep working.
+    engine = make_engine(database_url)
+    upgrade(engine, "0002")
+    digest = "ab" * 32
+    with engine.begin() as connection:
+        connection.execute(
+            text(
+                "INSERT INTO researchers (username, password_hash, created_at) VALUES "
+                "(:name, :hash, :at), ('alice', 'scrypt$real-hash', :at)"
+            ),
+            {"name": "@setup:" + digest[:32], "hash": "sha256$" + digest, "at": datetime.now(UTC)},
+        )
+    upgrade(engine)
+    store = SqlStore(engine)
+    assert store.has_setup_token(digest)
+    assert [r.username for r in store.list_researchers()] == ["alice"]
+    assert store.get_researcher("alice").disabled_at is None  # type: ignore[union-attr]
+    assert schema_differences(engine) == []
+    downgrade(engine, "0002")
+    assert {"login_sessions", "setup_tokens", "study_settings"}.isdisjoint(table_names(engine))
+    assert "disabled_at" not in {c["name"] for c in inspect(engine).get_columns("researchers")}
+    upgrade(engine)
+    assert current_revision(engine) == head_revision()
+    engine.dispose()

@@ -372,26 +372,26 @@ def test_changing_the_password_ends_every_login(
     wrong = client.post(
         "/dashboard/account/password",
         data={"csrf_token": researcher, "current_password": "not it at all",
-              "new_password": new, "new_password_again": new},
+              "password": new, "password_again": new},
     )
     assert wrong.status_code == 409 and "current password is wrong" in wrong.text
     assert "not it at all" not in wrong.text and new not in wrong.text
     mismatch = client.post(
         "/dashboard/account/password",
         data={"csrf_token": researcher, "current_password": PASSWORD,
-              "new_password": new, "new_password_again": new + "!"},
+              "password": new, "password_again": new + "!"},
     )
     assert mismatch.status_code == 422 and "differ" in mismatch.text and new not in mismatch.text
     short = client.post(
         "/dashboard/account/password",
         data={"csrf_token": researcher, "current_password": PASSWORD,
-              "new_password": "tiny-pass", "new_password_again": "tiny-pass"},
+              "password": "tiny-pass", "password_again": "tiny-pass"},
     )
     assert short.status_code == 422 and "tiny-pass" not in short.text
     done = client.post(
         "/dashboard/account/password",
         data={"csrf_token": researcher, "current_password": PASSWORD,
-              "new_password": new, "new_password_again": new},
+              "password": new, "password_again": new},
         follow_redirects=False,
     )
     assert done.status_code == 303 and done.headers["location"] == "/dashboard/login?changed=1"

@@ -188,17 +188,19 @@ class TutorEngine:
             session._start()
         return session
 
-    def student_state(self, student_id: str) -> dict[str, Any] | None:
-        return self.store.load_state(student_id)
+    def saved_session(self, student_id: str) -> TutorSession | None:
+        """The student's session as last committed, in progress or ended (``None``: no such
+        student). Only reads: nothing is started or written."""
+        student = self.store.get_student(student_id)
+        if student is None:
+            return None
+        return TutorSession(self, student, self.store.load_state(student_id))
 
     def session_in_progress(self, student_id: str) -> TutorSession | None:
         """The student's session in progress as last committed, or ``None`` (no such student,
         or no session open). Only reads: nothing is started or written."""
-        student = self.store.get_student(student_id)
-        if student is None:
-            return None
-        session = TutorSession(self, student, self.store.load_state(student_id))
-        return None if session.phase == "ended" else session
+        session = self.saved_session(student_id)
+        return None if session is None or session.phase == "ended" else session
 
 
 class TutorSession:

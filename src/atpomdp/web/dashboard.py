@@ -33,7 +33,6 @@ marked as demos.
 
 from __future__ import annotations
 
-import importlib
 import io
 import math
 import string
@@ -69,7 +68,7 @@ STUDENT_ID_CHARACTERS = frozenset(string.ascii_letters + string.digits + "_-")
 MAX_BATCH = 100
 REFRESH_SECONDS = 5
 #: Form fields whose values are never shown back in a message.
-SECRET_FIELDS = frozenset({"password", "password_again", "current_password", "new_password", "new_password_again"})
+SECRET_FIELDS = frozenset({"password", "password_again", "current_password"})
 
 
 class _SecureRoute(APIRoute):
@@ -114,15 +113,12 @@ class LoginForm(_Form):
     next: str | None = Field(default=None, max_length=500)
 
 
-class SetupForm(_Form):
-    username: str
+class _NewPasswordForm(_Form):
+    """A form that sets a password: ``password`` and ``password_again`` must match and follow
+    the account rules (messages name the rule, never the password)."""
+
     password: str
     password_again: str
-
-    @field_validator("username")
-    @classmethod
-    def _username(cls, value: str) -> str:
-        return accounts.check_username(value)
 
     @field_validator("password")
     @classmethod
@@ -130,27 +126,23 @@ class SetupForm(_Form):
         return accounts.check_password(value)
 
     @model_validator(mode="after")
-    def _same_twice(self) -> SetupForm:
+    def _same_twice(self) -> _NewPasswordForm:
         if self.password != self.password_again:
             raise ValueError("The two passwords differ; type the same password twice.")
         return self
 
 
-class ChangePasswordForm(_Form):
-    current_password: str = Field(min_length=1)
-    new_password: str
-    new_password_again: str
+class SetupForm(_NewPasswordForm):
+    username: str
 
-    @field_validator("new_password")
+    @field_validator("username")
     @classmethod
-    def _password(cls, value: str) -> str:
-        return accounts.check_password(value)
+    def _username(cls, value: str) -> str:
+        return accounts.check_username(value)
 
-    @model_validator(mode="after")
-    def _same_twice(self) -> ChangePasswordForm:
-        if self.new_password != self.new_password_again:
-            raise ValueError("The two new passwords differ; type the same new password twice.")
-        return self
+
+class ChangePasswordForm(_NewPasswordForm):
+    current_password: str = Field(min_length=1)
 
 
 _POINT_FIELDS = tuple(
@@ -530,7 +522,6 @@ def _overview(
         "created": int(created) if created.isdigit() and len(created) < 4 else 0,
         "test_questions": TEST_QUESTIONS,
         "max_batch": MAX_BATCH,
-        "report_available": report_writer() is not None,
     }
     return render(request, "dashboard/overview.html", context, status_code)
 
@@ -746,7 +737,7 @@ def change_password(
     if form is None:
         return _account_page(request, researcher, errors=errors, status_code=422)
     try:
-        accounts.change_password(store, researcher.username, form.current_password, form.new_password)
+        accounts.change_password(store, researcher.username, form.current_password, form.password)
     except accounts.AccountError as exc:
         return _account_page(request, researcher, errors=[str(exc)], status_code=409)
     response = RedirectResponse(f"{auth.LOGIN_PATH}?changed=1", status_code=303)
@@ -969,25 +960,13 @@ def export_jsonl(researcher: ResearcherDep, study: StudyDep) -> Response:
     return _download(out.getvalue(), f"atpomdp-events-{_stamp()}.jsonl", "application/x-ndjson")
 
 
-def report_writer() -> Callable[[list[Event], Path], Path] | None:
-    """``atpomdp.study.report.write_report(events, out_dir)`` where the study package has it."""
-    try:
-        module = importlib.import_module("atpomdp.study.report")
-    except ImportError:
-        return None
-    return getattr(module, "write_report", None)
-
-
 @router.get("/export/report.zip")
 def export_report(researcher: ResearcherDep, study: StudyDep) -> Response:
     """The study analysis report on the data so far: a zip of everything the report writer
     made (report.md, figures, tables)."""
-    write_report = report_writer()
-    if write_report is None:
-        raise HTTPException(
-            404,
-            "The study report is not available on this server (atpomdp.study.report is missing).",
-        )
+    # Imported on first use: the report's plotting stack is not needed to serve tablets.
+    from atpomdp.study.report import write_report
+
     events = study.study_events()
     buffer = io.BytesIO()
     with tempfile.TemporaryDirectory(prefix="atpomdp-report-") as folder:

@@ -806,21 +806,18 @@ class SessionHub:
             return live.session
         engine, store = self.runtime.engine, self.runtime.store
 
-        def load() -> tuple[TutorSession | None, dict[str, Any] | None, PendingTestRecord | None]:
-            state = engine.student_state(live.student_id)
-            pending = store.get_pending_test(live.student_id)
-            if state is None or state.get("active") is None:
-                return None, state, pending
-            return engine.open_session(live.student_id), state, pending
+        def load() -> tuple[TutorSession | None, PendingTestRecord | None]:
+            return engine.saved_session(live.student_id), store.get_pending_test(live.student_id)
 
-        session, state, pending = await self._call(load)
+        saved, pending = await self._call(load)
+        session = None if saved is None or saved.phase == "ended" else saved
         live.session, live.loaded = session, True
         live.test, live.test_version = self._pending_run(pending)
-        live.sessions_completed = 0 if state is None else int(state.get("sessions_completed", 0))
+        live.sessions_completed = 0 if saved is None else saved.sessions_completed
         if live.test is not None and live.taking_test:
             live.position = test_position(live.test, live.test_version)
         else:
-            live.position = state_position(state)
+            live.position = state_position(None if session is None else session.to_state())
         live.position_since = time.monotonic()
         return session
 
