@@ -16,12 +16,12 @@ import time
 
 STARTED = time.perf_counter()
 
-import json  # noqa: E402
-import math  # noqa: E402
-import resource  # noqa: E402
-import sys  # noqa: E402
-import warnings  # noqa: E402
-from typing import Any  # noqa: E402
+import json
+import math
+import resource
+import sys
+import warnings
+from typing import Any
 
 
 def load(spec: str) -> Any:

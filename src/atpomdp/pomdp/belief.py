@@ -38,12 +38,14 @@ def update_belief(model: TabularPOMDP, belief: np.ndarray, action: int, observat
             belief, action, observation,
             f" ({model.observations[observation]!r}, action {model.actions[action]!r})",
         )
-    return unnormalised / total
+    posterior: np.ndarray = unnormalised / total
+    return posterior
 
 
 def observation_probabilities(model: TabularPOMDP, belief: np.ndarray, action: int) -> np.ndarray:
     """Pr(o | b, a), shape (O,)."""
-    return (belief @ model.T[action]) @ model.O[action]
+    probabilities: np.ndarray = (belief @ model.T[action]) @ model.O[action]
+    return probabilities
 
 
 @dataclass
@@ -60,7 +62,7 @@ class BeliefTracker:
     """Holds the current belief over a model's states and the history of updates."""
 
     model: TabularPOMDP
-    belief: np.ndarray = field(default=None)  # type: ignore[assignment]
+    belief: np.ndarray = field(default=None)  # type: ignore[arg-type]  # None: start at b0
     history: list[BeliefRecord] = field(default_factory=list)
 
     def __post_init__(self) -> None:

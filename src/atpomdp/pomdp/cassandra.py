@@ -59,8 +59,7 @@ __all__ = [
 
 #: Words the format reserves; none of them can name a state, action or observation.
 RESERVED_WORDS = frozenset(
-    "discount values states actions observations T O R uniform identity reward cost start "
-    "include exclude reset".split()
+    ["discount", "values", "states", "actions", "observations", "T", "O", "R", "uniform", "identity", "reward", "cost", "start", "include", "exclude", "reset"]
 )
 #: How far a probability row may be from summing to 1 in a file (pomdp-solve's own tolerance).
 FORMAT_TOLERANCE = 1e-5
@@ -162,6 +161,7 @@ class _Parser:
         self.labels: dict[str, tuple[str, ...]] = {}
         self.sizes: dict[str, int] = {}
         self.b0: np.ndarray | None = None
+        self.R = np.zeros((0, 0, 1, 1))  # (A, S, 1 or S, 1 or O): allocated with the others
 
     # -- token helpers -------------------------------------------------------------------
 
@@ -665,8 +665,8 @@ class _Parser:
                 T=T,
                 O=O,
                 R=R,
-                b0=self.b0,
-                discount=float(self.preamble["discount"]),
+                b0=np.asarray(self.b0),
+                discount=float(self.preamble["discount"]),  # type: ignore[arg-type]  # checked
                 states=self.labels.get("state", ()),
                 actions=self.labels.get("action", ()),
                 observations=self.labels.get("observation", ()),

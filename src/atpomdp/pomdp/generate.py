@@ -99,4 +99,5 @@ def _random_rows(
         # A surviving entry can itself be 0.0 (an underflowed draw); make it carry the row.
         empty = rows.sum(axis=-1) == 0.0
         rows[empty, survivor[empty]] = 1.0
-    return rows / rows.sum(axis=-1, keepdims=True)
+    normalised: np.ndarray = rows / rows.sum(axis=-1, keepdims=True)
+    return normalised

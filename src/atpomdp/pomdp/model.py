@@ -98,15 +98,15 @@ class TabularPOMDP:
 
     @property
     def n_states(self) -> int:
-        return self.T.shape[1]
+        return int(self.T.shape[1])
 
     @property
     def n_actions(self) -> int:
-        return self.T.shape[0]
+        return int(self.T.shape[0])
 
     @property
     def n_observations(self) -> int:
-        return self.O.shape[2]
+        return int(self.O.shape[2])
 
     @cached_property
     def R_as(self) -> np.ndarray:

@@ -116,7 +116,8 @@ class AlphaVectorPolicy:
         flat = unnormalised.reshape(-1, model.n_states)[:, support]
         best = (flat @ self.alphas[:, support].T).max(axis=1)
         future = best.reshape(model.n_actions, model.n_observations).sum(axis=1)
-        return model.R_as @ belief + model.discount * future
+        values: np.ndarray = model.R_as @ belief + model.discount * future
+        return values
 
     def check_model(self, model: TabularPOMDP) -> None:
         """Raise if the policy was made for a model with other states or actions."""

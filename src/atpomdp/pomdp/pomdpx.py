@@ -25,6 +25,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
+from typing import Any
 from xml.parsers import expat
 
 import numpy as np
@@ -249,7 +250,7 @@ class _Reader:
     # -- flattening --------------------------------------------------------------------
     def per_state(self, names: list[str], table: np.ndarray, roles: dict[str, int], a: int) -> np.ndarray:
         """The table at action ``a`` for each joint state: (S, trailing axes...)."""
-        index: list[object] = []
+        index: list[Any] = []
         for name in names:
             if name == self.action_var.name:
                 index.append(a)
@@ -257,7 +258,7 @@ class _Reader:
                 index.append(self.state_values[roles[name]])
             else:
                 break
-        out = table[tuple(index)]
+        out: np.ndarray = table[tuple(index)]
         if not any(isinstance(i, np.ndarray) for i in index):  # no state variable among them
             out = np.broadcast_to(out, (self.n_states, *np.shape(out)))
         return out
@@ -327,7 +328,7 @@ class _Reader:
                     continue
                 # a reward on the next state too: its expectation under T, entry by entry
                 coo = T[a].tocoo()
-                index: list[object] = []
+                index: list[Any] = []
                 for name in names:
                     if name == self.action_var.name:
                         index.append(a)

@@ -245,7 +245,8 @@ def _sample_rows(generator: np.random.Generator, probabilities: np.ndarray) -> n
     cumulative = np.cumsum(probabilities, axis=1)
     draws = generator.random(len(probabilities)) * cumulative[:, -1]
     index = (cumulative <= draws[:, None]).sum(axis=1)
-    return np.minimum(index, probabilities.shape[1] - 1)
+    chosen: np.ndarray = np.minimum(index, probabilities.shape[1] - 1)
+    return chosen
 
 
 def _start_belief(model: TabularPOMDP, belief: np.ndarray | None) -> np.ndarray:

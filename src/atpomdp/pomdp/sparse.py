@@ -139,7 +139,7 @@ def as_sparse(model: TabularPOMDP | SparsePOMDP) -> SparsePOMDP:
 
 def _csr(name: str, matrix: object) -> sp.csr_matrix:
     try:
-        out = sp.csr_matrix(matrix, dtype=float)
+        out = sp.csr_matrix(matrix, dtype=float)  # type: ignore[call-overload]  # any matrix-like
     except (TypeError, ValueError) as exc:
         raise ModelValidationError(f"{name} must be a numeric matrix; {exc}.") from None
     out.eliminate_zeros()
@@ -149,7 +149,8 @@ def _csr(name: str, matrix: object) -> sp.csr_matrix:
         raise ModelValidationError(f"{name} has a non-finite entry; every entry must be finite.")
     if (out.data < 0).any():
         raise ModelValidationError(f"{name} has a negative entry; probabilities must be >= 0.")
-    return out
+    checked: sp.csr_matrix = out
+    return checked
 
 
 def _check_rows(name: str, matrix: sp.csr_matrix) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from atpomdp.pomdp.solvers import kernels
+from atpomdp.pomdp.solvers.kernels import sawtooth
 
 _INITIAL_CAPACITY = 256
 _POINT_ARRAYS = ("_points", "_support_index", "_support_value", "_support_size", "_value", "_delta")
@@ -38,7 +38,8 @@ class LowerBound:
 
     def values(self, beliefs: np.ndarray) -> np.ndarray:
         """max_i alpha_i · b for each row of ``beliefs`` (shape (K, S)) -> (K,)."""
-        return (beliefs @ self.alphas.T).max(axis=1)
+        best: np.ndarray = (beliefs @ self.alphas.T).max(axis=1)
+        return best
 
     def add(self, alpha: np.ndarray, action: int) -> None:
         if self.n == self._alphas.shape[0]:
@@ -111,7 +112,7 @@ class UpperBound:
     def values(self, beliefs: np.ndarray) -> np.ndarray:
         """V̄ at each row of ``beliefs`` (K, S) -> (K,)."""
         beliefs = np.ascontiguousarray(beliefs, dtype=float)
-        return kernels.sawtooth(
+        return sawtooth(
             self._support_index, self._support_value, self._support_size, self._delta, self.m,
             self.corner, beliefs,
         )
@@ -151,7 +152,7 @@ class UpperBound:
         for i in np.argsort(-values):
             keep[i] = False
             others = np.flatnonzero(keep)
-            implied = kernels.sawtooth(
+            implied = sawtooth(
                 self._support_index[others], self._support_value[others], self._support_size[others],
                 self._delta[others], len(others), self.corner, self._points[i : i + 1],
             )[0]

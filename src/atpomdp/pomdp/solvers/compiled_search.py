@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
-from atpomdp.pomdp.solvers import kernels
+from atpomdp.pomdp.solvers.kernels import sawtooth, step_bounds, undominated
 from atpomdp.pomdp.solvers.kernels import sawtooth_value as _upper_value
 from atpomdp.pomdp.solvers.structure import BlockedModel
 from atpomdp.pomdp.sparse import SparsePOMDP
@@ -50,7 +50,10 @@ class CompiledSearch:
         self.rewards = np.zeros((nb, n_a, width))
         for x, r in enumerate(blocks.rewards):
             self.rewards[x, :, : r.shape[1]] = r
-        actions, targets, lo, hi = [], [], [], []
+        actions: list[int] = []
+        targets: list[int] = []
+        lo: list[int] = []
+        hi: list[int] = []
         self.pair_of = np.full((nb, n_a, blocks.n_classes), -1, dtype=np.int64)
         ptr_rows, cols, vals, offset = [], [], [], 0
         for x in range(nb):
@@ -198,12 +201,13 @@ class CompiledSearch:
         for a, groups in enumerate(self.blocks.classes):
             for c, group in enumerate(groups):
                 class_of[a, group] = c
-        return _simulate(
+        returns: np.ndarray = _simulate(
             self._arrays(), self.gamma, T.indptr.astype(np.int64), T.indices.astype(np.int64), T.data,
             O.indptr.astype(np.int64), O.indices.astype(np.int64), O.data, np.ascontiguousarray(model.R_as),
             np.cumsum(model.b0), x0, start, class_of, self.pair_of,
             terminal, int(episodes), int(horizon), int(seed),
         )
+        return returns
 
     # ------------------------------------------------------------------ pruning (Python)
     def finalize(self, b0: np.ndarray) -> None:
@@ -216,7 +220,7 @@ class CompiledSearch:
         n = int(self.n_alpha[x])
         if n <= 1:
             return
-        winners = np.flatnonzero(kernels.undominated(self.alpha[x], n, int(self.size[x])))
+        winners = np.flatnonzero(undominated(self.alpha[x], n, int(self.size[x])))
         keep_a = self.alpha[x, winners].copy()
         keep_act = self.alpha_action[x, winners].copy()
         self.n_alpha[x] = len(winners)
@@ -258,19 +262,20 @@ def _grow(array: np.ndarray, rows: int) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _lower_value(alpha, n, b):  # pragma: no cover - compiled
+def _lower_value(alpha: np.ndarray, n: int, b: np.ndarray) -> float:  # pragma: no cover - compiled
     best = -np.inf
     for i in range(n):
         v = 0.0
         for s in range(b.shape[0]):
             v += alpha[i, s] * b[s]
-        if v > best:
-            best = v
+        best = max(best, v)
     return best
 
 
 @njit(cache=True, nogil=True)
-def _implied_points(support_index, support_value, support_size, delta, value, m, corner, width):  # pragma: no cover
+def _implied_points(support_index: np.ndarray, support_value: np.ndarray, support_size: np.ndarray,
+                    delta: np.ndarray, value: np.ndarray, m: int, corner: np.ndarray,
+                    width: int) -> np.ndarray:  # pragma: no cover
     """Which of m points to keep: visiting them from the highest value down, a point is
     dropped when the points still kept (and the corners) already bound it as tightly."""
     live = delta[:m].copy()  # a dropped point gets delta 0, which removes it from the sawtooth
@@ -292,7 +297,9 @@ def _implied_points(support_index, support_value, support_size, delta, value, m,
 
 
 @njit(cache=True, nogil=True)
-def _expand(x, b, gamma, arrays, upper_out, lower_out, prob_out, best_out):  # pragma: no cover
+def _expand(x: int, b: np.ndarray, gamma: float, arrays: tuple[Any, ...], upper_out: np.ndarray,
+            lower_out: np.ndarray, prob_out: np.ndarray,
+            best_out: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
     """Lower and upper Q(b, a); per pair of block x: probability, successor belief (in the
     scratch array), its lower value and best vector, and (for candidate actions) upper value."""
     (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
@@ -361,8 +368,7 @@ def _expand(x, b, gamma, arrays, upper_out, lower_out, prob_out, best_out):  # p
             best_out[k] = 0
     top = -np.inf
     for a in range(n_actions):
-        if q_lower[a] > top:
-            top = q_lower[a]
+        top = max(top, q_lower[a])
     # an action whose linear (corner) bound is below the best lower Q-value cannot be optimal:
     # its linear bound stands; the others get the sawtooth at their successors
     q_upper = q_base.copy()
@@ -383,7 +389,7 @@ def _expand(x, b, gamma, arrays, upper_out, lower_out, prob_out, best_out):  # p
 
 
 @njit(cache=True, nogil=True)
-def _backup(x, b, gamma, arrays):  # pragma: no cover - compiled
+def _backup(x: int, b: np.ndarray, gamma: float, arrays: tuple[Any, ...]) -> None:  # pragma: no cover - compiled
     (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
      alpha, alpha_action, n_alpha, corner, support_index, support_value, support_size,
      point_value, delta, n_point, scratch, support, count, mark, path_block, path_belief,
@@ -398,8 +404,7 @@ def _backup(x, b, gamma, arrays):  # pragma: no cover - compiled
     # upper bound: a new point (or corner) where the backed-up value is lower
     value = -np.inf
     for a in range(n_actions):
-        if q_upper[a] > value:
-            value = q_upper[a]
+        value = max(value, q_upper[a])
     current = _upper_value(support_index[x], support_value[x], support_size[x], delta[x], n_point[x], corner[x], b)
     if value < current - _TOL:
         k = 0
@@ -409,8 +414,7 @@ def _backup(x, b, gamma, arrays):  # pragma: no cover - compiled
                 k += 1
                 last = s
         if k == 1:
-            if value < corner[x, last]:
-                corner[x, last] = value
+            corner[x, last] = min(corner[x, last], value)
             for i in range(n_point[x]):
                 base = 0.0
                 for j in range(support_size[x, i]):
@@ -455,7 +459,8 @@ def _backup(x, b, gamma, arrays):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _trial(x0, b0, epsilon, max_depth, follow_lower, gamma, arrays):  # pragma: no cover - compiled
+def _trial(x0: int, b0: np.ndarray, epsilon: float, max_depth: int, follow_lower: bool, gamma: float,
+           arrays: tuple[Any, ...]) -> int:  # pragma: no cover - compiled
     (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
      alpha, alpha_action, n_alpha, corner, support_index, support_value, support_size,
      point_value, delta, n_point, scratch, support, count, mark, path_block, path_belief,
@@ -506,8 +511,11 @@ def _trial(x0, b0, epsilon, max_depth, follow_lower, gamma, arrays):  # pragma: 
 
 
 @njit(cache=True, nogil=True)
-def _simulate(arrays, gamma, T_ptr, T_col, T_val, O_ptr, O_col, O_val, R_as, b0_cum, x0, start,
-              class_of, pair_of, terminal, episodes, horizon, seed):  # pragma: no cover
+def _simulate(arrays: tuple[Any, ...], gamma: float, T_ptr: np.ndarray, T_col: np.ndarray,
+              T_val: np.ndarray, O_ptr: np.ndarray, O_col: np.ndarray, O_val: np.ndarray,
+              R_as: np.ndarray, b0_cum: np.ndarray, x0: int, start: np.ndarray, class_of: np.ndarray,
+              pair_of: np.ndarray, terminal: np.ndarray, episodes: int, horizon: int,
+              seed: int) -> np.ndarray:  # pragma: no cover
     """Discounted returns (E,) of the max-vector policy: the true state moves by the model's
     T and O (stacked CSR, row a*S + s), the belief by the block steps it was solved with."""
     (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
@@ -603,10 +611,10 @@ def warm_up() -> float:
 
     start = time.perf_counter()
     one = np.ones((1, 1))
-    kernels.sawtooth(np.zeros((1, 1), dtype=np.int64), one, np.ones(1, dtype=np.int64), -np.ones(1), 1, np.ones(1), one)
-    kernels.step_bounds(np.ones(1), np.ones((1, 1, 1)), one, np.ones(1))
-    kernels.undominated(one, 1, 1)
-    tiny = SparsePOMDP(T=(one,), O=(one,), R_as=np.zeros((1, 1)), b0=np.ones(1), discount=0.5)
+    sawtooth(np.zeros((1, 1), dtype=np.int64), one, np.ones(1, dtype=np.int64), -np.ones(1), 1, np.ones(1), one)
+    step_bounds(np.ones(1), np.ones((1, 1, 1)), one, np.ones(1))
+    undominated(one, 1, 1)
+    tiny = SparsePOMDP(T=(sp.csr_matrix(one),), O=(sp.csr_matrix(one),), R_as=np.zeros((1, 1)), b0=np.ones(1), discount=0.5)
     blocks = BlockedModel.from_model(tiny)
     search = CompiledSearch(tiny, blocks, np.zeros((1, 1)), np.zeros((1, 1), dtype=np.int64), np.ones(1), capacity=4)
     search.trial(tiny.b0, 1.0, 2, False)

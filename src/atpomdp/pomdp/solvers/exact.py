@@ -31,7 +31,6 @@ from functools import lru_cache
 from itertools import combinations
 
 import numpy as np
-from scipy.optimize import linprog
 
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy
@@ -96,6 +95,8 @@ class BackupResult:
 
 def dominance_check(w: np.ndarray, others: np.ndarray) -> DominanceCheck:
     """Solve max δ s.t. (w - u)·b >= δ for every row u of ``others`` (K, S), b in the simplex."""
+    from scipy.optimize import linprog  # imported here: scipy.optimize is slow to import
+
     n_others, n_states = others.shape
     # Variables (b_1..b_S, δ): minimise -δ subject to δ + (u - w)·b <= 0, Σ b = 1, b >= 0.
     result = linprog(
@@ -108,7 +109,7 @@ def dominance_check(w: np.ndarray, others: np.ndarray) -> DominanceCheck:
         method="highs",
     )
     gaps = w[None, :] - others  # (K, S)
-    if result.status == 0:
+    if result.status == 0 and result.x is not None:
         belief = _to_simplex(result.x[:n_states], n_states)
         weights = np.clip(-np.asarray(result.ineqlin.marginals, dtype=float), 0.0, None)
     else:  # pragma: no cover - HiGHS solves these small bounded LPs; stay sound if it does not

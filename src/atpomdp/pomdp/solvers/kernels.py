@@ -33,13 +33,14 @@ def undominated(alpha: np.ndarray, n: int, size: int) -> np.ndarray:  # pragma: 
 
 def sawtooth_reference(points: np.ndarray, delta: np.ndarray, corner: np.ndarray, beliefs: np.ndarray) -> np.ndarray:
     """Sawtooth values, plain numpy: points (M, S), delta (M,), corner (S,), beliefs (K, S) -> (K,)."""
-    base = beliefs @ corner
+    base: np.ndarray = beliefs @ corner
     if len(points) == 0:
         return base
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(points[None, :, :] > 0, beliefs[:, None, :] / points[None, :, :], np.inf)
     c = ratio.min(axis=2)  # (K, M)
-    return base + np.minimum((c * delta[None, :]).min(axis=1), 0.0)
+    values: np.ndarray = base + np.minimum((c * delta[None, :]).min(axis=1), 0.0)
+    return values
 
 
 @njit(cache=True, nogil=True)
@@ -71,8 +72,7 @@ def sawtooth_value(
                 if c * d >= best:
                     break
         v = c * d
-        if v < best:
-            best = v
+        best = min(best, v)
     return base + best
 
 

@@ -221,7 +221,8 @@ class MDPOperators:
     def mdp(self, q: np.ndarray) -> np.ndarray:
         """One Bellman backup of MDP Q-values (A, S) -> (A, S): R + γ T max_a q."""
         future = (self.stacked_T @ q.max(axis=0)).reshape(self.n_actions, self.n_states)
-        return self.R_as + self.discount * future
+        backed_up: np.ndarray = self.R_as + self.discount * future
+        return backed_up
 
     def fib(self, alphas: np.ndarray) -> np.ndarray:
         """One FIB backup (A, S) -> (A, S): R + γ Σ_o max_a' TO[a, o] @ alphas[a']."""

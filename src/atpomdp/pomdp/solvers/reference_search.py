@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atpomdp.pomdp.solvers import kernels
 from atpomdp.pomdp.solvers.bounds import LowerBound, UpperBound
+from atpomdp.pomdp.solvers.kernels import step_bounds
 from atpomdp.pomdp.solvers.structure import BlockedModel, BlockTransitions
 from atpomdp.pomdp.sparse import SparsePOMDP
 
@@ -57,7 +57,7 @@ class ReferenceSearch:
         q_base = immediate.copy()
         steps = []
         for tr, step in zip(self.blocks.transitions[x], self._steps[x]):
-            G, prob, best, score, base = kernels.step_bounds(
+            G, prob, best, score, base = step_bounds(
                 b, step, self.lower[tr.target].alphas, self.upper[tr.target].corner
             )
             np.add.at(q_lower, tr.pairs[:, 0], self.gamma * score)

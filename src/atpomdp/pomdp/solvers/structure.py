@@ -93,8 +93,8 @@ def observable_blocks(
             first = np.ones(len(g), dtype=bool)
             first[1:] = g[1:] != g[:-1]
             heads = np.repeat(c[first], np.diff(np.flatnonzero(np.append(first, True))))
-            rows.append(heads)
-            cols.append(c)
+            rows.append(heads.astype(np.int64))
+            cols.append(c.astype(np.int64))
         rows.append(np.arange(n))
         cols.append(labels)
         graph = sp.coo_matrix(
