@@ -15,12 +15,20 @@ from contextlib import AbstractContextManager, contextmanager
 from pathlib import Path
 
 import pytest
+from hypothesis import settings as hypothesis_settings
 from sqlalchemy import URL, Engine, create_engine, make_url
 from sqlalchemy.exc import SQLAlchemyError
 
 from atpomdp.domain import build_model, load_params
 from atpomdp.domain.solved import cached_policy_path
 from atpomdp.pomdp.policy import AlphaVectorPolicy
+
+
+# Property tests: no per-example deadline on a loaded 2-core machine; on CI (CI=true) the
+# examples are derandomised, so a run is repeatable and a failure can be reproduced.
+hypothesis_settings.register_profile("dev", deadline=None)
+hypothesis_settings.register_profile("ci", deadline=None, derandomize=True, print_blob=True)
+hypothesis_settings.load_profile("ci" if os.environ.get("CI") else "dev")
 
 
 @pytest.fixture(scope="session")

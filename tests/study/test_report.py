@@ -246,3 +246,14 @@ def test_the_report_can_share_a_folder_with_the_study_files(tmp_path: Path):
     assert result.exit_code == 0, result.output
     assert (tmp_path / "students.csv").read_text() == "the study's own table\n"
     assert len(read_csv(tmp_path / TABLES_DIR / "students.csv")) == 7
+
+
+def test_without_matplotlib_the_report_says_which_extra_it_needs(monkeypatch, tmp_path) -> None:
+    import sys
+
+    from atpomdp.study.report import ReportUnavailableError
+
+    # a module set to None in sys.modules cannot be imported: as if matplotlib were not installed
+    monkeypatch.setitem(sys.modules, "matplotlib.figure", None)
+    with pytest.raises(ReportUnavailableError, match=r"atpomdp\[report\]"):
+        write_report(STUDY, tmp_path)

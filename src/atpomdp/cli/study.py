@@ -2,19 +2,25 @@
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import math
-from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from atpomdp.cli.common import MAX_SESSION_MINUTES, MAX_TIME_LIMIT_S, SolveProgress, console, err_console, fail, positive
+from atpomdp.cli.common import (
+    MAX_SESSION_MINUTES,
+    MAX_TIME_LIMIT_S,
+    SolveProgress,
+    console,
+    err_console,
+    fail,
+    positive,
+)
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT
 from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
+from atpomdp.study.report import ReportUnavailableError, write_report
 from atpomdp.study.simulate import (
     DIFFICULTIES,
     ENGINES,
@@ -25,7 +31,6 @@ from atpomdp.study.simulate import (
     summarize,
     write_outputs,
 )
-from atpomdp.tutoring.events import Event
 
 app = typer.Typer(help="Simulated studies and the analysis of study logs.", no_args_is_help=True, add_completion=False)
 
@@ -50,13 +55,6 @@ OPTION_OF_FIELD = {
 
 def _option_error(exc: StudyConfigError) -> typer.Exit:
     return fail(f"{OPTION_OF_FIELD.get(exc.field, exc.field)}: {exc}")
-
-
-def _report_writer() -> Callable[[Iterable[Event], Path], Path] | None:
-    """``atpomdp.study.analysis.write_report`` if that module provides it, else ``None``."""
-    if importlib.util.find_spec("atpomdp.study.analysis") is None:
-        return None
-    return getattr(importlib.import_module("atpomdp.study.analysis"), "write_report", None)
 
 
 def _number(value: float) -> str:
@@ -136,11 +134,10 @@ def simulate(
 
     if not report:
         return
-    write_report = _report_writer()
-    if write_report is None:
-        console.print("[yellow]no report: the analysis module (atpomdp.study.analysis.write_report) is not available[/]")
-        return
-    report_path = write_report(result.iter_events(), out)
+    try:
+        report_path = write_report(result.iter_events(), out)
+    except ReportUnavailableError as exc:
+        raise fail(str(exc)) from None
     console.print(f"report: {report_path}")
 
 

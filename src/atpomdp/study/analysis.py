@@ -669,13 +669,3 @@ def _power(nlg_test: TTestResult | NotComputed) -> PowerResult | NotComputed:
     return _attempt(test, f"observed Cohen's d = {nlg_test.cohen_d:.4g}",
                     lambda: n_per_arm_for_power(nlg_test.cohen_d, alpha=0.05, power=0.8))
 
-
-def write_report(events: Iterable[Event], out_dir: Path) -> Path:
-    """Analyse ``events`` and write the report into ``out_dir``; returns ``report.md``'s path.
-
-    The same as :func:`atpomdp.study.report.write_report` (here too, for callers that look for
-    it next to :func:`analyze_events`).
-    """
-    from atpomdp.study.report import write_report as write
-
-    return write(events, out_dir)

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from atpomdp.study.analysis import ACTIONS, ActionRate, ScoreSummary, StudentSummary
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 ARM_COLOURS = {"fixed": "#8c8c8c", "pomdp": "#1f77b4"}
 OTHER_COLOURS = ("#ff7f0e", "#2ca02c", "#d62728", "#9467bd")
@@ -27,8 +29,26 @@ def _colour(arm: str, index: int) -> str:
     return ARM_COLOURS.get(arm, OTHER_COLOURS[index % len(OTHER_COLOURS)])
 
 
-def _save(fig: Figure, path: Path) -> Path:
+class ReportUnavailableError(RuntimeError):
+    """The figures need matplotlib, an optional dependency (the ``report`` extra)."""
+
+
+def _figure(figsize: tuple[float, float]) -> Figure:
+    """A new figure on its own Agg canvas; matplotlib is imported here, not at start-up, so
+    the tutor runs without it."""
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError:
+        raise ReportUnavailableError(
+            "The study report's figures need matplotlib: pip install 'atpomdp[report]'."
+        ) from None
+    fig = Figure(figsize=figsize)
     FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Figure, path: Path) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, format="png", dpi=DPI)
@@ -41,7 +61,7 @@ def _err(values: Sequence[float | None]) -> list[float]:
 
 def plot_help_actions(rates: Sequence[ActionRate], conditions: Sequence[str], path: Path) -> Path:
     """Figure 3a: mean help actions of each kind per student per session, one bar per arm."""
-    fig = Figure(figsize=(8, 4.2))
+    fig = _figure((8, 4.2))
     ax = fig.add_subplot()
     x = np.arange(len(ACTIONS))
     width = 0.8 / max(1, len(conditions))
@@ -60,7 +80,7 @@ def plot_help_actions(rates: Sequence[ActionRate], conditions: Sequence[str], pa
 
 def plot_pre_post(summaries: Sequence[ScoreSummary], conditions: Sequence[str], path: Path) -> Path:
     """Figure 3b: mean pretest and posttest scores, grouped by arm."""
-    fig = Figure(figsize=(5.5, 4.2))
+    fig = _figure((5.5, 4.2))
     ax = fig.add_subplot()
     x = np.arange(len(conditions))
     width = 0.38
@@ -82,7 +102,7 @@ def plot_pre_post(summaries: Sequence[ScoreSummary], conditions: Sequence[str], 
 def plot_nlg(summaries: Sequence[ScoreSummary], students: Sequence[StudentSummary],
              conditions: Sequence[str], path: Path) -> Path:
     """Figure 3c: mean normalised learning gain by arm, with each student as a dot (small arms)."""
-    fig = Figure(figsize=(4.5, 4.2))
+    fig = _figure((4.5, 4.2))
     ax = fig.add_subplot()
     x = np.arange(len(conditions))
     rows = {s.condition: s for s in summaries if s.measure == "nlg"}

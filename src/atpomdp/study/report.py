@@ -14,6 +14,7 @@ analyses the events (:func:`analyze_events`) and writes into ``out_dir``:
 from __future__ import annotations
 
 import csv
+import importlib.util
 from collections.abc import Iterable, Sequence
 from dataclasses import fields, is_dataclass
 from pathlib import Path
@@ -31,6 +32,7 @@ from atpomdp.study.analysis import (
     StudyAnalysis,
     analyze_events,
 )
+from atpomdp.study.plots import ReportUnavailableError
 from atpomdp.study.stats import (
     ChiSquareResult,
     NotComputed,
@@ -51,6 +53,14 @@ TABLE_NAMES = ("students", "help_counts", "action_rates", "scores", "tests", "ch
 #: Figure file names, keyed by the paper's panel.
 FIGURES = {"3a": "fig3a_help_actions.png", "3b": "fig3b_pre_post.png", "3c": "fig3c_nlg.png"}
 DASH = "—"
+
+
+__all__ = ["ReportUnavailableError", "report_available", "write_report"]
+
+
+def report_available() -> bool:
+    """Whether the report's figures can be drawn here (matplotlib, the ``report`` extra)."""
+    return importlib.util.find_spec("matplotlib") is not None
 
 
 def write_report(events: Iterable[Event], out_dir: Path) -> Path:

@@ -55,6 +55,7 @@ from atpomdp.runtime import Runtime
 from atpomdp.service import accounts
 from atpomdp.service.study import DEMO_PREFIX, StudyRuleError, StudyService, TestResult, is_demo
 from atpomdp.storage.repository import PendingTestRecord
+from atpomdp.study.report import report_available, write_report
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.assessment import TEST_QUESTIONS, TestRun, TestScore
 from atpomdp.tutoring.events import Event, EventType, write_csv, write_jsonl
@@ -964,9 +965,12 @@ def export_jsonl(researcher: ResearcherDep, study: StudyDep) -> Response:
 def export_report(researcher: ResearcherDep, study: StudyDep) -> Response:
     """The study analysis report on the data so far: a zip of everything the report writer
     made (report.md, figures, tables)."""
-    # Imported on first use: the report's plotting stack is not needed to serve tablets.
-    from atpomdp.study.report import write_report
-
+    if not report_available():
+        raise HTTPException(
+            404,
+            "The study report is not available on this server: its figures need matplotlib "
+            "(pip install 'atpomdp[report]').",
+        )
     events = study.study_events()
     buffer = io.BytesIO()
     with tempfile.TemporaryDirectory(prefix="atpomdp-report-") as folder:
