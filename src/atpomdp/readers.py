@@ -40,7 +40,7 @@ def read_text(path: Path, error: type[ValueError], what: str = "file") -> str:
         with path.open("rb") as handle:
             data = handle.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
-        raise error(f"{path}: cannot read the {what}: {exc.strerror or exc}") from None
+        raise error(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
     if len(data) > MAX_FILE_BYTES:
         raise error(f"{path}: the {what} is larger than {MAX_FILE_BYTES // (1024 * 1024)} MB.")
     try:

@@ -254,7 +254,7 @@ def test_json_syntax_error_names_file_and_line(tmp_path: Path) -> None:
     text = json.dumps(valid_policy_dict(), indent=1).splitlines()
     text[3] = text[3] + " oops"
     path = write_json(tmp_path, "\n".join(text))
-    with pytest.raises(PolicyFileError, match="^" + re.escape(f"{path}: line 4: not valid JSON")):
+    with pytest.raises(PolicyFileError, match="^" + re.escape(f"{path}, line 4, column ") + ".*not valid JSON"):
         AlphaVectorPolicy.load(path)
 
 

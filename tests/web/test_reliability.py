@@ -229,7 +229,7 @@ def test_a_failed_commit_is_reported_changes_nothing_and_the_next_try_works(make
         message = {"type": "answer", "text": correct_answer(started["view"]["problem"]), "seconds": 0.3, "position": started["position"]}
         ws.send_json(message)
         error = ws.receive_json()
-        assert (error["type"], error["code"]) == ("error", "server_error")
+        assert (error["type"], error["code"]) == ("error", "waiting") and error["retry_after_s"] > 0
         assert store.load_state("s1") == state and len(store.events("s1")) == events
         ws.send_json(message)
         reply = ws.receive_json()

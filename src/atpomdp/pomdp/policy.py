@@ -11,6 +11,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from atpomdp.pomdp.model import TabularPOMDP
+from atpomdp.readers import parse_json, read_text
 
 JSON_FORMAT = "atpomdp-alpha-policy"
 
@@ -25,6 +26,10 @@ class Policy(Protocol):
     def action_values(self, belief: np.ndarray) -> np.ndarray:
         """A value for each action at ``belief``, shape (A,), that explains the choice."""
         ...
+
+
+#: The most actions a policy may have when its actions are not named (they get labels a0, a1...).
+MAX_UNLABELLED_ACTIONS = 100_000
 
 
 class PolicyFileError(ValueError):
@@ -71,6 +76,11 @@ class AlphaVectorPolicy:
         if not np.isfinite(alphas).all():
             raise ValueError("alpha vectors must be finite")
         n_actions = len(self.actions) if self.actions else int(acts.max()) + 1
+        if not self.actions and n_actions > MAX_UNLABELLED_ACTIONS:  # each would get a label a0, a1...
+            raise ValueError(
+                f"alpha action {n_actions - 1} without action labels; at most {MAX_UNLABELLED_ACTIONS - 1} "
+                "unless the actions are named"
+            )
         if acts.min() < 0 or acts.max() >= n_actions:
             raise ValueError(f"alpha actions must lie in 0..{n_actions - 1}")
         if self.states and len(self.states) != alphas.shape[1]:
@@ -140,17 +150,10 @@ class AlphaVectorPolicy:
     @classmethod
     def load(cls, path: str | Path, actions: Sequence[str] = (), states: Sequence[str] = ()) -> AlphaVectorPolicy:
         path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise PolicyFileError(f"{path}: cannot read policy file: {exc.strerror}") from None
+        text = read_text(path, PolicyFileError, "policy file")
         if path.suffix == ".alpha":
             return cls.from_alpha_text(text, actions=actions, states=states, origin=str(path))
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise PolicyFileError(f"{path}: line {exc.lineno}: not valid JSON: {exc.msg}") from None
-        return cls.from_dict(data, origin=str(path))
+        return cls.from_dict(parse_json(text, str(path), PolicyFileError), origin=str(path))
 
     def to_dict(self) -> dict[str, Any]:
         return {

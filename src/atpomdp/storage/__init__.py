@@ -8,6 +8,7 @@ Typical use::
 """
 
 from atpomdp.storage.db import (
+    UNAVAILABLE_ERRORS,
     current_revision,
     default_sqlite_url,
     downgrade,
@@ -27,6 +28,7 @@ from atpomdp.storage.repository import (
 )
 
 __all__ = [
+    "UNAVAILABLE_ERRORS",
     "AttemptTimeRecord",
     "BeliefRecord",
     "LoginSessionRecord",

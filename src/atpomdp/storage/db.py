@@ -16,6 +16,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import sqlalchemy.exc
 from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
@@ -38,6 +39,15 @@ def default_sqlite_url(path: str | Path) -> str:
     current directory)."""
     absolute = Path(path).expanduser().resolve()
     return URL.create("sqlite", database=str(absolute)).render_as_string(hide_password=False)
+
+
+#: Errors that mean the database cannot take work just now (unreachable, restarting, its disk
+#: full or read-only), as opposed to a bug: the input was not stored and may be sent again.
+UNAVAILABLE_ERRORS: tuple[type[Exception], ...] = (
+    sqlalchemy.exc.OperationalError,
+    sqlalchemy.exc.InterfaceError,
+    sqlalchemy.exc.TimeoutError,
+)
 
 
 def make_engine(url: str | URL) -> Engine:

@@ -27,6 +27,10 @@ Server to tablet::
     {"type": "update", "seq", "event", "kind", "utterances", "view", "position",
      "session_active", "sessions_completed", "feedback"}
     {"type": "error", "code", "message"}                  nothing changed
+    {"type": "error", "code": "waiting", "message", "retry_after_s"}
+                                                          the database cannot take it just now
+                                                          (unreachable, disk full): nothing was
+                                                          stored; send the same input again later
     {"type": "pong"}
 
 ``event`` is ``connected`` (idle, no session running), ``started``, ``resumed`` (on connecting
@@ -76,7 +80,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from atpomdp.runtime import Runtime
 from atpomdp.service.study import StudyService
-from atpomdp.storage import SqlStore
+from atpomdp.storage import UNAVAILABLE_ERRORS, SqlStore
 from atpomdp.storage.repository import PendingTestRecord, StalePendingTestError
 from atpomdp.tutoring import script
 from atpomdp.tutoring.actions import Utterance
@@ -598,6 +602,12 @@ class SessionHub:
                 await self._handle(live, connection, message)
             except BadMessage as exc:
                 connection.send(_error(exc.code, str(exc)))
+            except UNAVAILABLE_ERRORS as exc:
+                # Nothing was committed, so nothing is acknowledged; the tablet waits and sends
+                # the same input again, and the session is reloaded from the database then.
+                log.warning("the database could not take an input of student %s: %s", live.student_id, exc)
+                live.session, live.loaded = None, False
+                connection.send({**_error("waiting", WAITING_MESSAGE), "retry_after_s": RETRY_AFTER_S})
             except Exception:  # any failure is logged (log.exception) and reported to the tablet
                 # The engine restores its last committed state on a failure; reload it from the
                 # database next time in case the failure was the database itself.
@@ -815,10 +825,11 @@ class SessionHub:
         live.test, live.test_version = self._pending_run(pending)
         live.sessions_completed = 0 if saved is None else saved.sessions_completed
         if live.test is not None and live.taking_test:
-            live.position = test_position(live.test, live.test_version)
+            position = test_position(live.test, live.test_version)
         else:
-            live.position = state_position(None if session is None else session.to_state())
-        live.position_since = time.monotonic()
+            position = state_position(None if session is None else session.to_state())
+        if position != live.position:  # reloaded after a failure: the same question stays on screen
+            live.position, live.position_since = position, time.monotonic()
         return session
 
     def _moved(self, live: LiveStudent) -> None:
@@ -910,6 +921,11 @@ class SessionHub:
             if reply is not None:
                 self._moved(live)
                 self._broadcast(live, "ended", reply.utterances, reply)
+
+
+#: What a tablet is told while the database cannot take inputs, and how soon to try again.
+WAITING_MESSAGE = "Waiting for the tutor to be ready again. Your answer was not saved yet; it will be sent again."
+RETRY_AFTER_S = 2.0
 
 
 def _error(code: str, message: str) -> dict[str, Any]:

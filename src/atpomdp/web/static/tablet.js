@@ -66,6 +66,7 @@
     testFocusNext: false, // focus the first empty box once the robot has finished speaking
     lastTestInput: null, // the test box or answer field the keypad types into
     sentEntries: {}, // box id -> the text sent (or saved) for the current question
+    lastSent: null, // the last input sent (not a test input), sent again after a "waiting" error
   };
 
   const speaker = new Robot.Speaker(document.querySelector(".robot-area .robot"), el.caption, {
@@ -107,6 +108,10 @@
   }
 
   function onError(message) {
+    if (message.code === "waiting") {
+      onDatabaseWaiting(message);
+      return;
+    }
     if (state.mode === "test" || state.testInFlight) {
       onTestError(message);
       return;
@@ -118,7 +123,30 @@
     updateControls();
   }
 
+  // The server could not store the last input (its database is unreachable or full): nothing
+  // was saved, so the tablet shows that it is waiting and sends the same input again.
+  function onDatabaseWaiting(message) {
+    Robot.setConnection(el.connection, false, message.message);
+    const retryMs = 1000 * (message.retry_after_s || 2);
+    if (state.testInFlight) {
+      clearTimeout(state.testTimer);
+      state.testOutbox.unshift(state.testInFlight);
+      state.testInFlight = null;
+      setTimeout(pumpTest, retryMs);
+      return;
+    }
+    const again = state.lastSent;
+    clearTimeout(state.waitTimer);
+    state.waiting = true;
+    updateControls();
+    state.waitTimer = setTimeout(() => {
+      if (again && state.online) send(again);
+      else { state.waiting = false; updateControls(); }
+    }, retryMs);
+  }
+
   function onUpdate(message) {
+    if (state.online) Robot.setConnection(el.connection, true, "Connected");
     if (message.event === "test") {
       onTestUpdate(message);
       return;
@@ -610,6 +638,7 @@
   }
 
   function send(message) {
+    state.lastSent = message;
     if (!socket.send(message)) {
       el.entryMessage.textContent = "Not connected right now. Wait a moment and try again.";
       return false;

@@ -1,0 +1,49 @@
+"""Mutation fuzzing of every parser of user input: how each input ended.
+
+For each parser (see :mod:`benchmarks.fuzzing`): inputs run, valid results, the parser's own
+error, any other exception, and inputs over the time or memory budget. The target is zero in
+the last two columns; a few failing inputs are printed under the table when there are any.
+
+Run: ``python -m benchmarks fuzz`` (5,000 inputs per parser; ``--quick``: 300).
+"""
+
+from __future__ import annotations
+
+import time
+
+from rich.console import Console
+from rich.table import Table
+
+from benchmarks.fuzzing import MEMORY_BUDGET_BYTES, PER_BYTE_S, TIME_BUDGET_S, campaign, targets
+
+INPUTS = 5_000
+QUICK_INPUTS = 300
+
+
+def main(quick: bool = False, console: Console | None = None, inputs: int | None = None, seed: int = 0) -> None:
+    console = console or Console()
+    n = inputs or (QUICK_INPUTS if quick else INPUTS)
+    table = Table(title=f"mutation fuzzing: {n} inputs per parser (seed {seed})")
+    for column in ("parser", "inputs", "valid", "own error", "other exception", "over time/memory", "slowest s", "peak MB", "run s"):
+        table.add_column(column, justify="left" if column == "parser" else "right")
+    failures: list[tuple[str, str, str]] = []
+    for target in targets():
+        started = time.perf_counter()
+        result = campaign(target, n, seed=seed)
+        table.add_row(
+            target.name, str(result.inputs), str(result.valid), str(result.own_error),
+            str(result.other_exception), str(result.over_budget), f"{result.slowest_s:.2f}",
+            f"{result.largest_bytes / 2**20:.1f}", f"{time.perf_counter() - started:.1f}",
+        )
+        failures += [(target.name, what, shown) for shown, what in result.failures]
+    console.print(table)
+    console.print(
+        f"budget per input: {TIME_BUDGET_S:g} s (plus {PER_BYTE_S * 1e6:g} µs per byte for .pomdp and .alpha files) "
+        f"and {MEMORY_BUDGET_BYTES // 2**20} MB traced by tracemalloc"
+    )
+    for name, what, shown in failures:
+        console.print(f"[red]{name}[/]: {what}\n    input {shown}", highlight=False)
+
+
+if __name__ == "__main__":
+    main()
