@@ -4,11 +4,14 @@ For each parser (see :mod:`benchmarks.fuzzing`): inputs run, valid results, the 
 error, any other exception, and inputs over the time or memory budget. The target is zero in
 the last two columns; a few failing inputs are printed under the table when there are any.
 
-Run: ``python -m benchmarks fuzz`` (5,000 inputs per parser; ``--quick``: 300).
+Run: ``python -m benchmarks fuzz`` (5,000 inputs per parser; ``--quick``: 300; ``--inputs N``,
+``--seed S``).
 """
 
 from __future__ import annotations
 
+import argparse
+import sys
 import time
 
 from rich.console import Console
@@ -20,9 +23,12 @@ INPUTS = 5_000
 QUICK_INPUTS = 300
 
 
-def main(quick: bool = False, console: Console | None = None, inputs: int | None = None, seed: int = 0) -> None:
+def main(quick: bool = False, console: Console | None = None, argv: list[str] | None = None) -> None:
+    """``python -m benchmarks fuzz [--inputs N] [--seed S]``"""
+    options = parse_options(argv or [])
     console = console or Console()
-    n = inputs or (QUICK_INPUTS if quick else INPUTS)
+    seed = options["seed"]
+    n = options["inputs"] or (QUICK_INPUTS if quick else INPUTS)
     table = Table(title=f"mutation fuzzing: {n} inputs per parser (seed {seed})")
     for column in ("parser", "inputs", "valid", "own error", "other exception", "over time/memory", "slowest s", "peak MB", "run s"):
         table.add_column(column, justify="left" if column == "parser" else "right")
@@ -45,5 +51,14 @@ def main(quick: bool = False, console: Console | None = None, inputs: int | None
         console.print(f"[red]{name}[/]: {what}\n    input {shown}", highlight=False)
 
 
+def parse_options(argv: list[str]) -> dict[str, int | None]:
+    """Options after ``python -m benchmarks fuzz``: ``--inputs N`` per parser, ``--seed S``."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks fuzz")
+    parser.add_argument("--inputs", type=int, default=None, help=f"inputs per parser (default {INPUTS}; --quick {QUICK_INPUTS})")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    return {"inputs": args.inputs, "seed": args.seed}
+
+
 if __name__ == "__main__":
-    main()
+    main(argv=sys.argv[1:])

@@ -33,7 +33,12 @@ from atpomdp.pomdp.cassandra import PomdpFormatError, read_pomdp
 from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
 from atpomdp.pomdp.solvers import QMDPSolver
 from atpomdp.tutoring.content.answers import NotAnAnswer, parse_answer
-from atpomdp.tutoring.content.bank import ProblemBank, ProblemFileError, comparable_problem, load_problems
+from atpomdp.tutoring.content.bank import (
+    ProblemBank,
+    ProblemFileError,
+    comparable_problem,
+    load_problems,
+)
 from atpomdp.tutoring.content.division import long_division_layout
 from atpomdp.tutoring.params_fit import check_tutor_params
 from atpomdp.web.hub import BadMessage, parse_tablet_message

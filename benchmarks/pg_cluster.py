@@ -18,6 +18,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
+from typing import Self
 
 
 def _bin_dir() -> Path:
@@ -64,7 +65,7 @@ class ThrowawayPostgres:
     def _run(self, *args: str) -> None:
         subprocess.run(
             [str(self.bin / args[0]), *args[1:]], check=True, capture_output=True, timeout=120,
-            preexec_fn=self._demote, cwd=self.folder,  # noqa: PLW1509  (demotion must happen in the child)
+            preexec_fn=self._demote, cwd=self.folder,
         )
 
     def start(self) -> None:
@@ -75,7 +76,7 @@ class ThrowawayPostgres:
         """Stop at once, closing every client connection (``-m fast``)."""
         self._run("pg_ctl", "-D", str(self.data), "-m", "fast", "-w", "stop")
 
-    def __enter__(self) -> ThrowawayPostgres:
+    def __enter__(self) -> Self:
         self._run("initdb", "-D", str(self.data), "-A", "trust", "-U", "postgres", "-E", "UTF8", "--no-sync")
         self.start()
         return self

@@ -1,19 +1,47 @@
-"""A bounded fuzz campaign per parser: every input is a valid result or the parser's own error,
-within its time and memory budget (the longer campaign is ``python -m benchmarks fuzz``)."""
+"""A bounded fuzz campaign per parser, driven by hypothesis: every input is a valid result or
+the parser's own error, within its time and memory budget. Hypothesis draws the seed and the
+random choices of the mutations (so a failure shrinks to few, small edits), and also raw bytes.
+The longer campaign, with the table, is ``python -m benchmarks fuzz``."""
 
 from __future__ import annotations
 
+import random
+
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from benchmarks.fuzzing import Target, campaign, targets
+from benchmarks.fuzzing import CampaignResult, Target, mutate, run_one, targets
 
-#: Inputs per parser in the suite: about 60 s for all of them on a 2-core machine.
-SUITE_INPUTS = 400
+#: Inputs per parser in the suite: under a minute for all of them on a 2-core machine.
+SUITE_INPUTS = 300
+
+TARGETS = targets()
 
 
-@pytest.mark.parametrize("target", targets(), ids=lambda t: t.name)
+def _mutants(target: Target) -> st.SearchStrategy[bytes]:
+    def edited(seed: bytes, rng: random.Random) -> bytes:
+        return mutate(seed, rng, target.tokens, target.seeds)
+
+    return st.one_of(
+        st.builds(edited, st.sampled_from(target.seeds), st.randoms(use_true_random=False)),
+        st.binary(max_size=256),
+        st.sampled_from(target.seeds),
+    )
+
+
+@pytest.mark.parametrize("target", TARGETS, ids=lambda t: t.name)
 def test_every_input_is_a_result_or_the_parsers_own_error(target: Target) -> None:
-    result = campaign(target, SUITE_INPUTS, seed=20191)
-    assert result.inputs == SUITE_INPUTS
-    assert result.valid > 0 and result.own_error > 0  # the campaign reached both outcomes
-    assert (result.other_exception, result.over_budget) == (0, 0), result.failures
+    result = CampaignResult(target.name)
+
+    @settings(max_examples=SUITE_INPUTS, deadline=None, database=None, derandomize=True,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    @given(_mutants(target))
+    def one_input(data: bytes) -> None:
+        before = (result.other_exception, result.over_budget)
+        run_one(target, data, result)
+        assert (result.other_exception, result.over_budget) == before, result.failures[-1]
+
+    one_input()
+    assert result.inputs >= SUITE_INPUTS  # hypothesis ran the whole campaign
+    assert result.valid > 0 and result.own_error > 0  # and it reached both outcomes
