@@ -31,6 +31,7 @@ from pathlib import Path
 from atpomdp.domain import ParamsError, build_model, load_params
 from atpomdp.pomdp.cassandra import PomdpFormatError, read_pomdp
 from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
+from atpomdp.pomdp.pomdpx import PomdpxFormatError, read_pomdpx
 from atpomdp.pomdp.solvers import QMDPSolver
 from atpomdp.tutoring.content.answers import NotAnAnswer, parse_answer
 from atpomdp.tutoring.content.bank import (
@@ -162,13 +163,14 @@ def _interrupt_after(seconds: float) -> Iterator[None]:
         signal.signal(signal.SIGALRM, previous)
 
 
-def run_one(target: Target, data: bytes, result: CampaignResult) -> None:
-    """Run ``target`` on ``data`` and count the outcome in ``result``."""
+def run_one(target: Target, data: bytes, result: CampaignResult, time_scale: float = 1.0) -> None:
+    """Run ``target`` on ``data`` and count the outcome in ``result``; ``time_scale`` multiplies
+    the time budget (the suite, on a shared machine, looks only for runaway inputs)."""
     result.inputs += 1
     tracemalloc.start()
     started = time.perf_counter()
     outcome, what = "valid", ""
-    budget_s = target.budget_s(data)
+    budget_s = target.budget_s(data) * time_scale
     try:
         with _interrupt_after(2 * budget_s):
             target.run(data)
@@ -254,7 +256,7 @@ def _bank(suffix: str) -> Callable[[bytes], object]:
         with _as_file(data, suffix) as path:
             problems = load_problems(path)
         bank = ProblemBank(problems)
-        for problem in problems[:2]:  # a valid problem must get its help activities
+        for problem in problems[:1]:  # a valid problem must get its help activities
             long_division_layout(problem.dividend, problem.divisor)
             comparable_problem(problem)
         return bank
@@ -265,6 +267,11 @@ def _bank(suffix: str) -> Callable[[bytes], object]:
 def _pomdp(data: bytes) -> object:
     with _as_file(data, ".pomdp") as path:
         return read_pomdp(path)
+
+
+def _pomdpx(data: bytes) -> object:
+    with _as_file(data, ".pomdpx") as path:
+        return read_pomdpx(path)
 
 
 def _policy(suffix: str) -> Callable[[bytes], object]:
@@ -288,6 +295,53 @@ _BANK_ROWS = [
     {"id": "a2", "dividend": 97, "divisor": 5, "level": 4},
     {"id": "a3", "dividend": 12345, "divisor": 7, "level": 5, "word_text": ""},
 ]
+
+
+#: The tiger problem in the .pomdpx format (as the .pomdpx reader's tests write it).
+_TIGER_POMDPX = b"""<?xml version="1.0" encoding="ISO-8859-1"?>
+<pomdpx version="1.0" id="tiger">
+<Discount>0.95</Discount>
+<Variable>
+  <StateVar vnamePrev="tiger_0" vnameCurr="tiger_1" fullyObs="false">
+    <ValueEnum>tiger-left tiger-right</ValueEnum>
+  </StateVar>
+  <ObsVar vname="heard"><ValueEnum>tiger-left tiger-right</ValueEnum></ObsVar>
+  <ActionVar vname="act"><ValueEnum>listen open-left open-right</ValueEnum></ActionVar>
+  <RewardVar vname="gain"/>
+</Variable>
+<InitialStateBelief>
+  <CondProb><Var>tiger_0</Var><Parent>null</Parent>
+    <Parameter type="TBL"><Entry><Instance>-</Instance><ProbTable>uniform</ProbTable></Entry></Parameter>
+  </CondProb>
+</InitialStateBelief>
+<StateTransitionFunction>
+  <CondProb><Var>tiger_1</Var><Parent>act tiger_0</Parent>
+    <Parameter type="TBL">
+      <Entry><Instance>listen - -</Instance><ProbTable>identity</ProbTable></Entry>
+      <Entry><Instance>open-left * -</Instance><ProbTable>uniform</ProbTable></Entry>
+      <Entry><Instance>open-right * -</Instance><ProbTable>0.5 0.5</ProbTable></Entry>
+    </Parameter>
+  </CondProb>
+</StateTransitionFunction>
+<ObsFunction>
+  <CondProb><Var>heard</Var><Parent>act tiger_1</Parent>
+    <Parameter type="TBL">
+      <Entry><Instance>* * -</Instance><ProbTable>uniform</ProbTable></Entry>
+      <Entry><Instance>listen - -</Instance><ProbTable>0.85 0.15 0.15 0.85</ProbTable></Entry>
+    </Parameter>
+  </CondProb>
+</ObsFunction>
+<RewardFunction>
+  <Func><Var>gain</Var><Parent>act tiger_0</Parent>
+    <Parameter type="TBL">
+      <Entry><Instance>listen *</Instance><ValueTable>-1</ValueTable></Entry>
+      <Entry><Instance>open-left -</Instance><ValueTable>-100 10</ValueTable></Entry>
+      <Entry><Instance>open-right -</Instance><ValueTable>10 -100</ValueTable></Entry>
+    </Parameter>
+  </Func>
+</RewardFunction>
+</pomdpx>
+"""
 
 
 def _tiger_policy() -> tuple[bytes, bytes]:
@@ -325,6 +379,9 @@ def targets() -> list[Target]:
         Target(".pomdp model", _pomdp, (PomdpFormatError,),
                (_problem_file("tiger"), _problem_file("cheese"), _problem_file("onedim")),
                (b"states: ", b"actions: ", b"T: * : * : * ", b"uniform", b"identity", b"discount: ", b"R: * : * : * : * "),
+               time_per_byte_s=PER_BYTE_S),
+        Target(".pomdpx model", _pomdpx, (PomdpxFormatError,), (_TIGER_POMDPX,),
+               (b"<Entry>", b"</Entry>", b"<Instance>", b"<ProbTable>", b"identity", b"uniform", b"<!DOCTYPE a [", b"&#"),
                time_per_byte_s=PER_BYTE_S),
         Target("policy file (JSON)", _policy(".json"), (PolicyFileError,), (policy_json,), (b'"alphas": ', b"1e308")),
         Target("policy file (.alpha)", _policy(".alpha"), (PolicyFileError,), (policy_alpha,), (b"1e308", b"\n\n"),

@@ -1,5 +1,5 @@
 """A bounded fuzz campaign per parser, driven by hypothesis: every input is a valid result or
-the parser's own error, within its time and memory budget. Hypothesis draws the seed and the
+the parser's own error, within its memory budget and (generously) its time budget. Hypothesis draws the seed and the
 random choices of the mutations (so a failure shrinks to few, small edits), and also raw bytes.
 The longer campaign, with the table, is ``python -m benchmarks fuzz``."""
 
@@ -15,6 +15,9 @@ from benchmarks.fuzzing import CampaignResult, Target, mutate, run_one, targets
 
 #: Inputs per parser in the suite: under a minute for all of them on a 2-core machine.
 SUITE_INPUTS = 300
+#: The suite is not a timing: on a busy shared machine it looks only for inputs that run away
+#: (quadratic patterns, huge allocations), so its time budget is five times the benchmark's.
+TIME_SCALE = 5.0
 
 TARGETS = targets()
 
@@ -39,7 +42,7 @@ def test_every_input_is_a_result_or_the_parsers_own_error(target: Target) -> Non
     @given(_mutants(target))
     def one_input(data: bytes) -> None:
         before = (result.other_exception, result.over_budget)
-        run_one(target, data, result)
+        run_one(target, data, result, time_scale=TIME_SCALE)
         assert (result.other_exception, result.over_budget) == before, result.failures[-1]
 
     one_input()

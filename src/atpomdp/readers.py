@@ -11,6 +11,7 @@ violation raises the caller's own error class (a :class:`ValueError` subclass), 
 from __future__ import annotations
 
 import json
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -38,7 +39,9 @@ def read_text(path: Path, error: type[ValueError], what: str = "file") -> str:
     """The text of ``path``, or ``error`` naming the file (and line, for bad UTF-8)."""
     try:
         with path.open("rb") as handle:
-            data = handle.read(MAX_FILE_BYTES + 1)
+            # The size first: read(MAX_FILE_BYTES + 1) would allocate that much for any file.
+            size = os.fstat(handle.fileno()).st_size
+            data = handle.read(size + 1 if 0 < size <= MAX_FILE_BYTES else MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise error(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
     if len(data) > MAX_FILE_BYTES:

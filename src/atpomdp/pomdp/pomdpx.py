@@ -38,7 +38,7 @@ from atpomdp.pomdp.sparse import SparsePOMDP
 __all__ = ["PomdpxFormatError", "parse_pomdpx", "read_pomdpx"]
 
 _MAX_DIGITS = 18
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+_NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?\Z")  # no overlapping repeats: linear
 
 
 class PomdpxFormatError(PomdpFormatError):
@@ -65,19 +65,21 @@ class _Element:
 def _parse_xml(data: bytes, origin: str) -> _Element:
     parser = expat.ParserCreate()
     stack: list[_Element] = []
+    texts: list[list[str]] = []  # the text pieces of each open element (joined once: linear)
     root: list[_Element] = []
 
     def start(tag: str, attrib: dict[str, str]) -> None:
         element = _Element(tag, dict(attrib), parser.CurrentLineNumber)
         (stack[-1].children if stack else root).append(element)
         stack.append(element)
+        texts.append([])
 
     def end(tag: str) -> None:
-        stack.pop()
+        stack.pop().text = "".join(texts.pop())
 
     def text(chars: str) -> None:
-        if stack:
-            stack[-1].text += chars
+        if texts:
+            texts[-1].append(chars)
 
     parser.StartElementHandler = start
     parser.EndElementHandler = end
@@ -86,6 +88,8 @@ def _parse_xml(data: bytes, origin: str) -> _Element:
         parser.Parse(data, True)
     except expat.ExpatError as error:
         raise PomdpxFormatError(f"not well-formed XML: {expat.ErrorString(error.code)}", origin, error.lineno) from None
+    except LookupError as error:  # the XML declaration names an encoding Python does not know
+        raise PomdpxFormatError(f"unknown encoding: {str(error)[:80]}", origin, 1) from None
     if not root or root[0].tag != "pomdpx":
         raise PomdpxFormatError("the root element must be <pomdpx>", origin, root[0].line if root else None)
     return root[0]
