@@ -115,5 +115,15 @@ def test_scripted_terminal_session(tmp_path: Path, policy_file: Path) -> None:
     lines = tmp_path / "log.jsonl"
     assert run("export", "--db", str(db), "--format", "jsonl", "--student", "p1", "--out", str(lines)).returncode == 0
     assert read_events(lines) == store.events("p1")
+    # ... and as Parquet (the full engine log: beliefs, action values, help views), read back
+    # by the export itself and converted to CSV again, event for event
+    columns = tmp_path / "log.parquet"
+    assert run("export", "--db", str(db), "--format", "parquet", "--out", str(columns)).returncode == 0
+    from atpomdp.tutoring.event_table import read_parquet, table_to_events
+
+    assert list(table_to_events(read_parquet(columns))) == store.events()
+    again_csv = tmp_path / "again.csv"
+    assert run("export", "--log", str(columns), "--student", "p1", "--out", str(again_csv)).returncode == 0
+    assert again_csv.read_text() == log.read_text()
     missing = run("export", "--db", str(tmp_path / "nope.db"), "--out", str(log))
     assert missing.returncode == 2 and "no such database file" in missing.stderr

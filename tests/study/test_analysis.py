@@ -22,6 +22,7 @@ from atpomdp.study.analysis import (
     AnalysisError,
     analyze_events,
     load_events,
+    load_log,
 )
 from atpomdp.study.stats import (
     ChiSquareResult,
@@ -31,6 +32,7 @@ from atpomdp.study.stats import (
     n_per_arm_for_power,
 )
 from atpomdp.tutoring.assessment import TestScore as Score
+from atpomdp.tutoring.event_table import events_to_table, write_parquet
 from atpomdp.tutoring.events import Event, EventType, write_csv, write_jsonl
 
 # --------------------------------------------------------------------------- a scripted study
@@ -528,12 +530,16 @@ def test_load_events_from_files_and_directories(tmp_path: Path):
     folder.mkdir()
     (folder / "events.csv").write_text((tmp_path / "study.csv").read_text())
     assert load_events(folder) == events
-    with pytest.raises(AnalysisError, match="neither events.jsonl nor events.csv"):
+    write_parquet(events, tmp_path / "study.parquet")
+    assert load_events(tmp_path / "study.parquet") == events
+    (folder / "events.parquet").write_bytes((tmp_path / "study.parquet").read_bytes())
+    assert load_log(folder).equals(events_to_table(events))  # the Parquet log is preferred
+    with pytest.raises(AnalysisError, match="holds none of events.parquet, events.jsonl, events.csv"):
         load_events(_empty_dir(tmp_path))
     with pytest.raises(AnalysisError, match="does not exist"):
         load_events(tmp_path / "missing.jsonl")
     (tmp_path / "notes.txt").write_text("x")
-    with pytest.raises(AnalysisError, match="must be a .csv or .jsonl file, a directory, a SQLite file"):
+    with pytest.raises(AnalysisError, match="must be a .parquet, .csv or .jsonl file, a directory, a SQLite file"):
         load_events(tmp_path / "notes.txt")
 
 
@@ -628,3 +634,17 @@ def test_the_engine_log_is_read_as_the_engine_meant_it(paper_params, paper_model
     assert fixed_received["no-action"] == 0  # the fixed progression never gives no-action
     assert isinstance(result.comparison("nlg", "student").result, TTestResult)
     json.dumps([c.__dict__ for c in result.cases])  # plain values throughout
+
+
+def test_a_parquet_log_is_analysed_row_group_by_row_group_from_its_columns(tmp_path: Path):
+    from atpomdp.study.analysis import analyze_log, log_pieces
+    from atpomdp.tutoring.event_table import ParquetEventWriter
+
+    events = study_events(KIDS)
+    with ParquetEventWriter(tmp_path / "events.parquet") as writer:
+        for kid in KIDS:  # one row group per student, as a large study writes a block each
+            writer.write(events_to_table(e for e in events if e.student_id == kid.student_id))
+    pieces = list(log_pieces(tmp_path))
+    assert len(pieces) == len(KIDS)
+    assert "seconds" in pieces[0].column("other_info").type.names and "belief" not in pieces[0].column("other_info").type.names
+    assert analyze_log(tmp_path) == analyze_events(events)

@@ -24,6 +24,7 @@ from atpomdp.tutoring import assessment
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.assessment import knowledge_level_for_score, normalized_learning_gain
 from atpomdp.tutoring.content.bank import ProblemBank
+from atpomdp.study.analysis import load_events
 from atpomdp.tutoring.events import EventType, read_events, to_csv_text
 from atpomdp.domain.model import LAYOUT
 from atpomdp.tutoring.rules import carry_over_beliefs
@@ -244,9 +245,12 @@ def test_a_database_run_writes_the_same_log(tmp_path: Path, paper_policy) -> Non
 
 def test_outputs_are_the_engines_log_files_and_a_student_table(small_run, tmp_path: Path) -> None:
     paths = write_outputs(small_run, tmp_path / "out")
-    assert read_events(paths["events.csv"]) == small_run.events
-    assert read_events(paths["events.jsonl"]) == small_run.events
-    with paths["students.csv"].open() as f:
+    assert paths["events"].name == "events.csv"  # a small study's log: CSV, the deployed columns
+    assert read_events(paths["events"]) == small_run.events
+    for log_format in ("jsonl", "parquet"):
+        other = write_outputs(small_run, tmp_path / log_format, log_format=log_format)["events"]
+        assert other.name == f"events.{log_format}" and load_events(other) == small_run.events
+    with paths["students"].open() as f:
         rows = list(csv.DictReader(f))
     assert [r["student_id"] for r in rows] == [s.student_id for s in small_run.students]
     for row, s in zip(rows, small_run.students, strict=True):
@@ -255,7 +259,7 @@ def test_outputs_are_the_engines_log_files_and_a_student_table(small_run, tmp_pa
             and int(row["initial_knowledge"]) == s.initial_knowledge
         )
         assert row["nlg"] == ("" if s.nlg is None else str(s.nlg))
-    meta = json.loads(paths["study.json"].read_text())
+    meta = json.loads(paths["study"].read_text())
     assert meta["config"]["per_arm"] == 3 and meta["engine"] == "reference"
 
 

@@ -29,7 +29,8 @@ from atpomdp.study.vectorized import LookaheadTable, run_vectorized
 from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.content.division import DivisionProblem
-from atpomdp.tutoring.events import Event, EventType, to_csv_text
+from atpomdp.tutoring.event_table import table_to_events
+from atpomdp.tutoring.events import Event, EventType
 from atpomdp.tutoring.rules import SpeedSettings
 from atpomdp.tutoring.session import ManualClock, TutorEngine
 from atpomdp.tutoring.speed import classify_time
@@ -191,7 +192,7 @@ def test_vectorised_children_replayed_through_the_engine_give_the_same_log(paper
     ctx = build_context(config, paper_policy)
     outcomes, events = run_vectorized(ctx, plan_study(config), workers=1)
     logs = defaultdict(list)
-    for e in events():
+    for e in (e for table in events for e in table_to_events(table)):
         logs[e.student_id].append(e)
     seen_actions = set()
     for outcome in outcomes:
@@ -228,7 +229,11 @@ def test_vectorised_runs_are_deterministic_and_independent_of_workers(context) -
     two = run_vectorized(ctx, plan, workers=2, block_size=5)
     again = run_vectorized(ctx, plan_study(config), workers=1, block_size=5)
     assert one[0] == two[0] == again[0]
-    assert to_csv_text(one[1]()) == to_csv_text(two[1]()) == to_csv_text(again[1]())
+    assert [t.num_rows for t in one[1]] == [t.num_rows for t in two[1]]  # one table per block
+    assert all(a.equals(b) and a.equals(c) for a, b, c in zip(one[1], two[1], again[1], strict=True))
+    streamed: list = []
+    assert run_vectorized(ctx, plan, workers=2, block_size=5, on_events=streamed.append)[1] == []
+    assert all(a.equals(b) for a, b in zip(one[1], streamed, strict=True))  # handed on in block order
     other = run_vectorized(
         ctx,
         plan_study(

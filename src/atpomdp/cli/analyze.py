@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from atpomdp.cli.common import console, fail
-from atpomdp.study.analysis import AnalysisError, StudyAnalysis, analyze_events, load_events
+from atpomdp.study.analysis import AnalysisError, StudyAnalysis, analyze_log
 from atpomdp.study.report import write_analysis
 from atpomdp.study.stats import ChiSquareResult, TTestResult, format_unit
 
@@ -17,7 +17,7 @@ from atpomdp.study.stats import ChiSquareResult, TTestResult, format_unit
 def analyze(
     source: Annotated[str, typer.Argument(
         metavar="LOGS_OR_DB",
-        help="events.csv / events.jsonl, a folder holding one, a SQLite file (.db, .sqlite) or a database URL.",
+        help="events.parquet / events.csv / events.jsonl, a folder holding one, a SQLite file (.db, .sqlite) or a database URL.",
     )],
     out: Annotated[Path, typer.Option("--out", help="Folder for report.md, the figures and the tables as CSV.")],
 ) -> None:
@@ -27,7 +27,7 @@ def analyze(
     actions that differ from the fixed policy's choice.
     """
     try:
-        analysis = analyze_events(load_events(source))
+        analysis = analyze_log(source)
     except (AnalysisError, ValueError, OSError) as exc:  # ValueError: a malformed line of a log
         raise fail(str(exc)) from None
     path = write_analysis(analysis, out)

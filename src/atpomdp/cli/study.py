@@ -6,7 +6,13 @@ import math
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+)
 from rich.table import Table
 
 from atpomdp.cli.common import (
@@ -20,7 +26,8 @@ from atpomdp.cli.common import (
 )
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT
 from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
-from atpomdp.study.report import ReportUnavailableError, write_report
+from atpomdp.study.analysis import analyze_log
+from atpomdp.study.report import ReportUnavailableError, write_analysis
 from atpomdp.study.simulate import (
     DIFFICULTIES,
     ENGINES,
@@ -29,7 +36,14 @@ from atpomdp.study.simulate import (
     build_context,
     run_study,
     summarize,
-    write_outputs,
+    write_study_files,
+)
+from atpomdp.tutoring.event_table import (
+    LOG_FORMATS,
+    PARQUET_ABOVE_STUDENTS,
+    EventLogWriter,
+    default_log_format,
+    log_path,
 )
 
 app = typer.Typer(help="Simulated studies and the analysis of study logs.", no_args_is_help=True, add_completion=False)
@@ -65,7 +79,7 @@ def _number(value: float) -> str:
 def simulate(
     per_arm: int = typer.Option(..., "--per-arm", help="Simulated children per condition."),
     seed: int = typer.Option(..., "--seed", help="Seed of everything random (same seed, same logs)."),
-    out: Path = typer.Option(..., "--out", help="Directory for events.csv, events.jsonl, students.csv and the report."),
+    out: Path = typer.Option(..., "--out", help="Directory for the event log, students.csv, study.json and the report."),
     sessions: int = typer.Option(5, "--sessions", help="Tutoring sessions per child."),
     minutes: float = typer.Option(15.0, "--minutes", help="Length of a session in minutes.", callback=positive(MAX_SESSION_MINUTES)),
     conditions: str = typer.Option("pomdp,fixed", "--conditions", help="Comma-separated conditions: pomdp, fixed."),
@@ -79,13 +93,21 @@ def simulate(
     policy_file: Path = typer.Option(None, "--policy", help="The planner's saved policy (.json or .alpha); solved if omitted."),
     time_limit: float = typer.Option(DEFAULT_TIME_LIMIT, "--time-limit", help="Solver time limit when solving the planner's model.", callback=positive(MAX_TIME_LIMIT_S)),
     report: bool = typer.Option(True, "--report/--no-report", help="Write the analysis report after the logs."),
+    log_format: str = typer.Option(
+        None, "--log-format",
+        help=f"The event log's format, one of {', '.join(LOG_FORMATS)} (default: csv up to {PARQUET_ABOVE_STUDENTS:,} children, parquet above).",
+    ),
 ) -> None:
     """Simulate the paper's study: balanced random assignment, pretest, sessions, posttest.
 
-    Writes the event log in the engine's schema (events.csv with the deployed tutor's columns,
-    events.jsonl), students.csv (scores, nlg and each child's true knowledge) and study.json,
-    then the analysis report when it is available; prints a summary per arm.
+    Writes the event log in the engine's schema in one format (events.parquet, events.csv with
+    the deployed tutor's columns, or events.jsonl), written block by block as the study runs;
+    students.csv (scores, nlg and each child's true knowledge) and study.json; then the
+    analysis report. Prints a summary per arm over the analysis sample (children with a
+    perfect pretest are left out, as in the report).
     """
+    if log_format is not None and log_format not in LOG_FORMATS:
+        raise fail(f"--log-format: must be one of {', '.join(LOG_FORMATS)}. Got {log_format!r} instead.")
     if out.exists() and not out.is_dir():
         raise fail(f"--out: {out} exists and is not a directory")
     try:
@@ -111,31 +133,40 @@ def simulate(
         TextColumn(f"[bold]simulating ({engine_used})"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
         console=err_console, transient=True,
     )
+    log_format = log_format or default_log_format(config.n_students)
+    out.mkdir(parents=True, exist_ok=True)
     try:
-        with bar:
+        with bar, EventLogWriter(log_path(out, log_format), log_format) as log:
             task = bar.add_task("children", total=config.n_students)
-            result = run_study(config, context=context, progress=lambda n: bar.advance(task, n))
+            result = run_study(
+                config, context=context, progress=lambda n: bar.advance(task, n), on_events=log.write
+            )
     except StudyConfigError as exc:
         raise _option_error(exc) from None
-    paths = write_outputs(result, out)
+    paths = {"events": log.path, **write_study_files(result, out, log_seconds=log.seconds, events=log.rows)}
 
-    table = Table(title=f"{config.n_students} simulated children, {config.sessions} sessions of {config.minutes:g} min ({engine_used}, {result.seconds:.1f} s)")
-    for column in ("arm", "n", "mean pre", "mean post", "mean nlg", "nlg n", "actions / student-session"):
+    table = Table(
+        title=f"{config.n_students} simulated children, {config.sessions} sessions of {config.minutes:g} min "
+        f"({engine_used}: {result.seconds - log.seconds:.1f} s simulating, {log.seconds:.1f} s writing the log)"
+    )
+    for column in ("arm", "n", "mean pre", "mean post", "mean nlg", "actions / student-session"):
         table.add_column(column, justify="left" if column == "arm" else "right")
-    for arm in summarize(result.students, config.conditions):
+    arms = summarize(result.students, config.conditions)
+    for arm in arms:
         table.add_row(
             arm.condition, str(arm.n), _number(arm.mean_pretest), _number(arm.mean_posttest),
-            _number(arm.mean_nlg), str(arm.n_nlg), _number(arm.actions_per_session),
+            _number(arm.mean_nlg), _number(arm.actions_per_session),
         )
     console.print(table)
-    if any(arm.n_nlg < arm.n for arm in summarize(result.students, config.conditions)):
-        console.print("[dim]nlg excludes children with a perfect pretest (it is undefined for them)[/]")
-    console.print(f"logs: {paths['events.csv']}, {paths['events.jsonl']}, {paths['students.csv']}")
+    excluded = sum(arm.excluded for arm in arms)
+    if excluded:
+        console.print(f"[dim]{excluded} children with a perfect pretest are left out of the sample (nlg is undefined for them), as in the report[/]")
+    console.print(f"logs: {paths['events']} ({log.rows:,} events), {paths['students']}")
 
     if not report:
         return
     try:
-        report_path = write_report(result.iter_events(), out)
+        report_path = write_analysis(analyze_log(log.path), out)
     except ReportUnavailableError as exc:
         raise fail(str(exc)) from None
     console.print(f"report: {report_path}")

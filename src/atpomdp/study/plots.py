@@ -126,3 +126,4 @@ def plot_nlg(summaries: Sequence[ScoreSummary], students: Sequence[StudentSummar
     ax.set_ylabel("normalised learning gain")
     ax.set_title("(c) Learning gain by condition")
     return _save(fig, path)
+

@@ -20,6 +20,9 @@ from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
+import pyarrow as pa
+import pyarrow.csv
+
 from atpomdp.study import plots
 from atpomdp.study.analysis import (
     ACTIONS,
@@ -28,6 +31,7 @@ from atpomdp.study.analysis import (
     PERFECT_PRETEST,
     POMDP,
     CaseAction,
+    Rows,
     StudentSummary,
     StudyAnalysis,
     analyze_events,
@@ -96,15 +100,15 @@ def write_figures(analysis: StudyAnalysis, out_dir: Path) -> dict[str, Path]:
 
 def write_tables(analysis: StudyAnalysis, out_dir: Path) -> dict[str, Path]:
     """Each table of the analysis as ``out_dir/tables/<name>.csv``; returns the paths by name."""
-    tables: dict[str, tuple[list[str], list[dict[str, Any]]]] = {
+    tables: dict[str, tuple[list[str], Iterable[dict[str, Any]]]] = {
         "students": _dataclass_table(StudentSummary, analysis.students),
-        "help_counts": _dataclass_table(None, analysis.help_counts),
+
         "action_rates": _dataclass_table(None, analysis.action_rates),
         "scores": _dataclass_table(None, analysis.score_summaries),
         "tests": _tests_table(analysis),
         "chi_square": _chi_square_table(analysis),
         "policy_agreement": _dataclass_table(None, analysis.policy_agreement),
-        "cases": _dataclass_table(CaseAction, analysis.cases),
+
         "power": _power_table(analysis.power),
     }
     folder = out_dir / TABLES_DIR
@@ -113,7 +117,10 @@ def write_tables(analysis: StudyAnalysis, out_dir: Path) -> dict[str, Path]:
     for name, (columns, rows) in tables.items():
         paths[name] = folder / f"{name}.csv"
         _write_csv(paths[name], columns, rows)
-    return paths
+    for name, table in (("help_counts", analysis.help_counts), ("cases", analysis.cases)):
+        paths[name] = folder / f"{name}.csv"
+        _write_columns_csv(paths[name], table)
+    return {name: paths[name] for name in TABLE_NAMES}
 
 
 def _dataclass_table(kind: type | None, rows: Sequence[Any]) -> tuple[list[str], list[dict[str, Any]]]:
@@ -161,12 +168,18 @@ def _power_table(power: PowerResult | NotComputed) -> tuple[list[str], list[dict
     return columns, [{"not_computed": power.reason}]
 
 
-def _write_csv(path: Path, columns: list[str], rows: list[dict[str, Any]]) -> None:
+def _write_csv(path: Path, columns: list[str], rows: Iterable[dict[str, Any]]) -> None:
     with path.open("w", newline="", encoding="utf-8") as f:
         writer = csv.writer(f)
         writer.writerow(columns)
         for row in rows:
             writer.writerow(["" if row.get(c) is None else _csv_value(row[c]) for c in columns])
+
+
+def _write_columns_csv(path: Path, table: Rows[Any]) -> None:
+    """A column table as CSV, written by Arrow (hundreds of thousands of rows in a large study)."""
+    columns = {name: pa.array(values, from_pandas=True) for name, values in table.columns.items()}  # NaN: empty
+    pyarrow.csv.write_csv(pa.table(columns), path, pyarrow.csv.WriteOptions(quoting_style="needed"))
 
 
 def _csv_value(value: Any) -> Any:
@@ -396,27 +409,27 @@ def _cases_section(analysis: StudyAnalysis) -> list[str]:
                  f"({right:,} of {attempts:,} attempts). Every student is in `tables/students.csv` and `tables/cases.csv`; "
                  "shown here, per condition: the most and least accurate student and the one given the most breaks.")
     lines.append("")
-    cases: dict[str, list[CaseAction]] = {}
-    for row in analysis.cases:
-        cases.setdefault(row.student_id, []).append(row)
+    break_counts = _received(analysis.cases, "break")
     for arm in analysis.conditions:
-        chosen = _case_picks([s for s in sample if s.condition == arm and s.attempts], cases)
+        chosen = _case_picks([s for s in sample if s.condition == arm and s.attempts], break_counts)
         for label, student in chosen:
-            lines += _case(label, student, cases[student.student_id])
+            lines += _case(label, student, analysis.cases.where("student_id", student.student_id))
     return lines
 
 
-def _case_picks(students: list[StudentSummary], cases: dict[str, list[CaseAction]]) -> list[tuple[str, StudentSummary]]:
+def _received(cases: Rows[CaseAction], action: str) -> dict[str, int]:
+    """How often each student received ``action`` (from the case table's columns)."""
+    rows = cases.columns["action"] == action
+    return dict(zip(cases.columns["student_id"][rows].tolist(), cases.columns["received"][rows].tolist(), strict=True))
+
+
+def _case_picks(students: list[StudentSummary], break_counts: dict[str, int]) -> list[tuple[str, StudentSummary]]:
     if not students:
         return []
     picks: list[tuple[str, StudentSummary]] = []
     best = max(students, key=lambda s: (s.attempt_accuracy or 0.0, s.student_id))
     worst = min(students, key=lambda s: (s.attempt_accuracy or 0.0, s.student_id))
-
-    def breaks(s: StudentSummary) -> int:
-        return next((c.received for c in cases[s.student_id] if c.action == "break"), 0)
-
-    most_breaks = max(students, key=lambda s: (breaks(s), s.student_id))
+    most_breaks = max(students, key=lambda s: (break_counts.get(s.student_id, 0), s.student_id))
     for label, student in (("highest attempt accuracy", best), ("lowest attempt accuracy", worst),
                            ("most breaks", most_breaks)):
         if all(student.student_id != p.student_id for _, p in picks):

@@ -39,12 +39,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import pyarrow as pa
 
 from atpomdp.domain import ATPOMDPParams, ParamsError, build_model, load_params
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, solve_cached
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy, LookaheadPolicy
 from atpomdp.pomdp.solvers import BoundsSnapshot
+from atpomdp.study.analysis import in_sample
 from atpomdp.study.student import SimulatedStudent, StudentPopulation
 from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
@@ -54,7 +56,14 @@ from atpomdp.tutoring.assessment import (
     normalized_learning_gain,
 )
 from atpomdp.tutoring.content.bank import ProblemBank
-from atpomdp.tutoring.events import Event, EventType, write_csv, write_jsonl
+from atpomdp.tutoring.event_table import (
+    EventLogWriter,
+    default_log_format,
+    events_to_table,
+    log_path,
+    table_to_events,
+)
+from atpomdp.tutoring.events import Event, EventType
 from atpomdp.tutoring.params_fit import check_tutor_params
 from atpomdp.tutoring.session import ManualClock, SessionSettings, TutorEngine, TutorSession
 from atpomdp.tutoring.store import InMemoryStore, StudentRecord, TutorStore
@@ -230,26 +239,48 @@ STUDENT_COLUMNS = tuple(StudentOutcome.__dataclass_fields__)
 
 @dataclass
 class StudyResult:
-    """What :func:`run_study` produced: per-child outcomes and the event log."""
+    """What :func:`run_study` produced: per-child outcomes and the event log.
+
+    The log is kept as events (the reference path) or as event tables, one per block (the
+    vectorised path); it is not kept at all when it was handed to ``on_events`` as the study
+    ran (``events_kept`` is then false).
+    """
 
     config: StudyConfig
     engine: Literal["reference", "vectorized"]
     students: list[StudentOutcome]
     seconds: float
-    _events: list[Event] | Callable[[], Iterator[Event]] = field(repr=False)
+    _events: list[Event] | list[pa.Table] = field(repr=False)
+    events_kept: bool = True
+
+    def _check_kept(self) -> None:
+        if not self.events_kept:
+            raise RuntimeError("this study's events were written to its log as it ran, not kept in memory")
+
+    def log_pieces(self) -> Iterator[pa.Table | list[Event]]:
+        """The log as it is kept: one table per block, or the one list of events."""
+        self._check_kept()
+        if self._events and isinstance(self._events[0], pa.Table):
+            yield from self._events  # type: ignore[misc]
+        else:
+            yield self._events  # type: ignore[misc]
 
     def iter_events(self) -> Iterator[Event]:
         """The events, students in order, each child's in the order they were committed."""
-        if callable(self._events):
-            return self._events()
-        return iter(self._events)
+        for piece in self.log_pieces():
+            yield from table_to_events(piece) if isinstance(piece, pa.Table) else piece
 
     @property
     def events(self) -> list[Event]:
-        """All events as a list (for very large vectorised studies prefer :meth:`iter_events`)."""
-        if callable(self._events):
-            self._events = list(self._events())
-        return self._events
+        """All events as a list (for very large vectorised studies prefer :meth:`event_table`)."""
+        return list(self.iter_events())
+
+    def event_table(self) -> pa.Table:
+        """The whole log as one event table."""
+        self._check_kept()
+        if self._events and isinstance(self._events[0], pa.Table):
+            return pa.concat_tables(self._events).unify_dictionaries()  # type: ignore[arg-type]
+        return events_to_table(self._events)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -635,11 +666,15 @@ def run_study(
     policy: AlphaVectorPolicy | None = None,
     context: StudyContext | None = None,
     progress: Callable[[int], None] | None = None,
+    on_events: Callable[[pa.Table], None] | None = None,
 ) -> StudyResult:
     """Run the study ``config`` describes; ``progress(n)`` is told of each ``n`` children done.
 
     ``policy`` is the planner's solved policy (solved and cached when omitted); a ready
     ``context`` (from :func:`build_context` with the same config) may be given instead.
+    With ``on_events`` the log goes there as event tables, students in order (block by block
+    as the vectorised path runs, so a large log is never whole in memory) instead of into the
+    result.
     """
     started = time.perf_counter()
     if context is None:
@@ -651,14 +686,21 @@ def run_study(
     if engine == "vectorized":
         from atpomdp.study.vectorized import run_vectorized
 
-        outcomes, events = run_vectorized(context, plan, progress=progress)
-        return StudyResult(config, engine, outcomes, time.perf_counter() - started, events)
+        outcomes, tables = run_vectorized(context, plan, progress=progress, on_events=on_events)
+        return StudyResult(
+            config, engine, outcomes, time.perf_counter() - started, tables, on_events is None
+        )
     store = _sql_store(config.db) if config.db is not None else None
     workers = config.workers if config.workers is not None else default_workers(config.n_students)
     outcomes, event_list = run_reference(
         context, plan, workers=workers, store=store, progress=progress
     )
-    return StudyResult(config, engine, outcomes, time.perf_counter() - started, event_list)
+    if on_events is not None:
+        on_events(events_to_table(event_list))
+        event_list = []
+    return StudyResult(
+        config, engine, outcomes, time.perf_counter() - started, event_list, on_events is None
+    )
 
 
 # --------------------------------------------------------------------------- writing
@@ -671,68 +713,72 @@ def write_students_csv(students: Iterable[StudentOutcome], path: Path) -> None:
             writer.writerow(["" if row[c] is None else row[c] for c in STUDENT_COLUMNS])
 
 
-def write_outputs(result: StudyResult, out_dir: Path) -> dict[str, Path]:
-    """``events.csv`` (the deployed columns), ``events.jsonl``, ``students.csv`` and ``study.json``.
-
-    Both event files are written in one pass over the events (a large vectorised log is
-    built only once).
-    """
+def write_outputs(
+    result: StudyResult, out_dir: Path, *, log_format: str | None = None
+) -> dict[str, Path]:
+    """The event log (``events.<format>``, one format: by default Parquet for a large study,
+    else CSV), ``students.csv`` and ``study.json``; keyed ``events``, ``students``, ``study``."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = {
-        name: out_dir / name
-        for name in ("events.csv", "events.jsonl", "students.csv", "study.json")
-    }
-    with (
-        paths["events.csv"].open("w", newline="") as csv_file,
-        paths["events.jsonl"].open("w") as jsonl_file,
-    ):
+    log_format = log_format or default_log_format(result.config.n_students)
+    events = log_path(out_dir, log_format)
+    with EventLogWriter(events, log_format) as log:
+        for piece in result.log_pieces():
+            log.write(piece)
+    return {"events": events, **write_study_files(result, out_dir, log_seconds=log.seconds, events=log.rows)}
 
-        def also_as_json_lines(events: Iterable[Event]) -> Iterator[Event]:
-            for event in events:
-                write_jsonl((event,), jsonl_file)
-                yield event
 
-        write_csv(also_as_json_lines(result.iter_events()), csv_file)
-    write_students_csv(result.students, paths["students.csv"])
+def write_study_files(
+    result: StudyResult, out_dir: Path, *, log_seconds: float, events: int | None = None
+) -> dict[str, Path]:
+    """``students.csv`` and ``study.json`` (the config, the engine and the seconds spent
+    simulating and writing the log); keyed ``students`` and ``study``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {"students": out_dir / "students.csv", "study": out_dir / "study.json"}
+    write_students_csv(result.students, paths["students"])
     meta = {
         "config": result.config.to_dict(),
         "engine": result.engine,
         "seconds": round(result.seconds, 3),
+        "log_seconds": round(log_seconds, 3),
+        "events": events,
         "students": len(result.students),
     }
-    paths["study.json"].write_text(json.dumps(meta, indent=2) + "\n")
+    paths["study"].write_text(json.dumps(meta, indent=2) + "\n")
     return paths
 
 
 @dataclass(frozen=True)
 class ArmSummary:
-    """Per-arm means for the CLI's table."""
+    """Per-arm means over the analysis sample, for the CLI's table: ``n`` children in the
+    sample, ``excluded`` left out for a perfect pretest (the report's sample, see
+    :func:`atpomdp.study.analysis.in_sample`)."""
 
     condition: str
     n: int
+    excluded: int
     mean_pretest: float
     mean_posttest: float
     mean_nlg: float
-    n_nlg: int
     actions_per_session: float
 
 
 def summarize(students: Sequence[StudentOutcome], conditions: Sequence[str]) -> list[ArmSummary]:
-    """n, mean pre, mean post, mean nlg (perfect pretests excluded) and help actions per
-    student-session, for each arm."""
+    """n, mean pre, mean post, mean nlg and help actions per student-session, for each arm,
+    over the analysis sample (the report's numbers)."""
     out = []
     for condition in conditions:
-        arm = [s for s in students if s.condition == condition]
-        gains = [s.nlg for s in arm if s.nlg is not None]
+        everyone = [s for s in students if s.condition == condition]
+        keep = in_sample(np.array([s.pretest_score for s in everyone], dtype=float))
+        arm = [s for s, kept in zip(everyone, keep, strict=True) if kept]
         sessions = sum(s.sessions for s in arm)
         out.append(
             ArmSummary(
                 condition=condition,
                 n=len(arm),
+                excluded=len(everyone) - len(arm),
                 mean_pretest=float(np.mean([s.pretest_score for s in arm])) if arm else math.nan,
                 mean_posttest=float(np.mean([s.posttest_score for s in arm])) if arm else math.nan,
-                mean_nlg=float(np.mean(gains)) if gains else math.nan,
-                n_nlg=len(gains),
+                mean_nlg=float(np.mean([s.nlg for s in arm])) if arm else math.nan,
                 actions_per_session=sum(s.help_actions for s in arm) / sessions
                 if sessions
                 else math.nan,

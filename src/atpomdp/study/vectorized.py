@@ -30,12 +30,13 @@ activities (``help_input``, ``help_finished``, ``break_result``).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
 
 import numpy as np
+import pyarrow as pa
 
 from atpomdp.domain.model import A0R, A1, A2, NEXT_ATTEMPT_AFTER_WRONG, StateLayout
 from atpomdp.pomdp.model import TabularPOMDP
@@ -62,7 +63,8 @@ from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.assessment import TestScore
 from atpomdp.tutoring.content.bank import ProblemBank
 from atpomdp.tutoring.content.division import DivisionProblem
-from atpomdp.tutoring.events import Event, EventType
+from atpomdp.tutoring.event_table import OTHER_INFO, SCHEMA
+from atpomdp.tutoring.events import EventType
 
 #: Children per block; each block has its own random stream.
 BLOCK_SIZE = 2048
@@ -521,11 +523,34 @@ def _table_for(context: StudyContext) -> LookaheadTable:
     )
 
 
-def _run_block(args: tuple[list[str], list[str], np.random.SeedSequence]) -> BlockResult:
+@dataclass
+class BlockOutput:
+    """One block as the study keeps it: per-child outcomes and the block's event table (the
+    record arrays are dropped as soon as the table is built)."""
+
+    outcomes: list[StudentOutcome]
+    events: pa.Table
+
+
+def _finish_block(context: StudyContext, block: BlockResult) -> BlockOutput:
+    params = context.planner_params
+    events = block_table(block, (params.correctness_obs, params.speed_obs))
+    return BlockOutput(_outcomes(block, context.config.sessions), events)
+
+
+def _simulate_and_finish(
+    context: StudyContext,
+    job: tuple[list[str], list[str], np.random.SeedSequence],
+    table: LookaheadTable,
+) -> BlockOutput:
+    return _finish_block(context, simulate_block(context, *job, table=table))
+
+
+def _run_block(job: tuple[list[str], list[str], np.random.SeedSequence]) -> BlockOutput:
     if _WORKER is None:
         raise RuntimeError("a vectorised study worker was started without its context")
     context, table = _WORKER
-    return simulate_block(context, *args, table=table)
+    return _simulate_and_finish(context, job, table)
 
 
 def default_workers(n_blocks: int) -> int:
@@ -540,9 +565,14 @@ def run_vectorized(
     progress: Callable[[int], None] | None = None,
     workers: int | None = None,
     block_size: int = BLOCK_SIZE,
-) -> tuple[list[StudentOutcome], Callable[[], Iterator[Event]]]:
-    """Simulate every child of ``plan``; returns ``(outcomes, events)`` where ``events`` is a
-    function giving the compact event log as an iterator (students in order)."""
+    on_events: Callable[[pa.Table], None] | None = None,
+) -> tuple[list[StudentOutcome], list[pa.Table]]:
+    """Simulate every child of ``plan``; returns ``(outcomes, event tables)``.
+
+    Each block's event table (students in order) is handed to ``on_events`` as soon as the
+    blocks before it are done, and then not kept (the returned list is empty); without
+    ``on_events`` the tables are returned, one per block.
+    """
     ids, conditions = list(plan.student_ids), list(plan.conditions)
     starts = list(range(0, len(ids), block_size))
     seeds = block_seeds(plan, len(starts))
@@ -554,11 +584,28 @@ def run_vectorized(
         workers if workers is not None else (context.config.workers or default_workers(len(jobs)))
     )
     advance = progress or (lambda n: None)
-    results: list[BlockResult | None] = [None] * len(jobs)
+    outcomes: list[StudentOutcome] = []
+    tables: list[pa.Table] = []
+    waiting: dict[int, BlockOutput] = {}
+
     table = _table_for(context)
+    done = 0
+
+    def release() -> None:
+        nonlocal done
+        while done in waiting:
+            output = waiting.pop(done)
+            outcomes.extend(output.outcomes)
+            if on_events is not None:
+                on_events(output.events)
+            else:
+                tables.append(output.events)
+            done += 1
+
     if workers <= 1 or len(jobs) == 1:
         for i, job in enumerate(jobs):
-            results[i] = simulate_block(context, *job, table=table)
+            waiting[i] = _simulate_and_finish(context, job, table)
+            release()
             advance(len(job[0]))
     else:
         with (
@@ -572,134 +619,132 @@ def run_vectorized(
         ):
             futures = {pool.submit(_run_block, job): i for i, job in enumerate(jobs)}
             for future in as_completed(futures):
-                results[futures[future]] = future.result()
+                waiting[futures[future]] = future.result()
+                release()
                 advance(len(jobs[futures[future]][0]))
-    blocks = [r for r in results if r is not None]
+    return outcomes, tables
+
+
+def _outcomes(block: BlockResult, sessions: int) -> list[StudentOutcome]:
+    c = block.columns
+    gains = rules.learning_gains(c["pre_score"], c["post_score"])
     outcomes = []
-    for block in blocks:
-        c = block.columns
-        for i, (sid, condition) in enumerate(zip(block.student_ids, block.conditions, strict=True)):
-            pre, post = float(c["pre_score"][i]), float(c["post_score"][i])
-            gain = float(rules.learning_gains(c["pre_score"][i : i + 1], c["post_score"][i : i + 1])[0])
-            outcomes.append(
-                StudentOutcome(
-                    student_id=sid,
-                    condition=condition,
-                    difficulty_group="hard" if c["hard"][i] else "easy",
-                    pretest_score=pre,
-                    pretest_level=int(c["pre_level"][i]),
-                    posttest_score=post,
-                    nlg=None if np.isnan(gain) else gain,
-                    initial_knowledge=int(c["initial_knowledge"][i]),
-                    initial_engagement=int(c["initial_engagement"][i]),
-                    final_knowledge=int(c["final_knowledge"][i]),
-                    final_engagement=int(c["final_engagement"][i]),
-                    sessions=context.config.sessions,
-                    attempts=int(c["attempts"][i]),
-                    right_attempts=int(c["right_attempts"][i]),
-                    help_actions=int(c["help_actions"][i]),
-                )
+    for i, (sid, condition) in enumerate(zip(block.student_ids, block.conditions, strict=True)):
+        outcomes.append(
+            StudentOutcome(
+                student_id=sid,
+                condition=condition,
+                difficulty_group="hard" if c["hard"][i] else "easy",
+                pretest_score=float(c["pre_score"][i]),
+                pretest_level=int(c["pre_level"][i]),
+                posttest_score=float(c["post_score"][i]),
+                nlg=None if np.isnan(gains[i]) else float(gains[i]),
+                initial_knowledge=int(c["initial_knowledge"][i]),
+                initial_engagement=int(c["initial_engagement"][i]),
+                final_knowledge=int(c["final_knowledge"][i]),
+                final_engagement=int(c["final_engagement"][i]),
+                sessions=sessions,
+                attempts=int(c["attempts"][i]),
+                right_attempts=int(c["right_attempts"][i]),
+                help_actions=int(c["help_actions"][i]),
             )
-    labels = (context.planner_params.correctness_obs, context.planner_params.speed_obs)
-    return outcomes, lambda: _events(blocks, labels)
+        )
+    return outcomes
 
 
-def _events(blocks: list[BlockResult], labels: tuple[list[str], list[str]]) -> Iterator[Event]:
-    """The compact event log of the blocks, students in order."""
+def block_table(block: BlockResult, labels: tuple[list[str], list[str]]) -> pa.Table:
+    """One block's compact event log as an event table (:mod:`atpomdp.tutoring.event_table`),
+    built from the record columns without a Python object per event; students in order."""
     correctness, speeds = labels
-    n_speeds = len(speeds)
-    action_labels = [a.label for a in HelpAction]
-    for block in blocks:
-        r, c = block.records, block.columns
-        groups = np.where(c["hard"], "hard", "easy")
-        problems = block.problems
-        current: dict[int, str] = {}
-        for j in range(r["student"].shape[0]):
-            i = int(r["student"][j])
-            sid, condition = block.student_ids[i], block.conditions[i]
-            kind, session, ts = int(r["kind"][j]), int(r["session"][j]), int(r["timestamp"][j])
-            if kind == _PRE or kind == _POST:
-                prefix = "pre" if kind == _PRE else "post"
-                score = TestScore(
-                    tuple(int(x) for x in c[f"{prefix}_accuracy"][i]),
-                    tuple(int(x) for x in c[f"{prefix}_strategy"][i]),
-                )
-                yield Event(
-                    sid,
-                    condition,
-                    session,
-                    ts,
-                    EventType.PRETEST if kind == _PRE else EventType.POSTTEST,
-                    None,
-                    score.to_dict(),
-                )
-            elif kind == _START:
-                yield Event(
-                    sid,
-                    condition,
-                    session,
-                    ts,
-                    EventType.SESSION_START,
-                    None,
-                    {"pretest_level": int(c["pre_level"][i])},
-                )
-            elif kind == _PROBLEM:
-                index = int(r["index"][j])
-                problem = problems[str(groups[i])][index]
-                current[i] = problem.problem_id
-                data = {
-                    "index": index,
-                    "dividend": problem.dividend,
-                    "divisor": problem.divisor,
-                    "level": problem.level,
-                }
-                yield Event(
-                    sid, condition, session, ts, EventType.PROBLEM_SHOWN, problem.problem_id, data
-                )
-            elif kind == _ATTEMPT:
-                right = bool(r["correct"][j])
-                data = {
-                    "seconds": float(r["seconds"][j]),
-                    "attempt": int(r["attempt"][j]),
-                    "speed": _SPEED_LABELS[int(r["speed"][j])],
-                }
-                yield Event(
-                    sid,
-                    condition,
-                    session,
-                    ts,
-                    EventType.ATTEMPT_RIGHT if right else EventType.ATTEMPT_WRONG,
-                    current.get(i),
-                    data,
-                )
-            elif kind == _OBSERVATION:
-                o = int(r["observation"][j])
-                data = {
-                    "observation": f"{correctness[o // n_speeds]}-{speeds[o % n_speeds]}",
-                    "action": action_labels[int(r["action"][j])],
-                }
-                yield Event(
-                    sid, condition, session, ts, EventType.OBSERVATION, current.get(i), data
-                )
-            elif kind == _DECISION:
-                data = {
-                    "action": action_labels[int(r["action"][j])],
-                    "alternative_action": action_labels[int(r["alternative"][j])],
-                    "attempt": int(r["attempt"][j]),
-                }
-                yield Event(sid, condition, session, ts, EventType.DECISION, current.get(i), data)
-            elif kind == _HELP:
-                yield Event(
-                    sid,
-                    condition,
-                    session,
-                    ts,
-                    EventType.HELP_STARTED,
-                    current.get(i),
-                    {"action": action_labels[int(r["action"][j])]},
-                )
-            elif kind == _END:
-                data = {"reason": "time limit", "mid_problem": bool(r["mid_problem"][j])}
-                yield Event(
-                    sid, condition, session, ts, EventType.SESSION_END, current.get(i), data
-                )
+    r, c = block.records, block.columns
+    kind, student = r["kind"], r["student"]
+    n = kind.shape[0]
+    rows = np.arange(n)
+    hard = c["hard"].astype(bool)
+    problems = block.problems["easy"] + block.problems["hard"]
+    n_easy = len(block.problems["easy"])
+    # The problem on screen: the last problem_shown record of the same student (rows are
+    # sorted by student, then time); the session start and the tests have none.
+    shown = kind == _PROBLEM
+    problem_code = np.where(shown, r["index"] + np.where(hard[student], n_easy, 0), -1)
+    last_shown = np.maximum.accumulate(np.where(shown, rows, -1))
+    has_problem = (last_shown >= 0) & ~np.isin(kind, (_PRE, _POST, _START))
+    question = np.where(has_problem, problem_code[np.maximum(last_shown, 0)], -1)
+
+    attempt_row = kind == _ATTEMPT
+    test_row = (kind == _PRE) | (kind == _POST)
+    type_code = np.select(
+        [kind == _PRE, kind == _POST, kind == _START, shown, attempt_row & (r.get("correct", -1) == 1),
+         attempt_row, kind == _OBSERVATION, kind == _DECISION, kind == _HELP, kind == _END],
+        np.arange(10),
+    )
+    type_names = [str(t) for t in (
+        EventType.PRETEST, EventType.POSTTEST, EventType.SESSION_START, EventType.PROBLEM_SHOWN,
+        EventType.ATTEMPT_RIGHT, EventType.ATTEMPT_WRONG, EventType.OBSERVATION, EventType.DECISION,
+        EventType.HELP_STARTED, EventType.SESSION_END,
+    )]
+
+    def column(name: str, where: np.ndarray, kind_: pa.DataType) -> pa.Array:
+        values = r[name] if name in r else np.zeros(n, dtype=np.int64)
+        return pa.array(np.where(where, values, 0), kind_, mask=~where)
+
+    def label(codes: np.ndarray, where: np.ndarray, names: list[str]) -> pa.Array:
+        return pa.array(names, pa.string()).take(pa.array(np.where(where, codes, 0), mask=~where))
+
+    fields: dict[str, pa.Array] = {}
+    # Test points: the accuracy and strategy lists of the pre- and posttest rows.
+    for name in ("accuracy", "strategy"):
+        points = np.where((kind == _PRE)[test_row, None], c[f"pre_{name}"][student[test_row]],
+                          c[f"post_{name}"][student[test_row]])
+        width = points.shape[1]
+        offsets = np.concatenate([[0], np.cumsum(np.where(test_row, width, 0))]).astype(np.int32)
+        fields[name] = pa.ListArray.from_arrays(
+            pa.array(offsets), pa.array(points.reshape(-1).astype(np.int64)), mask=pa.array(~test_row)
+        )
+    score = np.where(kind == _PRE, c["pre_score"][student], c["post_score"][student])
+    fields["score"] = pa.array(np.where(test_row, score, 0.0), pa.float64(), mask=~test_row)
+    start = kind == _START
+    fields["pretest_level"] = pa.array(np.where(start, c["pre_level"][student], 0), pa.int64(), mask=~start)
+    level = np.array([p.level for p in problems], dtype=np.int64)
+    dividend = np.array([p.dividend for p in problems], dtype=np.int64)
+    divisor = np.array([p.divisor for p in problems], dtype=np.int64)
+    code = np.maximum(problem_code, 0)
+    fields["index"] = column("index", shown, pa.int64())
+    fields["dividend"] = pa.array(np.where(shown, dividend[code], 0), pa.int64(), mask=~shown)
+    fields["divisor"] = pa.array(np.where(shown, divisor[code], 0), pa.int64(), mask=~shown)
+    fields["level"] = pa.array(np.where(shown, level[code], 0), pa.int64(), mask=~shown)
+    decision = kind == _DECISION
+    fields["attempt"] = column("attempt", attempt_row | decision, pa.int64())
+    seconds = r["seconds"] if "seconds" in r else np.zeros(n)
+    fields["seconds"] = pa.array(np.where(attempt_row, seconds, 0.0), pa.float64(), mask=~attempt_row)
+    fields["speed"] = label(r.get("speed", np.zeros(n, dtype=np.int64)), attempt_row, list(_SPEED_LABELS))
+    observation = kind == _OBSERVATION
+    observation_names = [f"{right}-{speed}" for right in correctness for speed in speeds]
+    fields["observation"] = label(r.get("observation", np.zeros(n, dtype=np.int64)), observation, observation_names)
+    action_names = [a.label for a in HelpAction]
+    acted = observation | decision | (kind == _HELP)
+    fields["action"] = label(r.get("action", np.zeros(n, dtype=np.int64)), acted, action_names)
+    fields["alternative_action"] = label(r.get("alternative", np.zeros(n, dtype=np.int64)), decision, action_names)
+    end = kind == _END
+    fields["reason"] = label(np.zeros(n, dtype=np.int64), end, ["time limit"])
+    fields["mid_problem"] = pa.array(np.where(end, r.get("mid_problem", 0), 0).astype(bool), mask=~end)
+    info = pa.StructArray.from_arrays(
+        [fields.get(f.name, pa.nulls(n, f.type)) for f in OTHER_INFO], fields=list(OTHER_INFO)
+    )
+    conditions = sorted(set(block.conditions))
+    condition_code = np.array([conditions.index(x) for x in block.conditions], dtype=np.int32)
+    return pa.Table.from_arrays(
+        [
+            pa.DictionaryArray.from_arrays(pa.array(student.astype(np.int32)), pa.array(block.student_ids)),
+            pa.DictionaryArray.from_arrays(pa.array(condition_code[student]), pa.array(conditions)),
+            pa.array(r["session"].astype(np.int32)),
+            pa.array(r["timestamp"]),
+            pa.DictionaryArray.from_arrays(
+                pa.array(np.where(question >= 0, question, 0).astype(np.int32), mask=question < 0),
+                pa.array([p.problem_id for p in problems], pa.string()),
+            ),
+            pa.DictionaryArray.from_arrays(pa.array(type_code.astype(np.int32)), pa.array(type_names)),
+            info,
+        ],
+        schema=SCHEMA,
+    )

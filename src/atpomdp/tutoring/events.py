@@ -83,8 +83,14 @@ class Event:
 
 
 def write_csv(events: Iterable[Event], out: TextIO) -> None:
+    """The header and one row per event."""
+    csv.writer(out).writerow(CSV_COLUMNS)
+    csv_rows(events, out)
+
+
+def csv_rows(events: Iterable[Event], out: TextIO) -> None:
+    """One CSV row per event, without the header (for a log written in pieces)."""
     writer = csv.writer(out)
-    writer.writerow(CSV_COLUMNS)
     for event in events:
         writer.writerow(event.to_csv_row())
 
@@ -124,7 +130,7 @@ def read_jsonl(source: TextIO, origin: str = "<jsonl>") -> Iterator[Event]:
 
 
 def read_events(path: str | Path) -> list[Event]:
-    """Read an exported log (``.csv`` or ``.jsonl``)."""
+    """Read an exported text log (``.csv`` or ``.jsonl``; Parquet: :mod:`.event_table`)."""
     path = Path(path)
     with path.open(newline="") as f:
         reader = read_csv if path.suffix == ".csv" else read_jsonl
