@@ -33,6 +33,9 @@ class EventType(StrEnum):
     BREAK_RESULT = "break_result"
     PRETEST = "pretest"
     POSTTEST = "posttest"
+    ROBOT_ATTACHED = "robot_attached"
+    ROBOT_DETACHED = "robot_detached"
+    ROBOT_TIMEOUT = "robot_timeout"
 
 
 @dataclass(frozen=True)
@@ -42,7 +45,9 @@ class Event:
     ``data`` holds JSON-serialisable extras; by type: attempts carry ``answer``, ``seconds``,
     ``attempt`` (1-3); observations carry ``observation`` (``R-slow``...) and ``belief``
     (list over the 32 states); decisions carry ``action``, ``action_values`` (one per action),
-    ``belief`` and ``alternative_action`` (what the other condition's policy would have chosen).
+    ``belief`` and ``alternative_action`` (what the other condition's policy would have chosen);
+    robot events carry ``robot`` (the name it attached with) and, for a timeout, ``utterance_id``
+    (the first utterance not reported spoken) and ``timeout_s``.
     """
 
     student_id: str

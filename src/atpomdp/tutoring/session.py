@@ -359,6 +359,18 @@ class TutorSession:
             return self.end("time limit")
         return None
 
+    def record(self, type_: EventType, **data: Any) -> None:
+        """Log something that happened around the session but changes none of its state (a
+        physical robot attached, detached or timed out); committed at once."""
+        if self.active is None:
+            raise SessionEndedError("No session is running; there is nothing to log this in.")
+        self._event(type_, **data)
+        try:
+            self._commit()
+        except BaseException:
+            self._pending = []
+            raise
+
     # ------------------------------------------------------------------ internals
     def _event(self, type_: EventType, **data: Any) -> None:
         self._pending.append(

@@ -408,6 +408,15 @@ async def connected_students(hub: HubDep) -> dict[str, int]:
 ConnectedDep = Annotated[dict[str, int], Depends(connected_students)]
 
 
+async def robot_statuses(hub: HubDep) -> dict[str, str]:
+    """Per connected student, their physical robot: ``attached``, ``silent`` (it stopped
+    reporting; the on-screen robot speaks) or ``none`` (the on-screen robot only)."""
+    return {info.student_id: info.robot for info in hub.live_sessions()}
+
+
+RobotStatusDep = Annotated[dict[str, str], Depends(robot_statuses)]
+
+
 # --- public pages --------------------------------------------------------------------------
 
 
@@ -772,6 +781,7 @@ class LiveSession(LiveState, Accuracy):
     condition: str
     difficulty_group: str
     tablets: int
+    robot: Literal["none", "attached", "silent"]
 
 
 class LiveSessions(BaseModel):
@@ -835,9 +845,10 @@ class Beliefs(BaseModel):
 
 @router.get("/api/live", response_model=LiveSessions)
 def live(
-    researcher: ResearcherDep, connected: ConnectedDep, runtime: RuntimeDep, study: StudyDep
+    researcher: ResearcherDep, connected: ConnectedDep, robots: RobotStatusDep, runtime: RuntimeDep, study: StudyDep
 ) -> dict[str, Any]:
-    """The sessions in progress: who, where they are, accuracy, time left, tablets connected."""
+    """The sessions in progress: who, where they are, accuracy, time left, tablets connected,
+    and whether a physical robot speaks."""
     sessions = []
     for student_id in runtime.store.open_session_students():
         student = study.student(student_id)
@@ -851,6 +862,7 @@ def live(
                 "condition": student.condition,
                 "difficulty_group": student.difficulty_group,
                 "tablets": connected.get(student_id, 0),
+                "robot": robots.get(student_id, "none"),
                 **state,
                 **accuracy(runtime.store.events(student_id), state["session_number"]),
             }

@@ -33,6 +33,12 @@ Server to tablet::
                                                           stored; send the same input again later
     {"type": "pong"}
 
+``robot_speaks`` is true when a physical robot is attached (see :mod:`atpomdp.web.robot`) and
+will say this update's utterances: the tablet then shows captions without speaking, and its
+answer buttons wait for ``{"type": "robot_done", "seq", "reason"}`` (``reason``: ``spoken``,
+``timeout``, ``detached`` or ``superseded``); until then the server refuses answers and help
+inputs with a ``robot_speaking`` error. Each utterance has an ``id`` (``"{seq}.{index}"``).
+
 ``event`` is ``connected`` (idle, no session running), ``started``, ``resumed`` (on connecting
 to a session in progress), ``reply`` (to an input of any tablet of the child), ``ended`` or
 ``stopped``. ``seconds`` is measured on the tablet from when the question became answerable
@@ -70,6 +76,7 @@ import logging
 import secrets
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -85,6 +92,7 @@ from atpomdp.storage.repository import PendingTestRecord, StalePendingTestError
 from atpomdp.tutoring import script
 from atpomdp.tutoring.actions import Utterance
 from atpomdp.tutoring.assessment import InvalidTestInput, TestRun
+from atpomdp.tutoring.events import EventType
 from atpomdp.tutoring.help.tictactoe import ROBOT_TURN_LINE
 from atpomdp.tutoring.session import Reply, SessionEndedError, TutorSession, WrongPhaseError
 from atpomdp.tutoring.store import StudentRecord
@@ -291,6 +299,7 @@ class Connection:
         self.websocket = websocket
         self.kind = kind
         self.student_id = student_id
+        self.robot_name: str | None = None  # set when a robot connection sends ``attach``
         self._queue: asyncio.Queue[dict[str, Any] | None] = asyncio.Queue(MAX_QUEUED_MESSAGES)
         self._task = asyncio.create_task(self._pump())
 
@@ -323,6 +332,21 @@ class Connection:
 
 
 @dataclass
+class RobotSpeech:
+    """The utterances of one ``say`` the attached robot has not reported spoken yet, in order,
+    and the timer that gives up on it after ``robot_speech_timeout_s`` of silence."""
+
+    seq: int
+    pending: list[str]
+    timer: asyncio.TimerHandle | None = None
+
+
+RobotStatus = Literal["none", "attached", "silent"]
+#: How many past ``say`` messages' utterance ids a robot may still report on.
+REMEMBERED_SAYS = 16
+
+
+@dataclass
 class LiveStudent:
     """A child with at least one socket open: their session and who is listening."""
 
@@ -339,6 +363,16 @@ class LiveStudent:
     last_view: dict[str, Any] | None = None
     test: TestRun | None = None  # the test set for the child (the study service's pending test), as saved
     test_version: int = 0
+    speaking_robot: Connection | None = None  # the physical robot that sent ``attach`` last
+    robot_silent: bool = False  # it let an utterance time out and has not reported since
+    speech: RobotSpeech | None = None  # what the tablet waits for the robot to say
+    said_ids: deque[set[str]] = field(default_factory=lambda: deque(maxlen=REMEMBERED_SAYS))
+
+    @property
+    def robot_status(self) -> RobotStatus:
+        if self.speaking_robot is None:
+            return "none"
+        return "silent" if self.robot_silent else "attached"
 
     @property
     def taking_test(self) -> bool:
@@ -358,6 +392,7 @@ class LiveSessionInfo:
     phase: str
     attempt: int
     time_left_s: float
+    robot: RobotStatus = "none"  # a physical robot speaking, silent, or the on-screen one only
 
 
 def state_position(state: dict[str, Any] | None) -> str:
@@ -449,6 +484,8 @@ class SessionHub:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await self._ticker
         for live in list(self._live.values()):
+            if live.speech is not None and live.speech.timer is not None:
+                live.speech.timer.cancel()
             for connection in list(live.tablets | live.robots):
                 await connection.close(CLOSE_SERVER_RESTART, "server restarting")
         self._pool.shutdown(wait=True)
@@ -483,6 +520,7 @@ class SessionHub:
                     phase="ended" if view is None else view["phase"],
                     attempt=0 if view is None else view["attempt"],
                     time_left_s=0.0 if view is None else view["time_left_s"],
+                    robot=live.robot_status,
                 )
             )
         return out
@@ -573,18 +611,50 @@ class SessionHub:
         if live is not None:
             live.tablets.discard(connection)
             live.robots.discard(connection)
+            if live.speaking_robot is connection:
+                live.speaking_robot = None
+                self._robot_finished(live, "detached")
+                # Logged even when the socket's handler is being cancelled (a server shutdown).
+                await asyncio.shield(self._log_robot_locked(live, EventType.ROBOT_DETACHED, robot=connection.robot_name))
         await connection.close()
         if live is not None:
             await self._forget_if_unused(live)
 
-    def robot_message(self, connection: Connection, text: str | None, data: bytes | None) -> None:
-        """Robot subscribers may only ping; anything else is answered with an error."""
-        if text is not None and len(text) <= 256:
-            with contextlib.suppress(ValueError):
-                if json.loads(text) == {"type": "ping"}:
-                    connection.send(robot.PongMessage().model_dump())
-                    return
-        connection.send(robot.error_message("read_only", "The robot channel is read-only; only {\"type\": \"ping\"} is answered."))
+    async def robot_message(self, connection: Connection, text: str | None) -> None:
+        """One frame from a robot: a ping, ``attach``, or a report on an utterance it was sent.
+        Anything else is answered with an error and changes nothing."""
+        try:
+            message = robot.parse_robot_input(text)
+        except robot.BadRobotMessage as exc:
+            connection.send(robot.error_message(exc.code, str(exc)))
+            return
+        if isinstance(message, robot.RobotPing):
+            connection.send(robot.PongMessage().model_dump())
+            return
+        live = self._live_for(connection.student_id)
+        if isinstance(message, robot.RobotAttach):
+            async with live.lock:
+                connection.robot_name = message.robot
+                live.speaking_robot, live.robot_silent = connection, False
+                connection.send(robot.AttachedMessage(robot=message.robot, timeout_s=self.settings.robot_speech_timeout_s).model_dump())
+                await self._log_robot(live, EventType.ROBOT_ATTACHED, robot=message.robot)
+            return
+        if connection is not live.speaking_robot:
+            connection.send(robot.error_message("not_attached", "Send {\"type\": \"attach\", \"robot\": NAME} before reporting speech; nothing was changed."))
+            return
+        if not any(message.utterance_id in ids for ids in live.said_ids):
+            connection.send(robot.error_message("unknown_utterance", f"No utterance {message.utterance_id!r} was sent to this robot recently; nothing was changed."))
+            return
+        live.robot_silent = False  # it is speaking again: the next say waits for it
+        speech = live.speech
+        if speech is None or message.utterance_id not in speech.pending:
+            return  # a late report (after a timeout) or a gesture after its speech: nothing to wait for
+        if isinstance(message, robot.SpeechDone):
+            del speech.pending[: speech.pending.index(message.utterance_id) + 1]
+            if not speech.pending:
+                self._robot_finished(live, "spoken")
+                return
+        self._wait_for_robot(live, speech)
 
     async def tablet_message(self, connection: Connection, text: str | None, data: bytes | None) -> None:
         """Handle one frame from a tablet; problems are answered with an error, changing nothing."""
@@ -619,6 +689,8 @@ class SessionHub:
 
     async def _handle(self, live: LiveStudent, connection: Connection, message: TabletMessage) -> None:
         session = await self._load(live)
+        if isinstance(message, (AnswerMessage, HelpMessage)) and live.speech is not None:
+            raise BadMessage("robot_speaking", "The robot is still speaking; answer once it has finished. Nothing was changed.")
         if isinstance(message, TEST_INPUTS):
             await self._test_input(live, connection, message)
             return
@@ -634,6 +706,7 @@ class SessionHub:
             live.session = session
             self._moved(live)
             self._broadcast(live, "started", session.opening(), None)
+            await self._log_robot_at_start(live)
             return
         if session is None or session.phase == "ended":
             raise BadMessage("no_session", "No session is running. Send {\"type\": \"start\"} to start one.")
@@ -727,6 +800,7 @@ class SessionHub:
             live.session = session
             self._moved(live)
             self._broadcast(live, "started", [*closing, *session.opening()], None)
+            await self._log_robot_at_start(live)
             return
         self._moved(live)
         live.seq += 1
@@ -783,6 +857,7 @@ class SessionHub:
 
     def _tell_robots(self, live: LiveStudent, event: robot.Event, utterances: list[dict[str, Any]]) -> None:
         """The robot channel hears what the robot says during a test (no state: no session runs)."""
+        self._number_utterances(live, utterances)
         if not live.robots or not utterances:
             return
         say = robot.say_message(
@@ -868,6 +943,13 @@ class SessionHub:
     def _broadcast(self, live: LiveStudent, event: str, utterances: list[Utterance], reply: Reply | None) -> None:
         live.seq += 1
         update = self._update(live, event, utterances, reply)
+        self._number_utterances(live, update["utterances"])
+        self._robot_finished(live, "superseded")
+        awaited = live.robot_status == "attached" and bool(update["utterances"])
+        update["robot_speaks"] = awaited
+        if awaited:
+            speech = live.speech = RobotSpeech(live.seq, [u["id"] for u in update["utterances"]])
+            self._wait_for_robot(live, speech)
         for connection in list(live.tablets):
             connection.send(update)
         if not live.robots:
@@ -877,14 +959,81 @@ class SessionHub:
         say = robot.say_message(
             seq=live.seq, event=event, kind=update["kind"],  # type: ignore[arg-type]
             help_action=None if help_view is None else help_view["action"],
-            utterances=update["utterances"], timestamp_ms=self.runtime.engine.clock.now_ms(),
+            utterances=update["utterances"], timestamp_ms=self.runtime.engine.clock.now_ms(), awaited=awaited,
         )
+        decision = None
+        if reply is not None and reply.decision is not None:
+            decision = robot.decision_message(seq=live.seq, decision=reply.decision, layout=self.runtime.engine.layout)
         state = None if view is None else robot.state_message(seq=live.seq, view=view)
         for connection in list(live.robots):
+            if decision is not None:
+                connection.send(decision)
             if update["utterances"]:
                 connection.send(say)
             if state is not None:
                 connection.send(state)
+
+    # --- the physical robot -------------------------------------------------------------------
+
+    def _number_utterances(self, live: LiveStudent, utterances: list[dict[str, Any]]) -> None:
+        """Give each utterance its id (``"{seq}.{index}"``) and remember them for the robot's reports."""
+        for index, utterance in enumerate(utterances):
+            utterance["id"] = robot.utterance_id(live.seq, index)
+        if utterances:
+            live.said_ids.append({u["id"] for u in utterances})
+
+    def _wait_for_robot(self, live: LiveStudent, speech: RobotSpeech) -> None:
+        """(Re)start the silence timer of what the robot is saying."""
+        if speech.timer is not None:
+            speech.timer.cancel()
+        loop = asyncio.get_running_loop()
+        speech.timer = loop.call_later(
+            self.settings.robot_speech_timeout_s, lambda: loop.create_task(self._robot_timed_out(live, speech))
+        )
+
+    def _robot_finished(self, live: LiveStudent, reason: Literal["spoken", "timeout", "detached", "superseded"]) -> None:
+        """Stop waiting for the robot and let the child's tablets go on."""
+        speech, live.speech = live.speech, None
+        if speech is None:
+            return
+        if speech.timer is not None:
+            speech.timer.cancel()
+        done = {"type": "robot_done", "seq": speech.seq, "reason": reason}
+        for connection in list(live.tablets):
+            connection.send(done)
+
+    async def _robot_timed_out(self, live: LiveStudent, speech: RobotSpeech) -> None:
+        """The robot said nothing for the timeout: the session goes on with the on-screen robot."""
+        async with live.lock:
+            if live.speech is not speech:
+                return
+            live.robot_silent = True
+            first_unspoken = speech.pending[0]
+            self._robot_finished(live, "timeout")
+            robot_name = None if live.speaking_robot is None else live.speaking_robot.robot_name
+            await self._log_robot(
+                live, EventType.ROBOT_TIMEOUT, robot=robot_name, utterance_id=first_unspoken,
+                timeout_s=self.settings.robot_speech_timeout_s,
+            )
+
+    async def _log_robot_at_start(self, live: LiveStudent) -> None:
+        """A session starts with a physical robot already attached: the log says so."""
+        if live.speaking_robot is not None:
+            await self._log_robot(live, EventType.ROBOT_ATTACHED, robot=live.speaking_robot.robot_name)
+
+    async def _log_robot_locked(self, live: LiveStudent, type_: EventType, **data: Any) -> None:
+        async with live.lock:
+            await self._log_robot(live, type_, **data)
+
+    async def _log_robot(self, live: LiveStudent, type_: EventType, **data: Any) -> None:
+        """Log a robot event in the running session (none is logged between sessions)."""
+        session = live.session
+        if session is None or session.phase == "ended":
+            return
+        try:
+            await self._call(lambda: session.record(type_, **data))
+        except Exception:  # the session goes on; the failure is in the server's log
+            log.exception("logging %s for student %s failed", type_, live.student_id)
 
     # --- bookkeeping --------------------------------------------------------------------------
 

@@ -94,6 +94,10 @@ class Settings(BaseSettings):
     cache_dir
         Where solved policies are cached (unset: the domain's default, ``$XDG_CACHE_HOME`` or
         ``~/.cache``, under ``atpomdp``).
+    robot_speech_timeout_s
+        While a physical robot is attached to a child's session, the tablet waits for it to
+        report each utterance spoken; after this many seconds without a report the session
+        goes on with the on-screen robot, and the timeout is logged.
     """
 
     model_config = SettingsConfigDict(env_prefix="ATPOMDP_", extra="ignore")
@@ -123,6 +127,7 @@ class Settings(BaseSettings):
     forwarded_allow_ips: str = "127.0.0.1"
     worker_threads: int = Field(8, ge=1, le=64)
     cache_dir: Path | None = None
+    robot_speech_timeout_s: float = Field(20.0, gt=0, le=600)
 
     @field_validator("secret_key")
     @classmethod

@@ -90,12 +90,19 @@
         el("td", {}, [s.phase === "help" ? `help: ${s.help_action}` : "answering"]),
         el("td", {}, [`${s.right} / ${s.attempts}`]),
         el("td", { class: "time-left" }, [s.time_left_s > 0 ? clock(s.time_left_s) : "time up"]),
-        el("td", {}, [s.tablets > 0 ? "connected" : "not connected"]),
+        el("td", {}, [(s.tablets > 0 ? "connected" : "not connected") + ROBOT_TEXT[s.robot || "none"]]),
       ])));
       const n = data.sessions.length;
       status.textContent = n === 0 ? "No session is open right now." : `${n} session${n === 1 ? "" : "s"} open.`;
     });
   }
+
+  // A physical robot attached to the session, or the on-screen robot standing in for it.
+  const ROBOT_TEXT = {
+    none: "; on-screen robot",
+    attached: "; physical robot speaking",
+    silent: "; physical robot silent, on-screen robot speaking",
+  };
 
   // --- one student ---------------------------------------------------------------------
 

@@ -57,6 +57,7 @@
       this.msPerChar = Number(options.msPerChar);
       this.minMs = Number(options.minMs);
       this.voiceOn = readVoicePreference();
+      this.muted = false; // captions only: a physical robot says these utterances
       this.onIdle = options.onIdle || (() => {});
       this.onBusy = options.onBusy || (() => {});
       this.pending = 0;
@@ -124,7 +125,7 @@
         this.showSpeaking(true, utterance.gesture);
         const estimate = this.estimateMs(text);
         timer = setTimeout(finish, estimate);
-        if (this.voiceOn && speechAvailable() && text) {
+        if (this.voiceOn && !this.muted && speechAvailable() && text) {
           const spoken = new window.SpeechSynthesisUtterance(text);
           spoken.rate = 0.95;
           spoken.pitch = 1.15;

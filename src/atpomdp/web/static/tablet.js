@@ -1,6 +1,8 @@
 /* The child's tablet: the question with its answer entry, the help panel, and the robot.
    Talks to /ws/tablet/{token} (messages documented in atpomdp.web.hub). Controls are disabled
-   while the robot speaks and while an input waits for its reply.
+   while the robot speaks and while an input waits for its reply. When a physical robot says an
+   update (robot_speaks), the on-screen robot only captions it and the controls wait for the
+   server's robot_done instead of the browser's speech.
    When a researcher has set a test, the question panel takes it instead: the long-division
    boxes (each entry is sent when the child leaves the box), the answer, next and skip. Test
    inputs go one at a time, in order, each with the position the last reply gave. */
@@ -54,6 +56,8 @@
     position: null,
     waiting: false,
     waitTimer: null,
+    robotSpeaks: false, // a physical robot says the current update
+    robotSeq: null, // the update whose robot_done has not come yet
     answerableSince: null,
     revealed: new Set(), // worked-example boxes filled so far
     hiddenCell: null, // tic-tac-toe cell the robot plays once it has said so
@@ -87,6 +91,7 @@
     close(event, final) {
       state.online = false;
       stopWaiting();
+      state.robotSeq = null;
       state.testOutbox = []; // the server's state comes back on reconnecting
       state.testInFlight = null;
       speaker.interrupt();
@@ -105,6 +110,10 @@
   function onMessage(message) {
     if (message.type === "update") onUpdate(message);
     else if (message.type === "error") onError(message);
+    else if (message.type === "robot_done" && message.seq === state.robotSeq) {
+      state.robotSeq = null;
+      updateControls();
+    }
   }
 
   function onError(message) {
@@ -160,6 +169,9 @@
     state.view = message.view;
     if (message.kind !== "invalid") el.entryMessage.textContent = "";
     render(message);
+    state.robotSpeaks = Boolean(message.robot_speaks);
+    state.robotSeq = state.robotSpeaks ? message.seq : null;
+    speaker.muted = state.robotSpeaks;
     speaker.say(message.utterances, (utterance) => onSaid(utterance));
     updateControls();
   }
@@ -595,7 +607,8 @@
   // --- controls -------------------------------------------------------------------------
 
   function canAct() {
-    return state.online && !speaker.busy && !state.waiting;
+    const robotFinished = state.robotSpeaks ? state.robotSeq === null : !speaker.busy;
+    return state.online && robotFinished && !state.waiting;
   }
 
   function updateControls() {
