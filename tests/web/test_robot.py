@@ -12,22 +12,22 @@ from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from atpomdp.tutoring.actions import HelpAction
+from atpomdp.tutoring.events import EventType
 from atpomdp.tutoring.script import GESTURES
 from atpomdp.web.hub import capability_token
-from atpomdp.tutoring.events import EventType
 from atpomdp.web.robot import (
     CLOSE_UNKNOWN_KEY,
     AttachedMessage,
     DecisionMessage,
     ErrorMessage,
     GestureDone,
-    RobotAttach,
-    SpeechDone,
-    SpeechStarted,
     HelloMessage,
     PongMessage,
+    RobotAttach,
     RobotUtterance,
     SayMessage,
+    SpeechDone,
+    SpeechStarted,
     StateMessage,
     robot_message_adapter,
 )

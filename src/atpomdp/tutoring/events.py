@@ -101,8 +101,7 @@ def csv_rows(events: Iterable[Event], out: TextIO) -> None:
 
 
 def write_jsonl(events: Iterable[Event], out: TextIO) -> None:
-    for event in events:
-        out.write(json.dumps(event.to_dict(), separators=(",", ":")) + "\n")
+    out.writelines(json.dumps(event.to_dict(), separators=(",", ":")) + "\n" for event in events)
 
 
 def read_csv(source: TextIO, origin: str = "<csv>") -> Iterator[Event]:

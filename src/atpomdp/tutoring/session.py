@@ -26,7 +26,7 @@ from atpomdp.domain.params import ATPOMDPParams
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import Policy
 from atpomdp.tutoring import rules, script
-from atpomdp.tutoring.actions import HelpAction, Utterance
+from atpomdp.tutoring.actions import HelpAction, Utterance, as_kind
 from atpomdp.tutoring.content.answers import NotAnAnswer, parse_answer
 from atpomdp.tutoring.content.bank import ProblemBank
 from atpomdp.tutoring.content.division import DivisionProblem
@@ -399,7 +399,7 @@ class TutorSession:
             "turn": 0,
         }
         self._event(EventType.SESSION_START, belief=[float(x) for x in self.pomdp.belief], pretest_level=self.student.pretest_level)
-        self._greeting = script.greeting(number, variant=number)
+        self._greeting = as_kind("greeting", script.greeting(number, variant=number))
         self._show_problem()
         self._commit()
 
@@ -409,7 +409,7 @@ class TutorSession:
         if problem is None:
             return []
         intro = script.introduce_question(problem.dividend, problem.divisor, problem.word_text, variant=self.problem_index)
-        return self._greeting + intro
+        return self._greeting + as_kind("question", intro)
 
     def _show_problem(self) -> list[Utterance]:
         assert self.active is not None
@@ -417,7 +417,7 @@ class TutorSession:
         self.active.update(problem_id=problem.problem_id, attempt=1, last_action=HelpAction.NO_ACTION.label, help=None)
         self.activity = None
         self._event(EventType.PROBLEM_SHOWN, index=self.problem_index, dividend=problem.dividend, divisor=problem.divisor, level=problem.level)
-        return script.introduce_question(problem.dividend, problem.divisor, problem.word_text, variant=self.problem_index)
+        return as_kind("question", script.introduce_question(problem.dividend, problem.divisor, problem.word_text, variant=self.problem_index))
 
     def _variant(self) -> int:
         assert self.active is not None
@@ -441,7 +441,7 @@ class TutorSession:
             answer = parse_answer(text)
         except NotAnAnswer as exc:
             self._event(EventType.INVALID_INPUT, text=text[:200], message=str(exc))
-            return Reply("invalid", [Utterance(str(exc))], self.view())
+            return Reply("invalid", [Utterance(str(exc), kind="feedback")], self.view())
         correct = answer.quotient == problem.quotient and answer.remainder == problem.remainder
         attempt = int(self.active["attempt"])
         if self.activity is not None:
@@ -461,7 +461,7 @@ class TutorSession:
         self._event(EventType.OBSERVATION, observation=observation, action=last_action.label, belief=[float(x) for x in belief])
         self.fixed.observe(correct)
         variant = self._variant()
-        utterances = script.right_answer(variant) if correct else script.wrong_answer(attempt, variant)
+        utterances = as_kind("feedback", script.right_answer(variant) if correct else script.wrong_answer(attempt, variant))
         if rules.problem_done(correct, attempt):
             self.problem_index += 1
             self.active["attempt"] = 1
@@ -498,7 +498,7 @@ class TutorSession:
         assert self.active is not None
         variant = self._variant()
         activity = self._make_activity(action, problem, variant)
-        utterances = activity.opening()
+        utterances = as_kind("game" if action is HelpAction.BREAK else "help", activity.opening())
         self.activity = activity
         self.active["last_action"] = action.label
         self.active["help"] = {"action": action.label, "state": activity.to_state(), "started_ms": self.engine.clock.now_ms()}
@@ -528,20 +528,20 @@ class TutorSession:
             feedback = activity.submit(value)
         except InvalidHelpInput as exc:
             self._event(EventType.INVALID_INPUT, action=activity.action.label, text=str(value)[:200], message=str(exc))
-            return Reply("invalid", [Utterance(str(exc))], self.view())
+            return Reply("invalid", [Utterance(str(exc), kind="feedback")], self.view())
         self._event(EventType.HELP_INPUT, action=activity.action.label, value=str(value)[:200], accepted=feedback.accepted, **feedback.data)
-        utterances = list(feedback.utterances)
+        utterances = as_kind("game" if activity.action is HelpAction.BREAK else "help", list(feedback.utterances))
         if activity.finished:
             summary = activity.summary()
             if activity.action is HelpAction.BREAK:
                 self._event(EventType.BREAK_RESULT, **summary)
-                utterances += script.back_from_break(self._variant())
+                utterances += as_kind("game", script.back_from_break(self._variant()))
             self._event(EventType.HELP_FINISHED, action=activity.action.label, **summary)
             self.activity = None
             self.active["help"] = None
-            utterances += script.introduce_question(
+            utterances += as_kind("question", script.introduce_question(
                 self.problem.dividend, self.problem.divisor, self.problem.word_text, variant=self.problem_index  # type: ignore[union-attr]
-            )
+            ))
         return Reply("help", utterances, self.view(), feedback=feedback)
 
     def _end(self, reason: str) -> Reply:
@@ -561,5 +561,5 @@ class TutorSession:
         self.sessions_completed = number
         self.active = None
         self.activity = None
-        utterances = utterances + script.goodbye(number, variant=number)
+        utterances = utterances + as_kind("goodbye", script.goodbye(number, variant=number))
         return Reply("ended", utterances, self.view(), correct, observation)

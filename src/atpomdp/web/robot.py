@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from atpomdp.domain.model import StateLayout
 from atpomdp.tutoring import script
-from atpomdp.tutoring.actions import HelpAction
+from atpomdp.tutoring.actions import HelpAction, UtteranceKind
 from atpomdp.tutoring.policies import Decision
 from atpomdp.web import secure_page_headers, templates
 from atpomdp.web.auth import FormFields
@@ -54,6 +54,7 @@ class RobotUtterance(_Message):
     id: str = Field(pattern=UTTERANCE_ID_PATTERN)
     text: str
     gesture: str | None = None
+    kind: UtteranceKind | None = None
     fills: list[str] | None = None
     reveal_cell: int | None = Field(default=None, ge=0, le=8)
 
