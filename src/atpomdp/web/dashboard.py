@@ -258,7 +258,6 @@ def validation_messages(error: ValidationError) -> list[str]:
             shown = (
                 ""
                 if isinstance(given, dict) or given is None or where in SECRET_FIELDS
-                or not item["loc"]
                 else f" Got {str(given)[:60]!r} instead."
             )
             messages.append(f"The {where!r} field: {text[:1].lower() + text[1:]}.{shown}")
@@ -286,7 +285,7 @@ def render(
 ) -> HTMLResponse:
     """A page, with the visitor's CSRF token in the context and the session cookie saved."""
     session = auth.current_session(request)
-    values = {
+    values: dict[str, Any] = {
         "csrf_token": session.csrf,
         "username": session.username,
         "refresh_seconds": REFRESH_SECONDS,
