@@ -172,7 +172,9 @@ def simulate(
     console.print(f"report: {report_path}")
 
 
-# --- `atpomdp study analyze` (the analysis of real or simulated logs) goes below this line ---
+# --- `atpomdp study analyze` (the analysis of real or simulated logs) and `study sweep` ---
 from atpomdp.cli.analyze import analyze
+from atpomdp.cli.sweep import sweep
 
 app.command("analyze")(analyze)
+app.command("sweep")(sweep)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -127,3 +128,41 @@ def plot_nlg(summaries: Sequence[ScoreSummary], students: Sequence[StudentSummar
     ax.set_title("(c) Learning gain by condition")
     return _save(fig, path)
 
+
+def plot_sweep_factor(cells: Sequence[dict[str, Any]], factor: str, others: Sequence[str], path: Path) -> Path:
+    """A design sweep against one factor: Cohen's d with its 95% CI (left) and the children
+    per arm for 80% power (right, log scale); one line per combination of the other factors."""
+    fig = _figure((10, 4.2))
+    left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for cell in cells:
+        groups.setdefault(tuple(cell[o] for o in others), []).append(cell)
+    numeric = all(isinstance(c[factor], (int, float)) and not isinstance(c[factor], bool) for c in cells)
+    order = sorted({c[factor] for c in cells}, key=lambda v: v if numeric else str(v))
+    for i, (key, rows) in enumerate(groups.items()):
+        rows = sorted(rows, key=lambda c: order.index(c[factor]))
+        x = [c[factor] if numeric else order.index(c[factor]) for c in rows]
+        d = np.array([c["d"] for c in rows], dtype=float)
+        low = np.array([c["d_ci_low"] for c in rows], dtype=float)
+        high = np.array([c["d_ci_high"] for c in rows], dtype=float)
+        label = ", ".join(f"{o} = {v}" for o, v in zip(others, key, strict=True)) or None
+        colour = OTHER_COLOURS[i % len(OTHER_COLOURS)] if len(groups) > 1 else ARM_COLOURS["pomdp"]
+        left.errorbar(x, d, yerr=[d - low, high - d], marker="o", capsize=3, color=colour, label=label)
+        needed = [np.nan if c["n_for_80"] is None else c["n_for_80"] for c in rows]
+        right.plot(x, needed, marker="o", color=colour, label=label)
+    left.axhline(0, color="black", linewidth=0.8)
+    left.set_xlabel(factor)
+    left.set_ylabel("Cohen's d of nlg (POMDP - fixed)")
+    left.set_title("Effect size (95% CI)")
+    right.axhline(14, color="grey", linestyle="--", linewidth=0.8, label="the paper's 14 per arm")
+    right.set_yscale("log")
+    right.set_xlabel(factor)
+    right.set_ylabel("children per arm for 80% power")
+    right.set_title("Required sample size")
+    if not numeric:
+        for ax in (left, right):
+            ax.set_xticks(range(len(order)), [str(v) for v in order])
+    right.legend(fontsize=8)
+    if len(groups) > 1:
+        left.legend(fontsize=8)
+    return _save(fig, path)
