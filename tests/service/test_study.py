@@ -11,7 +11,7 @@ import pytest
 
 from atpomdp.service import study as study_module
 from atpomdp.service.study import (
-    ALLOCATION_SEED,
+    ALLOCATION,
     CODE_DRAWS,
     SeedMismatchError,
     StudyRuleError,
@@ -78,21 +78,25 @@ def test_concealed_allocation_records_no_seed_and_stays_balanced(sql_store: SqlS
     made = studies.create_students(9, group="hard")
     counts = Counter(s.condition for s in made)
     assert abs(counts["pomdp"] - counts["fixed"]) == 1
-    assert sql_store.study_setting(ALLOCATION_SEED) is None
+    assert sql_store.study_setting(ALLOCATION) == {"method": "concealed"}
+    with pytest.raises(SeedMismatchError, match="allocated concealed .* this server allocates reproducibly from the seed 3"):
+        service(sql_store, seed=3).create_student(group="hard")
+    assert len(sql_store.list_students()) == 9
 
 
 def test_a_seeded_allocation_is_reproducible_recorded_and_kept(sql_store: SqlStore, tmp_path) -> None:
     studies = service(sql_store, seed=7)
     made = [s.condition for s in studies.create_students(6, group="easy")]
-    assert sql_store.study_setting(ALLOCATION_SEED) == 7
+    assert sql_store.study_setting(ALLOCATION) == {"method": "seeded", "seed": 7}
     from atpomdp.service.study import balanced_condition
 
     replay: list[StudentRecord] = []
     for i in range(6):
         replay.append(StudentRecord(f"R{i}", condition=balanced_condition(replay, "easy", 7)))
     assert made == [s.condition for s in replay]
-    with pytest.raises(SeedMismatchError, match="recorded with the seed 7, not 8"):
-        service(sql_store, seed=8).create_student(group="easy")
+    for other in (8, None):
+        with pytest.raises(SeedMismatchError, match="allocated reproducibly from the seed 7"):
+            service(sql_store, seed=other).create_student(group="easy")
     assert len(sql_store.list_students()) == 6
     by_hand = service(sql_store, seed=8).create_student(group="easy", condition="fixed")
     assert by_hand.condition == "fixed"  # a condition set by hand draws nothing

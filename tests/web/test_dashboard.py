@@ -1063,3 +1063,22 @@ def test_core_flow_on_postgresql(solved: tuple, postgresql_url: str) -> None:
         assert rows[1][5] == "pretest"
     finally:
         runtime.store.engine.dispose()
+
+
+def test_the_overview_says_how_conditions_are_allocated(
+    client: TestClient, researcher: str, runtime: Runtime, tmp_path: Path
+) -> None:
+    assert "Balanced randomisation is concealed" in client.get("/dashboard").text
+    seeded = create_app(
+        Settings(db=str(tmp_path / "tutor.db"), secret_key=SECRET, randomisation_seed=42), runtime
+    )
+    with TestClient(seeded) as other:
+        log_in(other)
+        assert "reproducible: ties are broken from the seed 42" in other.get("/dashboard").text
+        add_student(other, csrf_of(other, "/dashboard"))
+        assert "allocated reproducibly from the seed 42" in other.get("/dashboard").text
+    assert runtime.store.study_setting("allocation") == {"method": "seeded", "seed": 42}
+    before = snapshot(runtime.store)
+    refused = client.post("/dashboard/students", data={"csrf_token": researcher, "difficulty_group": "easy"})
+    assert refused.status_code == 409 and "Start the server with the study" in refused.text
+    assert snapshot(runtime.store) == before

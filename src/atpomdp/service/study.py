@@ -49,8 +49,9 @@ GENERATED_ID_LENGTH = 6
 #: Draws of a fresh id and join code before giving up (each is taken with odds of about
 #: students / 31**6, so a second draw is already rare).
 CODE_DRAWS = 20
-#: The study setting under which a reproducible allocation's seed is recorded.
-ALLOCATION_SEED = "allocation_seed"
+#: The study setting recording how balanced allocations are made: ``{"method": "concealed"}``
+#: or ``{"method": "seeded", "seed": N}``, written by the first balanced allocation.
+ALLOCATION = "allocation"
 #: The event logged for each kind of test.
 TEST_EVENTS: dict[TestKind, EventType] = {"pretest": EventType.PRETEST, "posttest": EventType.POSTTEST}
 
@@ -61,6 +62,13 @@ class StudyRuleError(ValueError):
 
 class SeedMismatchError(StudyRuleError):
     """The study's allocation was recorded under another seed (or concealed)."""
+
+
+def describe_allocation(recorded: dict[str, Any]) -> str:
+    """A recorded allocation in words."""
+    if recorded.get("method") == "seeded":
+        return f"reproducibly from the seed {recorded.get('seed')}"
+    return "concealed (from the cryptographic random source)"
 
 
 def is_demo(student_id: str) -> bool:
@@ -240,15 +248,23 @@ class StudyService:
         )
 
     def _balanced(self, group: DifficultyGroup) -> Condition:
+        """The next balanced condition, after checking that this server allocates the way the
+        study's first balanced allocation was recorded (concealed, or from the same seed)."""
         seed = self.allocation_seed
-        if seed is not None:
-            recorded = self.store.record_study_setting(ALLOCATION_SEED, seed)
-            if recorded != seed:
-                raise SeedMismatchError(
-                    f"This study's allocation was recorded with the seed {recorded}, not {seed}: "
-                    "set the same randomisation seed, or start a new study database."
-                )
+        wanted = {"method": "concealed"} if seed is None else {"method": "seeded", "seed": seed}
+        recorded = self.store.record_study_setting(ALLOCATION, wanted)
+        if recorded != wanted:
+            raise SeedMismatchError(
+                f"This study's conditions were allocated {describe_allocation(recorded)}, but this "
+                f"server allocates {describe_allocation(wanted)}. Start the server with the "
+                "study's randomisation setting, or use a new database for a new study."
+            )
         return balanced_condition(self.students(), group, seed)
+
+    def recorded_allocation(self) -> str | None:
+        """How the study's balanced allocations are made, as recorded (``None``: none yet)."""
+        recorded = self.store.study_setting(ALLOCATION)
+        return None if recorded is None else describe_allocation(recorded)
 
     # --- tests -------------------------------------------------------------------------------
 

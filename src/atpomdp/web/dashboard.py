@@ -531,6 +531,8 @@ def _overview(
         "created": int(created) if created.isdigit() and len(created) < 4 else 0,
         "test_questions": TEST_QUESTIONS,
         "max_batch": MAX_BATCH,
+        "allocation_seed": study.allocation_seed,
+        "recorded_allocation": study.recorded_allocation(),
     }
     return render(request, "dashboard/overview.html", context, status_code)
 
