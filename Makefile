@@ -17,11 +17,15 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 install: $(STAMP)
 
-## system-deps: Debian's chromium for the browser tests (installed with apt-get when missing)
+## system-deps: Debian's chromium (browser tests) and ROS 1 (python3-rospy, python3-rosmaster,
+## python3-genpy, ros-std-msgs: the ROS 1 adapter and its tests), installed with apt-get when missing
+ROS1_PACKAGES := python3-rospy python3-rosmaster python3-genpy ros-std-msgs
 system-deps:
-	@command -v chromium >/dev/null 2>&1 || { \
-	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
-	  else echo "The browser tests need Debian's chromium: sudo apt-get install chromium" >&2; exit 1; fi; }
+	@missing=""; command -v chromium >/dev/null 2>&1 || missing="chromium"; \
+	for package in $(ROS1_PACKAGES); do dpkg -s $$package >/dev/null 2>&1 || missing="$$missing $$package"; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
+	  else echo "The tests need Debian's$$missing: sudo apt-get install$$missing" >&2; exit 1; fi; fi
 
 ## run: set up .venv, solve the paper's model (cached) and start the tutor's web server on SQLite
 run: install

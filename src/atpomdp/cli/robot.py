@@ -46,3 +46,29 @@ def ros2(
         asyncio.run(bridge.run())
     except KeyboardInterrupt:
         pass
+
+
+@app.command("ros1")
+def ros1(
+    server: str = typer.Option(..., "--server", help=SERVER_HELP),
+    key: str = typer.Option(..., "--key", help=KEY_HELP),
+    robot_name: str = typer.Option("nao-ros1", "--robot-name", help="The name logged when the robot attaches."),
+    system_python: str = typer.Option(
+        "/usr/bin/python3", "--system-python",
+        help="The Python 3 that has Debian's ROS 1 packages (python3-rospy, python3-genpy, ros-std-msgs).",
+    ),
+) -> None:
+    """Speak the original system's ROS 1 graph (nao_tutoring_behaviors) for its robot controller.
+
+    Needs a running ROS master (ROS_MASTER_URI, default http://localhost:11311)."""
+    from atpomdp.robot.channel import channel_url
+    from atpomdp.robot.ros1 import run_ros1
+
+    try:
+        url = channel_url(server, key)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--server") from None
+    try:
+        run_ros1(url=url, robot_name=robot_name, system_python=system_python)
+    except KeyboardInterrupt:
+        pass

@@ -960,6 +960,7 @@ class SessionHub:
             seq=live.seq, event=event, kind=update["kind"],  # type: ignore[arg-type]
             help_action=None if help_view is None else help_view["action"],
             utterances=update["utterances"], timestamp_ms=self.runtime.engine.clock.now_ms(), awaited=awaited,
+            game_result=None if reply is None or reply.feedback is None else reply.feedback.data.get("result"),
         )
         decision = None
         if reply is not None and reply.decision is not None:

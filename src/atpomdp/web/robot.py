@@ -74,6 +74,7 @@ class HelloMessage(_Message):
 class SayMessage(_Message):
     """Utterances to say in order; ``seq`` grows by one per message within an ``epoch``.
 
+    ``game_result``: who won the tic-tac-toe game this message ends, else ``None``.
     ``awaited``: whether the tablet waits for this robot's ``speech_done`` reports (it sent
     ``attach`` and has not gone silent).
     """
@@ -86,6 +87,7 @@ class SayMessage(_Message):
     utterances: list[RobotUtterance]
     timestamp_ms: int
     awaited: bool = False
+    game_result: Literal["child", "robot", "draw"] | None = None
 
 
 class BeliefSummary(_Message):
@@ -229,11 +231,12 @@ def parse_robot_input(text: str | None) -> RobotPing | RobotAttach | SpeechStart
 
 def say_message(
     *, seq: int, event: Event, kind: str | None, help_action: str | None,
-    utterances: list[dict[str, Any]], timestamp_ms: int, awaited: bool = False,
+    utterances: list[dict[str, Any]], timestamp_ms: int, awaited: bool = False, game_result: str | None = None,
 ) -> dict[str, Any]:
     message = SayMessage(
         seq=seq, event=event, kind=kind, help_action=help_action,  # type: ignore[arg-type]
         utterances=[RobotUtterance(**u) for u in utterances], timestamp_ms=timestamp_ms, awaited=awaited,
+        game_result=game_result,  # type: ignore[arg-type]
     )
     return message.model_dump(exclude_none=False)
 

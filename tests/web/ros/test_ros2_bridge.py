@@ -8,23 +8,20 @@ topic namespace of the test's own, so parallel runs do not hear each other.
 
 from __future__ import annotations
 
-import json
 import os
 import random
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from websockets.sync.client import connect
 
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.events import EventType
 from atpomdp.web.hub import capability_token
+from tests.web.ros.conftest import LineReader, Tablet, wait_until
 
 Rig = Any
 ROBOT_SCRIPT = Path(__file__).with_name("ros2_robot.py")
@@ -41,79 +38,9 @@ def ros_env() -> dict[str, str]:
     }
 
 
-class LineReader:
-    """A process's stdout lines, collected by a thread."""
-
-    def __init__(self, process: subprocess.Popen[str]) -> None:
-        self.process = process
-        self.lines: list[str] = []
-        self._lock = threading.Lock()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.process.stdout is not None
-        for line in self.process.stdout:
-            with self._lock:
-                self.lines.append(line.strip())
-
-    def wait_for(self, predicate: Any, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self._lock:
-                if predicate(list(self.lines)):
-                    return
-            if self.process.poll() is not None:
-                break
-            time.sleep(0.02)
-        raise AssertionError(f"{what} within {timeout_s} s; output: {self.lines[-10:]}")
-
-    def utterances(self) -> list[dict[str, Any]]:
-        with self._lock:
-            return [json.loads(line) for line in self.lines if line.startswith("{")]
-
-
-class Tablet:
-    """The child's tablet over a real websocket."""
-
-    def __init__(self, url: str) -> None:
-        self.socket = connect(url, open_timeout=10).__enter__()
-
-    def next(self, *types: str, timeout_s: float = 20.0) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            message = json.loads(self.socket.recv(timeout=max(0.01, deadline - time.monotonic())))
-            if message["type"] in types:
-                return message
-
-    def send(self, message: dict[str, Any]) -> None:
-        self.socket.send(json.dumps(message))
-
-    def answer_wrong(self, update: dict[str, Any]) -> None:
-        problem = update["view"]["problem"]
-        self.send({"type": "answer", "text": str(problem["dividend"] // problem["divisor"] + 1), "seconds": 0.1, "position": update["position"]})
-
-
-def wait_until(condition: Any, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} within {timeout_s} s")
-        time.sleep(0.02)
-
-
 @pytest.fixture
 def rig(make_rig, sqlite_db_url: str) -> Rig:
     return make_rig(sqlite_db_url, robot_speech_timeout_s=10.0)
-
-
-@pytest.fixture
-def processes() -> Iterator[list[subprocess.Popen[str]]]:
-    started: list[subprocess.Popen[str]] = []
-    yield started
-    for process in started:
-        if process.poll() is None:
-            process.kill()
-            process.wait(timeout=10)
 
 
 def test_a_ros2_robot_says_every_utterance_in_order_and_the_tablet_waits_for_it(

@@ -1,0 +1,5 @@
+string msgType
+int64 questionNumOrPart
+string questionType
+string robotSpeech
+string otherInfo
