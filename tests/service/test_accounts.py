@@ -148,7 +148,9 @@ def test_a_login_is_a_row_found_by_its_token_only(sql_store: SqlStore) -> None:
     assert found.expires_at - found.created_at == timedelta(hours=accounts.LOGIN_SESSION_HOURS)
     with sql_store.engine.connect() as connection:
         (digest,) = connection.execute(select(LoginSessionRow.token_digest)).one()
-    assert started.token not in digest and digest == hashlib.sha256(started.token.encode()).hexdigest()
+    assert (
+        started.token not in digest and digest == hashlib.sha256(started.token.encode()).hexdigest()
+    )
     assert accounts.login_session(sql_store, started.token[:-1] + "x") is None
     assert accounts.login_session(sql_store, digest) is None  # the table's digest is no token
 
@@ -231,7 +233,9 @@ def test_setup_link_only_while_no_account_exists(sql_store: SqlStore) -> None:
     assert digest == hashlib.sha256(token.encode()).hexdigest()  # only a digest is kept
     assert sql_store.researcher_count() == 0 and sql_store.list_researchers() == []
     assert accounts.setup_token_valid(sql_store, token)
-    assert not accounts.setup_token_valid(sql_store, token[:-1] + ("A" if token[-1] != "A" else "B"))
+    assert not accounts.setup_token_valid(
+        sql_store, token[:-1] + ("A" if token[-1] != "A" else "B")
+    )
     assert accounts.create_first_researcher(sql_store, token, "alice", PASSWORD)
     assert sql_store.researcher_count() == 1
     assert not accounts.setup_token_valid(sql_store, token)

@@ -32,18 +32,47 @@ def service(store: SqlStore, seed: int | None = None) -> StudyService:
 
 
 def session_events(student: StudentRecord, number: int, *, ended: bool) -> list[Event]:
-    events = [Event(student.student_id, student.condition, number, START_MS, EventType.SESSION_START, None, {})]
+    events = [
+        Event(
+            student.student_id,
+            student.condition,
+            number,
+            START_MS,
+            EventType.SESSION_START,
+            None,
+            {},
+        )
+    ]
     if ended:
-        events.append(Event(student.student_id, student.condition, number, START_MS + 1, EventType.SESSION_END, None, {}))
+        events.append(
+            Event(
+                student.student_id,
+                student.condition,
+                number,
+                START_MS + 1,
+                EventType.SESSION_END,
+                None,
+                {},
+            )
+        )
     return events
 
 
-def test_a_student_and_the_pretest_entered_with_them_are_written_together(sql_store: SqlStore) -> None:
+def test_a_student_and_the_pretest_entered_with_them_are_written_together(
+    sql_store: SqlStore,
+) -> None:
     studies = service(sql_store)
-    student = studies.create_student(group="easy", student_id="P1", pretest=Result(0.6, {"score": 0.6}))
+    student = studies.create_student(
+        group="easy", student_id="P1", pretest=Result(0.6, {"score": 0.6})
+    )
     assert student.pretest_level == 2 and sql_store.get_student("P1") == student
     (event,) = sql_store.events("P1")
-    assert (event.type, event.session_number, event.data, event.timestamp_ms) == (EventType.PRETEST, 0, {"score": 0.6}, START_MS)
+    assert (event.type, event.session_number, event.data, event.timestamp_ms) == (
+        EventType.PRETEST,
+        0,
+        {"score": 0.6},
+        START_MS,
+    )
     stray = Event("someone-else", "pomdp", 0, START_MS, EventType.PRETEST, None, {})
     with pytest.raises(ValueError, match="must be about them"):
         sql_store.add_student(StudentRecord("P2"), events=[stray])
@@ -79,12 +108,17 @@ def test_concealed_allocation_records_no_seed_and_stays_balanced(sql_store: SqlS
     counts = Counter(s.condition for s in made)
     assert abs(counts["pomdp"] - counts["fixed"]) == 1
     assert sql_store.study_setting(ALLOCATION) == {"method": "concealed"}
-    with pytest.raises(SeedMismatchError, match="allocated concealed .* this server allocates reproducibly from the seed 3"):
+    with pytest.raises(
+        SeedMismatchError,
+        match="allocated concealed .* this server allocates reproducibly from the seed 3",
+    ):
         service(sql_store, seed=3).create_student(group="hard")
     assert len(sql_store.list_students()) == 9
 
 
-def test_a_seeded_allocation_is_reproducible_recorded_and_kept(sql_store: SqlStore, tmp_path) -> None:
+def test_a_seeded_allocation_is_reproducible_recorded_and_kept(
+    sql_store: SqlStore, tmp_path
+) -> None:
     studies = service(sql_store, seed=7)
     made = [s.condition for s in studies.create_students(6, group="easy")]
     assert sql_store.study_setting(ALLOCATION) == {"method": "seeded", "seed": 7}
@@ -127,7 +161,9 @@ def test_one_rule_says_when_each_test_may_be_entered_or_set(sql_store: SqlStore)
     assert posttest.session_number == 2  # after the last session
 
 
-def test_a_tablet_result_is_saved_with_its_event_once_and_clears_the_pending_test(sql_store: SqlStore) -> None:
+def test_a_tablet_result_is_saved_with_its_event_once_and_clears_the_pending_test(
+    sql_store: SqlStore,
+) -> None:
     studies = service(sql_store)
     studies.create_student(group="easy", student_id="P1")
     studies.set_tablet_test("P1", "pretest")

@@ -152,12 +152,23 @@ def test_the_installed_command_runs(db: Path) -> None:
 
 
 def test_reset_password_sets_the_new_one_and_ends_every_login(db: Path) -> None:
-    assert run("--db", str(db), "--username", "alice", "--password-stdin", input=PASSWORD).exit_code == 0
+    assert (
+        run("--db", str(db), "--username", "alice", "--password-stdin", input=PASSWORD).exit_code
+        == 0
+    )
     store = store_at(db)
     login = start_login(store, "alice", client="127.0.0.1", user_agent="test")
     assert login_session(store, login.token) is not None
     new = "a brand new long password"
-    result = run("--db", str(db), "--username", "alice", "--password-stdin", input=new, command="reset-password")
+    result = run(
+        "--db",
+        str(db),
+        "--username",
+        "alice",
+        "--password-stdin",
+        input=new,
+        command="reset-password",
+    )
     assert result.exit_code == 0, result.output
     assert "1 login session(s) ended" in result.output and new not in result.output
     assert login_session(store, login.token) is None
@@ -166,16 +177,38 @@ def test_reset_password_sets_the_new_one_and_ends_every_login(db: Path) -> None:
 
 
 def test_reset_password_of_an_unknown_account_or_a_short_password_is_refused(db: Path) -> None:
-    unknown = run("--db", str(db), "--username", "nobody", "--password-stdin", input=PASSWORD, command="reset-password")
+    unknown = run(
+        "--db",
+        str(db),
+        "--username",
+        "nobody",
+        "--password-stdin",
+        input=PASSWORD,
+        command="reset-password",
+    )
     assert unknown.exit_code == 2 and "no researcher account 'nobody'" in unknown.output
-    assert run("--db", str(db), "--username", "alice", "--password-stdin", input=PASSWORD).exit_code == 0
-    short = run("--db", str(db), "--username", "alice", "--password-stdin", input="tiny9", command="reset-password")
+    assert (
+        run("--db", str(db), "--username", "alice", "--password-stdin", input=PASSWORD).exit_code
+        == 0
+    )
+    short = run(
+        "--db",
+        str(db),
+        "--username",
+        "alice",
+        "--password-stdin",
+        input="tiny9",
+        command="reset-password",
+    )
     assert short.exit_code == 2 and "tiny9" not in short.output
     assert authenticate(store_at(db), "alice", PASSWORD)
 
 
 def test_disable_ends_the_logins_and_refuses_new_ones_until_enabled(db: Path) -> None:
-    assert run("--db", str(db), "--username", "alice", "--password-stdin", input=PASSWORD).exit_code == 0
+    assert (
+        run("--db", str(db), "--username", "alice", "--password-stdin", input=PASSWORD).exit_code
+        == 0
+    )
     store = store_at(db)
     start_login(store, "alice", client="127.0.0.1", user_agent="test")
     disabled = run("--db", str(db), "--username", "alice", command="disable")

@@ -74,7 +74,11 @@ def runtime_on(solved: tuple, url: str) -> Runtime:
     upgrade(engine)
     store = SqlStore(engine)
     tutor = TutorEngine(
-        params=params, model=model, policy=LookaheadPolicy(model, policy), store=store, clock=ManualClock(START_MS)
+        params=params,
+        model=model,
+        policy=LookaheadPolicy(model, policy),
+        store=store,
+        clock=ManualClock(START_MS),
     )
     return Runtime(params, model, policy, store, tutor)
 
@@ -343,8 +347,10 @@ def test_a_copied_cookie_is_refused_after_logout(client: TestClient, researcher:
     assert thief.get("/dashboard/api/live").status_code == 200
     client.post("/dashboard/logout", data={"csrf_token": researcher})
     assert thief.get("/dashboard/api/live").status_code == 401
-    assert thief.get("/dashboard", follow_redirects=False).headers["location"].startswith(
-        "/dashboard/login"
+    assert (
+        thief.get("/dashboard", follow_redirects=False)
+        .headers["location"]
+        .startswith("/dashboard/login")
     )
 
 
@@ -371,27 +377,43 @@ def test_changing_the_password_ends_every_login(
     new = "a different long password"
     wrong = client.post(
         "/dashboard/account/password",
-        data={"csrf_token": researcher, "current_password": "not it at all",
-              "password": new, "password_again": new},
+        data={
+            "csrf_token": researcher,
+            "current_password": "not it at all",
+            "password": new,
+            "password_again": new,
+        },
     )
     assert wrong.status_code == 409 and "current password is wrong" in wrong.text
     assert "not it at all" not in wrong.text and new not in wrong.text
     mismatch = client.post(
         "/dashboard/account/password",
-        data={"csrf_token": researcher, "current_password": PASSWORD,
-              "password": new, "password_again": new + "!"},
+        data={
+            "csrf_token": researcher,
+            "current_password": PASSWORD,
+            "password": new,
+            "password_again": new + "!",
+        },
     )
     assert mismatch.status_code == 422 and "differ" in mismatch.text and new not in mismatch.text
     short = client.post(
         "/dashboard/account/password",
-        data={"csrf_token": researcher, "current_password": PASSWORD,
-              "password": "tiny-pass", "password_again": "tiny-pass"},
+        data={
+            "csrf_token": researcher,
+            "current_password": PASSWORD,
+            "password": "tiny-pass",
+            "password_again": "tiny-pass",
+        },
     )
     assert short.status_code == 422 and "tiny-pass" not in short.text
     done = client.post(
         "/dashboard/account/password",
-        data={"csrf_token": researcher, "current_password": PASSWORD,
-              "password": new, "password_again": new},
+        data={
+            "csrf_token": researcher,
+            "current_password": PASSWORD,
+            "password": new,
+            "password_again": new,
+        },
         follow_redirects=False,
     )
     assert done.status_code == 303 and done.headers["location"] == "/dashboard/login?changed=1"
@@ -413,7 +435,9 @@ def test_a_researcher_sees_their_logins_and_ends_another(
     assert len(sessions) == 2
     (laptop_session,) = [s for s in sessions if s.user_agent == "Laptop browser"]
     (own,) = [s for s in sessions if s.user_agent != "Laptop browser"]
-    refused = client.post(f"/dashboard/account/sessions/{own.id}/end", data={"csrf_token": researcher})
+    refused = client.post(
+        f"/dashboard/account/sessions/{own.id}/end", data={"csrf_token": researcher}
+    )
     assert refused.status_code == 409 and client.get("/dashboard/api/live").status_code == 200
     ended = client.post(
         f"/dashboard/account/sessions/{laptop_session.id}/end",
@@ -813,7 +837,9 @@ def test_concealed_randomisation_keeps_each_group_within_one(sequence: list[str]
     students: list[StudentRecord] = []
     for group in sequence:
         condition = balanced_condition(students, group)
-        students.append(StudentRecord(f"S{len(students)}", condition=condition, difficulty_group=group))  # type: ignore[arg-type]
+        students.append(
+            StudentRecord(f"S{len(students)}", condition=condition, difficulty_group=group)
+        )  # type: ignore[arg-type]
     for g in ("easy", "hard"):
         c = Counter(s.condition for s in students if s.difficulty_group == g)
         assert abs(c["pomdp"] - c["fixed"]) <= 1
@@ -1079,6 +1105,8 @@ def test_the_overview_says_how_conditions_are_allocated(
         assert "allocated reproducibly from the seed 42" in other.get("/dashboard").text
     assert runtime.store.study_setting("allocation") == {"method": "seeded", "seed": 42}
     before = snapshot(runtime.store)
-    refused = client.post("/dashboard/students", data={"csrf_token": researcher, "difficulty_group": "easy"})
+    refused = client.post(
+        "/dashboard/students", data={"csrf_token": researcher, "difficulty_group": "easy"}
+    )
     assert refused.status_code == 409 and "Start the server with the study" in refused.text
     assert snapshot(runtime.store) == before

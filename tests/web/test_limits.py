@@ -46,8 +46,6 @@ def test_the_limiter_memory_is_bounded() -> None:
     assert limiter.retry_after(("user499", "ip")) is not None
 
 
-
-
 def test_a_limit_that_allows_nothing_is_refused() -> None:
     with pytest.raises(ValueError, match="at least 1 event"):
         SlidingWindowLimiter(0, 60)

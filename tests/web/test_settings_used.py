@@ -18,7 +18,11 @@ SRC = Path(__file__).resolve().parents[2] / "src" / "atpomdp"
 README = Path(__file__).resolve().parents[2] / "README.md"
 #: Where ``settings`` is the server's Settings (elsewhere, e.g. in the engine, the same word
 #: names the session's own SessionSettings).
-SERVER_CODE = [*sorted((SRC / "web").glob("*.py")), SRC / "cli" / "serve.py", SRC / "cli" / "admin.py"]
+SERVER_CODE = [
+    *sorted((SRC / "web").glob("*.py")),
+    SRC / "cli" / "serve.py",
+    SRC / "cli" / "admin.py",
+]
 
 
 def _is_settings(node: ast.expr) -> bool:
@@ -52,7 +56,9 @@ def test_the_scan_finds_the_settings_the_server_reads() -> None:
 
 
 def test_every_setting_read_is_a_field_of_the_settings_object() -> None:
-    known = set(Settings.model_fields) | {name for name in dir(Settings) if not name.startswith("_")}
+    known = set(Settings.model_fields) | {
+        name for name in dir(Settings) if not name.startswith("_")
+    }
     unknown = {}
     for path in SERVER_CODE:
         names, by_name = settings_reads(path)
@@ -66,4 +72,6 @@ def test_every_field_is_in_the_readme_table() -> None:
     documented = set(re.findall(r"`ATPOMDP_([A-Z_]+)`", README.read_text(encoding="utf-8")))
     fields = {name.upper() for name in Settings.model_fields}
     assert fields - documented == set(), "settings missing from the README's table"
-    assert documented - fields - {"TEST_POSTGRES_URL"} == set(), "README documents settings that do not exist"
+    assert documented - fields - {"TEST_POSTGRES_URL"} == set(), (
+        "README documents settings that do not exist"
+    )

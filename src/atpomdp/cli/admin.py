@@ -17,7 +17,9 @@ app = typer.Typer(
     help="Researcher accounts for the dashboard.", no_args_is_help=True, add_completion=False
 )
 
-USERNAME_OPTION = typer.Option(..., "--username", help="The account's name (letters, digits and . _ @ -).")
+USERNAME_OPTION = typer.Option(
+    ..., "--username", help="The account's name (letters, digits and . _ @ -)."
+)
 DB_OPTION = typer.Option(
     None,
     "--db",

@@ -118,9 +118,7 @@ def check_password(password: object) -> str:
     """The password if it is long enough and not too long; ``AccountError`` otherwise (the
     message gives the rule only, never the password)."""
     if not isinstance(password, str) or not PASSWORD_MIN <= len(password) <= PASSWORD_MAX:
-        raise AccountError(
-            f"A password must be {PASSWORD_MIN} to {PASSWORD_MAX} characters long."
-        )
+        raise AccountError(f"A password must be {PASSWORD_MIN} to {PASSWORD_MAX} characters long.")
     if "\x00" in password:
         raise AccountError("A password must not contain NUL characters.")
     return password

@@ -19,7 +19,7 @@ import threading
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Literal, get_args
+from typing import Any, Literal, cast, get_args
 
 import numpy as np
 
@@ -53,7 +53,10 @@ CODE_DRAWS = 20
 #: or ``{"method": "seeded", "seed": N}``, written by the first balanced allocation.
 ALLOCATION = "allocation"
 #: The event logged for each kind of test.
-TEST_EVENTS: dict[TestKind, EventType] = {"pretest": EventType.PRETEST, "posttest": EventType.POSTTEST}
+TEST_EVENTS: dict[TestKind, EventType] = {
+    "pretest": EventType.PRETEST,
+    "posttest": EventType.POSTTEST,
+}
 
 
 class StudyRuleError(ValueError):
@@ -102,7 +105,8 @@ def balanced_condition(
         return "pomdp" if pomdp < fixed else "fixed"
     if seed is None:
         return CONDITIONS[secrets.randbelow(len(CONDITIONS))]
-    rng = np.random.default_rng([seed, DIFFICULTY_GROUPS.index(group), pomdp + fixed])  # type: ignore[arg-type]
+    group_index = DIFFICULTY_GROUPS.index(cast(DifficultyGroup, group))
+    rng = np.random.default_rng([seed, group_index, pomdp + fixed])
     return CONDITIONS[int(rng.integers(len(CONDITIONS)))]
 
 
@@ -130,8 +134,11 @@ class StudentSummary:
     right: int
 
 
-def _add_with_fresh_codes(store: SqlStore, make: Callable[[str], StudentRecord],
-                          events: Callable[[StudentRecord], list[Event]] = lambda _: []) -> StudentRecord:
+def _add_with_fresh_codes(
+    store: SqlStore,
+    make: Callable[[str], StudentRecord],
+    events: Callable[[StudentRecord], list[Event]] = lambda _: [],
+) -> StudentRecord:
     """Add the student ``make(join_code)`` returns, drawing again while the id (when drawn)
     or the join code is taken."""
     for _ in range(CODE_DRAWS):
@@ -141,7 +148,9 @@ def _add_with_fresh_codes(store: SqlStore, make: Callable[[str], StudentRecord],
             return record
         except ValueError:
             continue
-    raise RuntimeError(f"Could not draw an unused student code and join code in {CODE_DRAWS} tries.")
+    raise RuntimeError(
+        f"Could not draw an unused student code and join code in {CODE_DRAWS} tries."
+    )
 
 
 class StudyService:
@@ -151,7 +160,9 @@ class StudyService:
     the study. Creating students is serialised (the balance counts the students so far).
     """
 
-    def __init__(self, store: SqlStore, clock: Clock, *, allocation_seed: int | None = None) -> None:
+    def __init__(
+        self, store: SqlStore, clock: Clock, *, allocation_seed: int | None = None
+    ) -> None:
         self.store = store
         self.clock = clock
         self.allocation_seed = allocation_seed
@@ -199,11 +210,11 @@ class StudyService:
                 f"A student code must not start with {DEMO_PREFIX!r} (kept for demo sessions)."
             )
         level = 0 if pretest is None else knowledge_level_for_score(pretest.score)
-        taken = f"The student code {student_id!r} is already taken; choose another or leave it empty."
+        taken = (
+            f"The student code {student_id!r} is already taken; choose another or leave it empty."
+        )
         with self._create_lock:
-            chosen: Condition = (
-                self._balanced(group) if condition == "balanced" else condition
-            )
+            chosen: Condition = self._balanced(group) if condition == "balanced" else condition
             if student_id is not None and self.store.get_student(student_id) is not None:
                 raise StudyRuleError(taken)
 
@@ -308,7 +319,9 @@ class StudyService:
             raise StudyRuleError(reason)
         return self._record(student, kind, result, clear_pending_test=False)
 
-    def record_tablet_result(self, student_id: str, kind: TestKind, score: TestScore) -> StudentRecord:
+    def record_tablet_result(
+        self, student_id: str, kind: TestKind, score: TestScore
+    ) -> StudentRecord:
         """Record a test the child finished on the tablet and remove it from the pending tests.
 
         Safe to call again after a crash: a score already saved is kept and the event is not
@@ -344,7 +357,12 @@ class StudyService:
             raise StudyRuleError("No test is waiting on this student's tablet.")
 
     def _record(
-        self, student: StudentRecord, kind: TestKind, result: TestResult, *, clear_pending_test: bool
+        self,
+        student: StudentRecord,
+        kind: TestKind,
+        result: TestResult,
+        *,
+        clear_pending_test: bool,
     ) -> StudentRecord:
         if kind == "pretest":
             number = 0
@@ -360,10 +378,17 @@ class StudyService:
         self.store.record_test_result(student, event, clear_pending_test=clear_pending_test)
         return student
 
-    def _test_event(self, student: StudentRecord, kind: TestKind, number: int, result: TestResult) -> Event:
+    def _test_event(
+        self, student: StudentRecord, kind: TestKind, number: int, result: TestResult
+    ) -> Event:
         return Event(
-            student.student_id, student.condition, number, self.clock.now_ms(),
-            TEST_EVENTS[kind], None, result.data,
+            student.student_id,
+            student.condition,
+            number,
+            self.clock.now_ms(),
+            TEST_EVENTS[kind],
+            None,
+            result.data,
         )
 
     def _student_or_raise(self, student_id: str) -> StudentRecord:

@@ -193,7 +193,9 @@ class SqlStore:
         _check_student(student)
         event_rows = [_event_columns(index, event) for index, event in enumerate(events)]
         if any(event.student_id != student.student_id for event in events):
-            raise ValueError(f"Events added with student {student.student_id!r} must be about them.")
+            raise ValueError(
+                f"Events added with student {student.student_id!r} must be about them."
+            )
         now = self._now()
         try:
             with Session(self._writer) as session, session.begin():
@@ -510,7 +512,9 @@ class SqlStore:
             token = session.get(SetupTokenRow, setup_token_digest, with_for_update=True)
             if token is None or session.scalar(select(func.count()).select_from(ResearcherRow)):
                 return False
-            session.add(ResearcherRow(username=username, password_hash=password_hash, created_at=now))
+            session.add(
+                ResearcherRow(username=username, password_hash=password_hash, created_at=now)
+            )
             session.execute(delete(SetupTokenRow))
             return True
 
@@ -613,8 +617,9 @@ class SqlStore:
         live = [record for record in records if record.expires_at > now]
         return sorted(live, key=lambda record: (record.last_seen_at, record.id), reverse=True)
 
-    def end_login_session(self, *, username: str, session_id: int | None = None,
-                          token_digest: str | None = None) -> bool:
+    def end_login_session(
+        self, *, username: str, session_id: int | None = None, token_digest: str | None = None
+    ) -> bool:
         """End one login session of the account, named by its id or its token digest;
         returns whether there was one."""
         where = [ResearcherRow.username == username]

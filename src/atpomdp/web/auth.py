@@ -181,7 +181,8 @@ async def read_form(request: Request) -> dict[str, str]:
     if content_type != "application/x-www-form-urlencoded":
         raise HTTPException(
             415,
-            f"Forms must be sent as application/x-www-form-urlencoded. Got {content_type[:60]!r} instead.",
+            "Forms must be sent as application/x-www-form-urlencoded. "
+            f"Got {content_type[:60]!r} instead.",
         )
     try:
         body = await request.body()

@@ -478,7 +478,9 @@ def logout(request: Request) -> Response:
     return response
 
 
-_SETUP_GONE = "This set-up link is not valid: it was used already, or an account exists. Log in instead."
+_SETUP_GONE = (
+    "This set-up link is not valid: it was used already, or an account exists. Log in instead."
+)
 
 
 def _setup_or_404(store: StoreDep, token: str) -> None:
@@ -629,7 +631,11 @@ def student_page(
 
 @router.post("/students/{student_id}/tests", response_class=HTMLResponse)
 def enter_test(
-    request: Request, student_id: str, researcher: ResearcherDep, fields: FormFields, study: StudyDep
+    request: Request,
+    student_id: str,
+    researcher: ResearcherDep,
+    fields: FormFields,
+    study: StudyDep,
 ) -> Response:
     """Enter the pretest or the posttest score (the study service says when each may be)."""
     student = _student_or_404(study, student_id)
@@ -712,7 +718,8 @@ def _account_page(
         "login_sessions": sessions,
         "this_session": researcher.session_id,
         "errors": list(errors),
-        "notice": notice or {"ended": "That login session has ended."}.get(
+        "notice": notice
+        or {"ended": "That login session has ended."}.get(
             request.query_params.get("done", ""), None
         ),
     }
@@ -754,6 +761,7 @@ def change_password(
     response = RedirectResponse(f"{auth.LOGIN_PATH}?changed=1", status_code=303)
     response.delete_cookie(auth.SESSION_COOKIE, path=auth.COOKIE_PATH)
     return response
+
 
 # --- JSON for the live views ---------------------------------------------------------------
 
@@ -846,7 +854,11 @@ class Beliefs(BaseModel):
 
 @router.get("/api/live", response_model=LiveSessions)
 def live(
-    researcher: ResearcherDep, connected: ConnectedDep, robots: RobotStatusDep, runtime: RuntimeDep, study: StudyDep
+    researcher: ResearcherDep,
+    connected: ConnectedDep,
+    robots: RobotStatusDep,
+    runtime: RuntimeDep,
+    study: StudyDep,
 ) -> dict[str, Any]:
     """The sessions in progress: who, where they are, accuracy, time left, tablets connected,
     and whether a physical robot speaks."""

@@ -95,5 +95,3 @@ def join_code_refusal(attempt: JoinAttempt) -> str:
             "each try takes a moment. Check the code with your teacher and try again."
         )
     return "That join code is not known. Check it with your teacher and try again."
-
-

@@ -28,7 +28,8 @@ class SlidingWindowLimiter:
     ) -> None:
         if limit < 1 or window_s <= 0:
             raise ValueError(
-                f"A rate limit needs at least 1 event in a window over 0 s. Got {limit} in {window_s} s instead."
+                "A rate limit needs at least 1 event in a window over 0 s. "
+                f"Got {limit} in {window_s} s instead."
             )
         self.limit = limit
         self.window_s = window_s

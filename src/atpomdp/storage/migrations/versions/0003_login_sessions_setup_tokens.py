@@ -41,7 +41,9 @@ def upgrade() -> None:
         sa.Column("last_seen_at", sa.DateTime(timezone=True), nullable=False),
         sa.Column("expires_at", sa.DateTime(timezone=True), nullable=False),
         sa.ForeignKeyConstraint(
-            ["researcher_id"], ["researchers.id"], name="fk_login_sessions_researcher_id_researchers"
+            ["researcher_id"],
+            ["researchers.id"],
+            name="fk_login_sessions_researcher_id_researchers",
         ),
         sa.PrimaryKeyConstraint("id", name="pk_login_sessions"),
         sa.UniqueConstraint("token_digest", name="uq_login_sessions_token_digest"),
