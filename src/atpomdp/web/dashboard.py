@@ -534,6 +534,7 @@ def _overview(
         "test_questions": TEST_QUESTIONS,
         "max_batch": MAX_BATCH,
         "allocation_seed": study.allocation_seed,
+        "report_available": report_available(),
         "recorded_allocation": study.recorded_allocation(),
     }
     return render(request, "dashboard/overview.html", context, status_code)
