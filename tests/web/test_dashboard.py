@@ -1087,6 +1087,26 @@ def test_core_flow_on_postgresql(solved: tuple, postgresql_url: str) -> None:
         rows = list(csv.reader(io.StringIO(client.get("/dashboard/export/events.csv").text)))
         assert rows[0] == DEPLOYED_COLUMNS and len(rows) - 1 == len(runtime.store.events())
         assert rows[1][5] == "pretest"
+        # Server-side logins on PostgreSQL: listed, ended by a password change and by disabling.
+        laptop = TestClient(client.app, headers={"user-agent": "Laptop browser"})
+        log_in(laptop)
+        assert "Laptop browser" in client.get("/dashboard/account").text
+        new = "a new long enough password"
+        changed = client.post(
+            "/dashboard/account/password",
+            data={
+                "csrf_token": csrf_of(client, "/dashboard"),
+                "current_password": PASSWORD,
+                "password": new,
+                "password_again": new,
+            },
+            follow_redirects=False,
+        )
+        assert changed.status_code == 303
+        assert laptop.get("/dashboard/api/live").status_code == 401
+        log_in(client, password=new)
+        accounts.set_disabled(runtime.store, USERNAME, True)
+        assert client.get("/dashboard/api/live").status_code == 401
     finally:
         runtime.store.engine.dispose()
 
