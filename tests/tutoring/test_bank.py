@@ -15,6 +15,7 @@ from atpomdp.tutoring.content.bank import (
     DIFFICULTY_GROUPS,
     ProblemBank,
     ProblemFileError,
+    TestOverlapWarning,
     _shape_tiers,
     comparable_problem,
     load_problems,
@@ -22,6 +23,7 @@ from atpomdp.tutoring.content.bank import (
 )
 from atpomdp.tutoring.content.division import DivisionProblem
 from atpomdp.tutoring.content.levels import level_members, level_of
+from atpomdp.tutoring.content.test_questions import TEST_NUMBERS, TEST_QUESTIONS
 
 DEFAULT = ProblemBank.default()
 
@@ -55,8 +57,9 @@ def test_default_bank_is_the_same_for_every_child() -> None:
 
 
 def test_no_problem_repeats_before_its_level_runs_out() -> None:
-    # Level 1 has the fewest problems; the easy group meets them every third problem.
-    n_level_1 = len(level_members(1))
+    # Level 1 has the fewest problems; the easy group meets them every third problem (all but
+    # the test's question of that level).
+    n_level_1 = len([m for m in level_members(1) if m not in TEST_NUMBERS])
     level_1 = [DEFAULT.problem_for("easy", 3 * k) for k in range(n_level_1)]
     assert len({p.numbers for p in level_1}) == n_level_1
     assert len({p.problem_id for p in level_1}) == n_level_1
@@ -203,14 +206,14 @@ def test_csv_file_loads(tmp_path: Path) -> None:
         tmp_path,
         "class.csv",
         "id,dividend,divisor,level,word_text\n"
-        "a1, 56 ,7,1,\n"
-        'a2,84,4,2,"Sam has 84 pens for 4 cups. How many pens in each cup?"\n'
+        "a1, 63 ,7,1,\n"
+        'a2,88,4,2,"Sam has 88 pens for 4 cups. How many pens in each cup?"\n'
         "a3,72,3,3,\n",
     )
     problems = load_problems(path)
     assert problems == [
-        DivisionProblem("a1", 56, 7, 1),
-        DivisionProblem("a2", 84, 4, 2, "Sam has 84 pens for 4 cups. How many pens in each cup?"),
+        DivisionProblem("a1", 63, 7, 1),
+        DivisionProblem("a2", 88, 4, 2, "Sam has 88 pens for 4 cups. How many pens in each cup?"),
         DivisionProblem("a3", 72, 3, 3),
     ]
     bank = ProblemBank.from_file(path)
@@ -302,3 +305,66 @@ def test_bank_rejects_duplicates_and_emptiness() -> None:
         ProblemBank([DivisionProblem("a", 56, 7, 1), DivisionProblem("a", 84, 4, 2)])
     with pytest.raises(ValueError, match="at least one"):
         ProblemBank([])
+
+
+# --- the test's questions are never practice ------------------------------------------------
+
+
+def test_the_shipped_bank_never_gives_a_test_question_as_practice() -> None:
+    for group in DIFFICULTY_GROUPS:
+        # Two full cycles of the listed levels, and 400 problems of the generated level 5.
+        n = 2 * 3 * max(len(level_members(1)), len(level_members(2)), len(level_members(3)))
+        practice = {DEFAULT.problem_for(group, i).numbers for i in range(min(n, 1200))}
+        assert practice.isdisjoint(TEST_NUMBERS), sorted(practice & TEST_NUMBERS)
+    # Pretest question 2 (84 ÷ 4) used to be the easy group's second problem.
+    assert DEFAULT.problem_for("easy", 1).numbers != (84, 4)
+
+
+def test_worked_examples_and_tutorials_never_use_a_test_question() -> None:
+    for question in TEST_QUESTIONS:
+        shape = step_shape(question.dividend, question.divisor)
+        alike = [
+            p
+            for p in (DEFAULT.problem_for(g, i) for g in DIFFICULTY_GROUPS for i in range(90))
+            if p.level == question.level and step_shape(p.dividend, p.divisor) == shape
+        ] or [DivisionProblem("near", question.dividend + question.divisor, question.divisor, question.level)]
+        for problem in alike[:3]:
+            for index in range(25):
+                example = DEFAULT.comparable_problem(problem, avoid_ids=(problem.problem_id,), rng_or_index=index)
+                assert example.numbers not in TEST_NUMBERS, (problem, index, example)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.sampled_from(TEST_QUESTIONS), st.integers(0, 10_000))
+def test_a_comparable_problem_is_never_a_test_question(question: DivisionProblem, index: int) -> None:
+    problem = DivisionProblem("p", question.dividend, question.divisor, question.level)
+    assert comparable_problem(problem, rng_or_index=index).numbers not in TEST_NUMBERS
+
+
+def test_a_teachers_file_with_test_questions_warns_naming_the_rows_and_leaves_them_out(tmp_path: Path) -> None:
+    path = tmp_path / "class.csv"
+    path.write_text(
+        "id,dividend,divisor,level\n"
+        "warm-up,63,7,1\n"
+        "same-as-pretest,84,4,2\n"
+        "story,96,6,3\n"
+        "fine,68,2,2\n"
+        "tens,72,3,3\n"
+    )
+    with pytest.warns(TestOverlapWarning) as caught:
+        bank = ProblemBank.from_file(path)
+    (warning,) = caught
+    message = str(warning.message)
+    assert str(path) in message and "'same-as-pretest' (84 ÷ 4)" in message and "'story' (96 ÷ 6)" in message
+    assert "warm-up" not in message and "fine" not in message and "tens" not in message
+    served = {bank.problem_for("easy", i).numbers for i in range(12)}
+    assert served == {(63, 7), (68, 2), (72, 3)}
+    with pytest.raises(KeyError):
+        bank.get("same-as-pretest")
+
+
+def test_a_teachers_file_with_only_test_questions_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "copy.json"
+    path.write_text(json.dumps([{"id": "a", "dividend": 56, "divisor": 7, "level": 1}]))
+    with pytest.warns(TestOverlapWarning), pytest.raises(ValueError, match="not a pretest/posttest question"):
+        ProblemBank.from_file(path)

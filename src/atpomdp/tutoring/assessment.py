@@ -23,19 +23,9 @@ from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import Utterance
 from atpomdp.tutoring.content.answers import NotAnAnswer, parse_answer
 from atpomdp.tutoring.content.division import DivisionProblem, LongDivisionLayout
+from atpomdp.tutoring.content.test_questions import TEST_QUESTIONS
 from atpomdp.tutoring.script import NOD, POINT, WAVE
 
-#: The test's questions: from small exact divisions to a four-digit dividend with remainder.
-TEST_QUESTIONS: tuple[DivisionProblem, ...] = (
-    DivisionProblem("T1", 56, 7, 1),
-    DivisionProblem("T2", 84, 4, 2),
-    DivisionProblem("T3", 96, 6, 3),
-    DivisionProblem("T4", 75, 4, 4),
-    DivisionProblem("T5", 372, 6, 3),
-    DivisionProblem("T6", 529, 4, 4),
-    DivisionProblem("T7", 4836, 6, 5),
-    DivisionProblem("T8", 7153, 8, 5),
-)
 
 @dataclass(frozen=True)
 class TestScore:

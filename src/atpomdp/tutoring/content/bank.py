@@ -4,6 +4,11 @@ A bank holds problems by level. A difficulty group cycles through its levels one
 time (``easy``: 1, 2, 3, 1, 2, 3...; ``hard``: 3, 4, 5...), taking each level's problems in the
 bank's order. The default bank is generated from a fixed seed, so every child meets the same
 sequence; a teacher's bank is read from a JSON or CSV file and cycles through its problems.
+
+No bank ever gives a pretest/posttest question (:data:`TEST_NUMBERS`, by its numbers, whatever
+its id or word text) as a practice problem or as the problem of a worked example or tutorial:
+the generated bank skips them, and a teacher's file that has them loses those rows with a
+:class:`TestOverlapWarning` naming them.
 """
 
 from __future__ import annotations
@@ -11,7 +16,8 @@ from __future__ import annotations
 import csv
 import io
 import re
-from collections.abc import Iterable, Sequence
+import warnings
+from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -28,6 +34,7 @@ from atpomdp.tutoring.content.levels import (
     get_level,
     level_members,
 )
+from atpomdp.tutoring.content.test_questions import TEST_NUMBERS
 from atpomdp.tutoring.content.word_problems import render_word_problem
 
 #: The levels each difficulty group cycles through, one problem of each in turn.
@@ -45,6 +52,12 @@ _GENERATED_ID = re.compile(r"L([1-5])-(\d+)")
 
 class ProblemFileError(ValueError):
     """A teacher's problem file cannot be used; the message names the file, the line and the field."""
+
+
+class TestOverlapWarning(UserWarning):
+    """A teacher's problem file has pretest/posttest questions; those rows are left out of practice."""
+
+    __test__ = False  # not a pytest test class, whatever its name
 
 
 def _require_group_index(group: str, index: int) -> tuple[int, ...]:
@@ -84,20 +97,24 @@ class _ListedPool:
 class _GeneratedPool:
     """One level's problems drawn from a seed: a fixed shuffle of all of them (levels 1-4, which
     then cycle) or an endless seeded sequence (level 5). Every third problem is a word problem.
-    Ids are ``L{level}-{position:04d}``."""
+    Ids are ``L{level}-{position:04d}``. The test's questions are never drawn."""
 
     def __init__(self, level: int, seed: int) -> None:
         self.level, self.seed = level, seed
-        self._order: np.ndarray | None = None  # (n_members,) positions into level_members(level)
+        self._order: np.ndarray | None = None  # (n_practice,) positions into level_members(level)
         if level in LISTABLE_LEVELS:
-            self._order = np.random.default_rng([seed, level]).permutation(
-                len(level_members(level))
-            )
+            members = level_members(level)
+            order = np.random.default_rng([seed, level]).permutation(len(members))
+            self._order = np.array([i for i in order if members[int(i)] not in TEST_NUMBERS], dtype=np.int64)
 
     def _numbers(self, position: int) -> tuple[int, int]:
         if self._order is not None:
             return level_members(self.level)[int(self._order[position])]
-        return generate(self.level, np.random.default_rng([self.seed, self.level, position]))
+        rng = np.random.default_rng([self.seed, self.level, position])
+        numbers = generate(self.level, rng)
+        while numbers in TEST_NUMBERS:  # the same seed always redraws the same way
+            numbers = generate(self.level, rng)
+        return numbers
 
     def _size(self) -> int | None:
         return None if self._order is None else len(self._order)
@@ -130,9 +147,11 @@ class _GeneratedPool:
 class ProblemBank:
     """Division problems by level, served to the difficulty groups in a fixed order."""
 
-    def __init__(self, problems: Iterable[DivisionProblem]) -> None:
+    def __init__(self, problems: Iterable[DivisionProblem], source: str = "the problem bank") -> None:
+        """``source`` names where the problems come from in the warning about test questions."""
         by_level: dict[int, list[DivisionProblem]] = {}
         seen: set[str] = set()
+        on_test: list[DivisionProblem] = []
         for problem in problems:
             if not isinstance(problem, DivisionProblem):
                 raise TypeError(
@@ -143,9 +162,19 @@ class ProblemBank:
                     f"The problem id {problem.problem_id!r} appears twice in the bank."
                 )
             seen.add(problem.problem_id)
+            if problem.numbers in TEST_NUMBERS:
+                on_test.append(problem)
+                continue
             by_level.setdefault(problem.level, []).append(problem)
+        if on_test:
+            rows = ", ".join(f"{p.problem_id!r} ({p.dividend} ÷ {p.divisor})" for p in on_test)
+            warnings.warn(
+                f"{source}: the problems {rows} are pretest/posttest questions; they are left out of practice.",
+                TestOverlapWarning,
+                stacklevel=2,
+            )
         if not by_level:
-            raise ValueError("A ProblemBank needs at least one problem.")
+            raise ValueError(f"{source} needs at least one problem that is not a pretest/posttest question.")
         self._pools: dict[int, _Pool] = {
             level: _ListedPool(ps) for level, ps in sorted(by_level.items())
         }
@@ -160,7 +189,7 @@ class ProblemBank:
     @classmethod
     def from_file(cls, path: str | Path) -> ProblemBank:
         """A teacher's bank from a ``.json`` or ``.csv`` file (see :func:`load_problems`)."""
-        return cls(load_problems(path))
+        return cls(load_problems(path), source=str(path))
 
     @property
     def levels(self) -> tuple[int, ...]:
@@ -280,12 +309,14 @@ def comparable_problem(
     problem: DivisionProblem,
     avoid_ids: Iterable[str] = (),
     rng_or_index: np.random.Generator | int = 0,
+    avoid_numbers: Collection[tuple[int, int]] = TEST_NUMBERS,
 ) -> DivisionProblem:
     """A different problem of the same level and, where possible, the same step shape.
 
     Tries, in order: the same :class:`StepShape`; the same first column and pattern of non-zero
     differences; the same number of steps; finally any problem of the level. Never returns the
-    same numbers as ``problem`` nor an id in ``avoid_ids``. When ``problem`` does not meet its
+    same numbers as ``problem``, an id in ``avoid_ids`` nor numbers in ``avoid_numbers`` (the
+    test's questions). When ``problem`` does not meet its
     own level's definition (a teacher's file may say otherwise), its level's rule is not
     imposed and any divisor with as many digits as its divisor may be used. ``rng_or_index``
     is a generator, or an index (0, 1, 2...) that picks deterministically for this problem.
@@ -329,9 +360,9 @@ def comparable_problem(
         tiers.append((members[:, 0], members[:, 1]))
 
     def acceptable(dividend: int, divisor: int) -> bool:
-        if (dividend, divisor) == problem.numbers or comparable_id(
-            problem.level, dividend, divisor
-        ) in avoid:
+        if (dividend, divisor) == problem.numbers or (dividend, divisor) in avoid_numbers:
+            return False
+        if comparable_id(problem.level, dividend, divisor) in avoid:
             return False
         return not keeps_level or spec.matches(dividend, divisor)
 
