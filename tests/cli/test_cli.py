@@ -103,7 +103,7 @@ def test_scripted_terminal_session(tmp_path: Path, policy_file: Path) -> None:
     again = run("tutor", "--student", "p1", "--db", str(db), "--policy", str(policy_file), "--simulated-time",
                 "--minutes", "2", stdin="end\n")
     assert again.returncode == 0, again.stderr
-    assert "session 1 for p1" in again.stdout
+    assert "Session 1" in again.stdout and "Welcome back" in again.stdout
     assert store.events("p1")[-1].type is EventType.SESSION_END
     # the log comes out in the deployed tutor's columns and as JSON lines, event for event
     log = tmp_path / "log.csv"
@@ -127,3 +127,15 @@ def test_scripted_terminal_session(tmp_path: Path, policy_file: Path) -> None:
     assert again_csv.read_text() == log.read_text()
     missing = run("export", "--db", str(tmp_path / "nope.db"), "--out", str(log))
     assert missing.returncode == 2 and "no such database file" in missing.stderr
+
+
+def test_a_level_1_hint_in_the_fixed_condition_does_not_crash_and_speaks_to_a_child(tmp_path: Path, policy_file: Path) -> None:
+    """Two wrong answers in the fixed condition: think-aloud, then the level-1 hint (a spoken
+    rule without boxes), which used to crash the terminal tutor."""
+    db = tmp_path / "t.db"
+    out = run("tutor", "--student", "x", "--condition", "fixed", "--db", str(db), "--policy", str(policy_file), stdin="1\n2\n")
+    assert out.returncode == 0, out.stderr
+    assert "Hint" in out.stdout and "times" in out.stdout
+    for programmer_text in ("Got ", "L1-", "observed", "tutor chose", "0..8", "(level", "q0"):
+        assert programmer_text not in out.stdout
+    assert "Here is our first problem." in out.stdout or "first problem" in out.stdout

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from atpomdp.tutoring.content.answers import NotAnAnswer, ParsedAnswer, check_answer, parse_answer
+from atpomdp.tutoring.content.answers import NotAnAnswer, ParsedAnswer, check_answer, is_close, parse_answer
 from atpomdp.tutoring.content.division import DivisionProblem
 
 
@@ -108,3 +108,25 @@ def test_check_answer_examples() -> None:
     assert check_answer(exact, "21") and check_answer(exact, "21 R 0")
     with pytest.raises(NotAnAnswer):
         check_answer(exact, "twenty-one")
+
+
+@pytest.mark.parametrize(
+    ("typed", "right", "close"),
+    [
+        ("21 R 1", (85, 4), False),  # right
+        ("21", (85, 4), True),  # right quotient, remainder missing
+        ("21 R 3", (85, 4), True),  # right quotient, wrong remainder
+        ("22 R 1", (85, 4), True),  # one digit off, remainder right
+        ("31 R 1", (85, 4), True),
+        ("12 R 1", (85, 4), False),  # two digits off
+        ("2 R 1", (85, 4), False),  # a digit missing
+        ("22 R 2", (85, 4), False),  # quotient and remainder wrong
+        ("39", (84, 4), False),
+        ("20", (84, 4), True),
+        ("5", (42, 6), False),  # a one-digit quotient counts as close only one away
+        ("8", (42, 6), True),
+    ],
+)
+def test_a_wrong_answer_is_close_when_only_the_remainder_or_one_digit_is_off(typed, right, close) -> None:
+    problem = DivisionProblem("p", *right, 3)
+    assert is_close(parse_answer(typed), problem) is close

@@ -322,3 +322,113 @@ def test_time_up_after_a_finished_problem_skips_nothing(paper_params, paper_mode
     assert end.type is EventType.SESSION_END and end.data["mid_problem"] is False
     s2 = eng.open_session("t2")
     assert s2.problem == eng.bank.problem_for("easy", 1)  # the next problem, none skipped
+
+
+# --- what the robot says, and the end of the time ----------------------------------------------
+
+
+def _texts(reply_or_utterances) -> list[str]:
+    utterances = getattr(reply_or_utterances, "utterances", reply_or_utterances)
+    return [u.text for u in utterances]
+
+
+def _forced_engine(paper_params, paper_model, paper_policy, actions, minutes=15.0):
+    store = InMemoryStore()
+    store.add_student(StudentRecord("kid", condition="pomdp", pretest_level=2))
+    clock = ManualClock(1_000_000)
+    return make_engine_for(paper_params, paper_model, ForcedPolicy(paper_policy, actions), store, minutes, clock), clock
+
+
+def test_the_first_problem_is_not_the_next_one_and_help_goes_back_to_the_same_problem(paper_params, paper_model, paper_policy) -> None:
+    from atpomdp.tutoring import script
+
+    eng, _ = _forced_engine(paper_params, paper_model, paper_policy, [HelpAction.BREAK])
+    s = eng.open_session("kid")
+    opening = _texts(s.opening())
+    assert opening[2] in script.FIRST_QUESTION_LINES or s.problem.word_text
+    assert not any(line in script.QUESTION_LINES for line in opening)
+    problem = s.problem
+    s.submit_answer(wrong_answer(s), 30)
+    assert s.view()["help"]["action"] == "break"
+    said: list[str] = []
+    while s.phase == "help":
+        said = _texts(s.submit_help_input(str(s.view()["help"]["view"]["legal_moves"][0])))
+    assert s.problem == problem
+    back = next(i for i, line in enumerate(said) if line in script.BACK_FROM_BREAK_LINES)
+    assert said[back + 1] == script.SAME_QUESTION_LINE or problem.word_text
+    assert not any(line in script.QUESTION_LINES for line in said)
+
+
+def test_after_the_last_wrong_try_the_answer_is_shown_and_told_before_the_next_problem(engine) -> None:
+    s = engine.open_session("kid")
+    problem = s.problem
+    for _ in range(3):
+        while s.phase == "help":
+            _finish_help(s)
+        reply = s.submit_answer(wrong_answer(s), 30)
+    said = _texts(reply)
+    answer = f"The answer is {problem.quotient}" + (f" remainder {problem.remainder}." if problem.remainder else ".")
+    assert answer in said
+    assert said.index(answer) < said.index("Let's move on to the next one.")
+    assert reply.solution is not None and reply.solution["dividend"] == problem.dividend
+    assert all(box["value"] is not None for box in reply.solution["layout"]["boxes"])
+    assert s.problem != problem
+
+
+def test_close_but_not_quite_only_for_a_close_answer(engine) -> None:
+    s = engine.open_session("kid")
+    problem = s.problem
+    far = str(problem.quotient * 10 + 7) + " R " + str(problem.remainder)
+    assert not any("lose" in line for line in _texts(s.submit_answer(far, 30)))
+    while s.phase == "help":
+        _finish_help(s)
+    close = f"{problem.quotient} R {problem.remainder + 1}"
+    assert any("Close, but not quite" in line or "So close" in line for line in _texts(s.submit_answer(close, 30)))
+
+
+def test_time_up_during_a_game_ends_after_the_game_with_its_last_board_and_line(paper_params, paper_model, paper_policy) -> None:
+    from atpomdp.tutoring.help.tictactoe import RESULT_LINES
+
+    eng, clock = _forced_engine(paper_params, paper_model, paper_policy, [HelpAction.BREAK], minutes=1.0)
+    s = eng.open_session("kid")
+    first = s.submit_answer(wrong_answer(s), 30)
+    assert s.view()["help"]["action"] == "break", (first.kind, _texts(first))
+    clock.advance(61)  # the time runs out during the game
+    assert s.end_if_time_up() is None  # the game goes on
+    while True:
+        reply = s.submit_help_input(str(s.view()["help"]["view"]["legal_moves"][0]))
+        if reply.kind == "ended":
+            break
+        clock.advance(2)
+    said = _texts(reply)
+    results = {u.text for lines in RESULT_LINES.values() for u in lines}
+    last_result = max(i for i, line in enumerate(said) if line in results)
+    assert reply.feedback is not None and reply.feedback.data["result"] is not None
+    assert "Goodbye" in " ".join(said[last_result + 1 :]) or "Bye" in " ".join(said[last_result + 1 :]) or "See you" in " ".join(said[last_result + 1 :])
+    assert not any("problem" in line for line in said[last_result + 1 :])
+
+
+def test_a_session_left_alone_ends_at_its_time_limit_recorded_then(paper_params, paper_model, paper_policy) -> None:
+    eng, clock = _forced_engine(paper_params, paper_model, paper_policy, [HelpAction.INTERACTIVE_TUTORIAL], minutes=2.0)
+    s = eng.open_session("kid")
+    started = s.active["started_ms"]
+    s.submit_answer(wrong_answer(s), 30)
+    assert s.phase == "help"
+    clock.advance(3600)  # the tablet was closed an hour ago, mid-tutorial
+    reopened = eng.open_session("kid")
+    reply = reopened.end_if_time_up(abandoned=True)
+    assert reply is not None and reply.kind == "ended"
+    (end,) = [e for e in eng.store.events("kid") if e.type is EventType.SESSION_END]
+    assert end.timestamp_ms == started + 120_000 and end.data["reason"] == "time limit"
+
+
+def test_a_help_activity_with_no_input_ends_a_minute_after_the_time_limit(paper_params, paper_model, paper_policy) -> None:
+    eng, clock = _forced_engine(paper_params, paper_model, paper_policy, [HelpAction.INTERACTIVE_TUTORIAL], minutes=1.0)
+    s = eng.open_session("kid")
+    s.submit_answer(wrong_answer(s), 30)
+    clock.advance(61)
+    assert s.end_if_time_up() is None
+    clock.advance(58)
+    assert s.end_if_time_up() is None
+    clock.advance(2)
+    assert s.end_if_time_up() is not None and s.phase == "ended"

@@ -120,7 +120,7 @@ def test_invalid_input_changes_nothing(entry: str) -> None:
     tutorial = InteractiveTutorial(CURRENT, SMALL)
     tutorial.submit("2")  # one wrong try, so a miscount would show
     before = tutorial.to_state()
-    with pytest.raises(InvalidHelpInput, match="whole number"):
+    with pytest.raises(InvalidHelpInput, match="Type a number in the box"):
         tutorial.submit(entry)
     assert tutorial.to_state() == before
 

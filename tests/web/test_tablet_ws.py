@@ -208,6 +208,43 @@ def test_tic_tac_toe_is_played_to_the_end_and_the_robot_move_is_revealed_when_sa
 # --- time, resuming --------------------------------------------------------------------------
 
 
+def test_a_closed_tab_still_ends_at_its_time_limit_recorded_then_and_reopening_says_goodbye(make_rig, sqlite_db_url: str) -> None:
+    clock = ManualClock(START_MS)
+    rig = make_rig(sqlite_db_url, clock=clock, session_minutes=1.0)
+    token = rig.add_student("s1")
+    with TestClient(rig.app) as client:
+        with client.websocket_connect(f"/ws/tablet/{token}") as ws:
+            started = start(ws)
+            answer(ws, started, "99999")  # a wrong answer: the child is mid-problem, maybe in help
+        clock.advance(5 * 3600)  # the tab was closed; nobody opens it for five hours
+        hub = rig.app.state.hub
+        assert client.portal.call(hub.end_abandoned_sessions) == ["s1"]
+        (session,) = rig.store.sessions("s1")
+        assert session.ended_ms == session.started_ms + 60_000  # when the time ran out, not now
+        assert not hub.active_student_ids()
+        with client.websocket_connect(f"/ws/tablet/{token}") as ws:
+            connected = ws.receive_json()
+            assert connected["event"] == "connected" and connected["session_active"] is False
+            assert connected["just_ended"] is False  # five hours later is another day's lesson
+    ends = [e for e in rig.store.events("s1") if e.type is EventType.SESSION_END]
+    assert [e.data["reason"] for e in ends] == ["time limit"]
+
+
+def test_reopening_soon_after_the_end_shows_the_goodbye(make_rig, sqlite_db_url: str) -> None:
+    clock = ManualClock(START_MS)
+    rig = make_rig(sqlite_db_url, clock=clock, session_minutes=1.0)
+    token = rig.add_student("s1")
+    with TestClient(rig.app) as client:
+        with client.websocket_connect(f"/ws/tablet/{token}") as ws:
+            start(ws)
+        clock.advance(120)
+        assert client.portal.call(rig.app.state.hub.end_abandoned_sessions) == ["s1"]
+        with client.websocket_connect(f"/ws/tablet/{token}") as ws:
+            connected = ws.receive_json()
+            assert connected["just_ended"] is True and connected["sessions_completed"] == 1
+            assert connected["utterances"] == []
+
+
 def test_the_session_ends_at_its_time_limit_with_a_goodbye_and_the_next_one_can_start(make_rig, sqlite_db_url: str) -> None:
     clock = ManualClock(START_MS)
     rig = make_rig(sqlite_db_url, clock=clock, session_minutes=1.0)

@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import typer
-from rich.table import Table
 from rich.text import Text
 
 from atpomdp.cli.common import (
@@ -38,6 +37,15 @@ from atpomdp.tutoring.session import ManualClock, Reply, SessionSettings, System
 from atpomdp.tutoring.speed import MAX_ATTEMPT_SECONDS, checked_attempt_seconds
 from atpomdp.tutoring.store import StudentRecord
 
+#: Headings of the help activities, in a child's words.
+HELP_TITLES = {
+    "no-action": "Have another go",
+    "think-aloud": "Think out loud",
+    "hint": "Hint",
+    "worked-example": "Watch how it's done",
+    "interactive-tutorial": "Let's solve one together",
+    "break": "Tic-tac-toe break",
+}
 #: The longest input line read; longer lines are refused before being parsed.
 MAX_LINE_CHARS = 200
 _TIMED = re.compile(r"(?P<answer>[^@]*)@\s*(?P<seconds>[0-9]+(?:\.[0-9]+)?)\s*")
@@ -85,55 +93,71 @@ def say(utterances: list[Utterance], voice: Voice) -> None:
         voice.say(u.text)
 
 
-def render_layout(layout: dict[str, Any], filled: set[str] | None = None) -> Table:
-    """The long-division box structure: quotient on top, divisor ) dividend, then the steps.
+def render_layout(layout: dict[str, Any], filled: set[str] | None = None, current: str | None = None) -> Text:
+    """The long division as it is written on paper, in plain characters (no colour needed):
+    the quotient above a bar over the dividend, ``divisor )`` before it, and under it each
+    step's product with a minus sign and a line below it, then what is left.
 
-    ``filled`` limits which box values are shown (a worked example fills as it is narrated).
+    An empty box is ``.``, the box to fill now (``current``) ``?``; ``filled`` limits which
+    values are shown (a worked example fills as it is narrated).
     """
     n_rows, n_cols = layout["n_rows"], layout["n_columns"]
-    grid = [["  " for _ in range(n_cols)] for _ in range(n_rows)]
+    grid = [["  " for _ in range(n_cols)] for _ in range(n_rows)]  # (row, column) -> 2 characters
     for c, digit in enumerate(str(layout["dividend"])):
         grid[1][c] = f" {digit}"
+    rules: dict[int, tuple[int, int]] = {}  # row of a product -> the columns its line spans
     for box in layout["boxes"]:
         value = box.get("value")
         show = value is not None and (filled is None or box["id"] in filled)
-        text = str(value).rjust(box["width"]) if show else "□" * box["width"]
+        blank = "?" if box["id"] == current else "."
+        text = str(value).rjust(box["width"]) if show else blank * box["width"]
+        first = box["column"] - box["width"] + 1
         for i, ch in enumerate(text):
-            col = box["column"] - box["width"] + 1 + i
-            if 0 <= col < n_cols:
-                grid[box["row"]][col] = f" {ch}"
-    table = Table(show_header=False, show_edge=False, box=None, padding=0)
-    table.add_column(justify="right")
-    table.add_column()
-    for r, row in enumerate(grid):
-        prefix = f"{layout['divisor']} )" if r == 1 else ""
-        line = "".join(row)
-        table.add_row(prefix, Text(line, style="underline" if r == 1 else ""))
-    return table
+            if 0 <= first + i < n_cols:
+                grid[box["row"]][first + i] = f" {ch}"
+        if box["kind"] == "product":
+            grid[box["row"]][first] = "-" + grid[box["row"]][first][1]
+            rules[box["row"]] = (first, box["column"])
+    prefix = f"{layout['divisor']} )"
+    pad = " " * len(prefix)
+    lines = [pad + "".join(grid[0]), pad + "_" * (2 * n_cols + 1), prefix + "".join(grid[1])]
+    for r in range(2, n_rows):
+        lines.append(pad + "".join(grid[r]).rstrip())
+        if r in rules:
+            first, last = rules[r]
+            lines.append(pad + "  " * first + "--" * (last - first + 1))
+    return Text("\n".join(line.rstrip() for line in lines))
+
+
+def render_board(cells: list[str | None]) -> Text:
+    """The tic-tac-toe board with its empty squares numbered 1-9, as a child counts them."""
+    shown = [mark or str(i + 1) for i, mark in enumerate(cells)]
+    rows = [" " + " | ".join(shown[3 * r : 3 * r + 3]) for r in range(3)]
+    return Text("\n---+---+---\n".join(rows))
 
 
 def render_help(view: dict[str, Any]) -> None:
+    """Draw the help activity the view shows (also after a resume)."""
     help_view = view.get("help")
     if not help_view:
         return
     inner = help_view["view"]
     kind = help_view["action"]
-    console.rule(f"help: {kind}")
+    console.rule(HELP_TITLES.get(kind, "Help"))
     if kind == "break":
-        cells = [c or str(i) for i, c in enumerate(inner["cells"])]
-        for r in range(3):
-            console.print("   " + " | ".join(cells[3 * r : 3 * r + 3]))
+        console.print(render_board(inner["cells"]))
         if inner.get("result") is None:
-            console.print("[dim]type a cell number (0-8) to play[/]")
+            console.print("Type the number of an empty square (1 to 9) to play.")
         return
-    if "text" in inner and isinstance(inner["text"], str):
-        console.print(inner["text"])
-    if "prompt" in inner:
-        console.print(inner["prompt"])
-    if "layout" in inner:
-        console.print(render_layout(inner["layout"]))
+    if isinstance(inner.get("text"), str):
+        console.print(Text(inner["text"]))
+    if isinstance(inner.get("prompt"), str):
+        console.print(Text(inner["prompt"]))
+    if inner.get("layout"):
+        current = inner.get("current_box") if kind == "interactive-tutorial" else None
+        console.print(render_layout(inner["layout"], current=current))
     if kind == "interactive-tutorial" and not inner.get("finished"):
-        console.print(f"[dim]type the number for box {inner.get('current_box')}[/]")
+        console.print("Type the number for the box with ?.")
 
 
 def tutor(
@@ -149,6 +173,9 @@ def tutor(
         False, "--simulated-time", help="Time moves only by the seconds given with answers (for scripts)."
     ),
     voice: bool = typer.Option(False, "--voice", help="Speak the robot's lines with espeak-ng."),
+    show_decisions: bool = typer.Option(
+        False, "--show-decisions", help="Also print, for a researcher, each observation and the help the policy chose."
+    ),
     time_limit: float = typer.Option(DEFAULT_TIME_LIMIT, "--solve-time", help="Solver time limit if solving.", callback=positive(MAX_TIME_LIMIT_S)),
 ) -> None:
     """Run a tutoring session in the terminal (answers and moves from standard input)."""
@@ -175,9 +202,10 @@ def tutor(
         console.print(f"new student {student!r} ({condition}, pretest level K{pretest_level}, {group} group)")
     session = runtime.engine.open_session(student)
     speaker = Voice(voice)
-    console.rule(f"session {session.session_number} for {student} ({record.condition})")
+    console.rule(f"Session {session.session_number}")
     say(session.opening(), speaker)
-    run_session(session, speaker, clock)
+    render_help(session.view())  # a resumed session shows the help activity that was open
+    run_session(session, speaker, clock, show_decisions)
 
 
 def _show_question(session: TutorSession) -> None:
@@ -185,16 +213,12 @@ def _show_question(session: TutorSession) -> None:
     problem = view["problem"]
     if problem is None:
         return
-    left = session.time_left_s()
-    console.print(
-        f"[bold]problem {problem['id']}[/] (level {problem['level']}), attempt {view['attempt']}, "
-        f"{left / 60:.1f} min left: [bold]{problem['expression']}[/]"
-    )
     if problem["word_text"]:
-        console.print(problem["word_text"])
+        console.print(Text(problem["word_text"]))
+    console.print(Text(f"{problem['dividend']} ÷ {problem['divisor']}   (try {view['attempt']} of 3)", style="bold"))
 
 
-def run_session(session: TutorSession, speaker: Voice, clock: ManualClock | SystemClock) -> None:
+def run_session(session: TutorSession, speaker: Voice, clock: ManualClock | SystemClock, show_decisions: bool = False) -> None:
     """Read lines until the session ends or input runs out (the session then stays open)."""
     _show_question(session)
     asked = time.monotonic()
@@ -223,9 +247,11 @@ def run_session(session: TutorSession, speaker: Voice, clock: ManualClock | Syst
             if isinstance(clock, ManualClock):
                 clock.advance(seconds)
             reply = session.submit_answer(text, seconds)
+            _report(reply, speaker, show_decisions)
         else:
-            reply = session.submit_help_input(text)
-        _report(reply, speaker)
+            before, value = session.view()["help"], _help_value(session, text)
+            reply = session.submit_help_input(value)
+            _report(reply, speaker, show_decisions, before, int(value) if value.isdigit() else None)
         if reply.kind != "invalid" and session.phase == "answer":
             _show_question(session)
             asked = time.monotonic()
@@ -244,14 +270,38 @@ def _read_line() -> str | None:
     return line
 
 
-def _report(reply: Reply, speaker: Voice) -> None:
+def _help_value(session: TutorSession, text: str) -> str:
+    """A tic-tac-toe square as the child numbers it (1-9) becomes the board's cell (0-8)."""
+    help_view = session.view()["help"]
+    if help_view is None or help_view["action"] != "break":
+        return text
+    if text.isdigit() and 1 <= int(text) <= 9:
+        return str(int(text) - 1)
+    return "none"  # not a square a child can name: refused with the activity's own words
+
+
+def _report(
+    reply: Reply, speaker: Voice, show_decisions: bool, before: dict[str, Any] | None = None, played: int | None = None
+) -> None:
+    """Say and draw what the tutor answered; ``before`` is the help shown before the input and
+    ``played`` the tic-tac-toe cell the child took, to draw a finished game's last board."""
     if reply.kind == "invalid":
         say(reply.utterances, speaker)
         return
-    if reply.observation:
+    if show_decisions and reply.observation:
         console.print(f"[dim]observed {reply.observation}[/]")
-    if reply.decision is not None:
+    if show_decisions and reply.decision is not None:
         d = reply.decision
         console.print(f"[dim]tutor chose {d.action.label} (the other condition would choose {d.alternative_action.label})[/]")
+    if reply.solution is not None:  # the last try was wrong: the worked answer, before what comes next
+        console.rule("The answer")
+        console.print(render_layout(reply.solution["layout"]))
     say(reply.utterances, speaker)
+    if before is not None and before["action"] == "break" and reply.view.get("help") is None and reply.feedback is not None:
+        cells = list(before["view"]["cells"])  # the game is over: its final board
+        if played is not None:
+            cells[played] = before["view"]["child_mark"]
+        if reply.feedback.data.get("robot_move") is not None:
+            cells[int(reply.feedback.data["robot_move"])] = before["view"]["robot_mark"]
+        console.print(render_board(cells))
     render_help(reply.view)

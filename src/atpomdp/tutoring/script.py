@@ -15,6 +15,8 @@ from collections.abc import Sequence
 from typing import TypeVar
 
 from atpomdp.tutoring.actions import Utterance
+from atpomdp.tutoring.content.division import DivisionProblem
+from atpomdp.tutoring.content.talk import spoken_answer
 
 T = TypeVar("T")
 
@@ -50,6 +52,13 @@ GREETING_LINES: tuple[tuple[str, str], ...] = (
     ),
     ("Hey, you're back! Ready for session {session}?", "Let's get started!"),
 )
+#: The first problem of a session (never "the next problem").
+FIRST_QUESTION_LINES: tuple[str, ...] = (
+    "Here is our first problem.",
+    "Let's start with this one.",
+    "Here's the first problem for you.",
+)
+#: Every later problem of a session.
 QUESTION_LINES: tuple[str, ...] = (
     "Here is the next problem.",
     "Let's try this one.",
@@ -63,6 +72,8 @@ WORD_PROBLEM_LINES: tuple[str, ...] = (
 )
 #: Read after the introduction of a problem without word text.
 EXPRESSION_LINE = "What is {dividend} divided by {divisor}?"
+#: Back to the same problem after help (a game, a tutorial): never "a new problem".
+SAME_QUESTION_LINE = "Here is your problem again."
 RIGHT_ANSWER_LINES: tuple[tuple[str, str], ...] = (
     ("That's right!", CELEBRATE),
     ("Great job, you got it!", CELEBRATE),
@@ -80,13 +91,27 @@ WRONG_FIRST_LINES: tuple[str, ...] = (
 WRONG_SECOND_LINES: tuple[str, ...] = (
     "That's still not right. You have one more try.",
     "Not yet, but you're working hard. Try one more time.",
-    "Close, but not quite. Let's try once more.",
+    "Let's look at it again. You have one more try.",
 )
-#: Said after a wrong third attempt, when the tutor moves on.
+#: Said instead after a wrong first or second attempt that was close (see
+#: :func:`atpomdp.tutoring.content.answers.is_close`).
+CLOSE_LINES: tuple[str, ...] = (
+    "Close, but not quite. Let's try again.",
+    "So close! Just one part is off. Have another go.",
+)
+#: Said after a wrong third attempt, before the robot shows the answer.
 WRONG_THIRD_LINES: tuple[str, ...] = (
     "That wasn't it either. That was a tricky one.",
     "Not quite. Don't worry, this one was hard.",
     "That's okay, everyone finds some problems tricky.",
+)
+#: The answer, shown and said after the last wrong attempt.
+ANSWER_LINE = "The answer is {answer}."
+#: How to get it: exact, and with a remainder.
+EXACT_WAY_LINE = "{divisor} goes into {dividend} {quotient} times, because {quotient} times {divisor} is {dividend}."
+REMAINDER_WAY_LINE = (
+    "{divisor} goes into {dividend} {quotient} times: {quotient} times {divisor} is {product},"
+    " and {dividend} minus {product} leaves {remainder}."
 )
 MOVE_ON_LINE = "Let's move on to the next one."
 GOODBYE_LINES: tuple[tuple[str, str], ...] = (
@@ -131,9 +156,12 @@ def greeting(session_number: int, variant: int = 0) -> list[Utterance]:
 
 
 def introduce_question(
-    dividend: int, divisor: int, word_text: str | None = None, variant: int = 0
+    dividend: int, divisor: int, word_text: str | None = None, variant: int = 0, first: bool = False
 ) -> list[Utterance]:
-    """Introduce a problem: read its word text when it has one, else read out the division."""
+    """Introduce a problem: read its word text when it has one, else read out the division.
+
+    ``first`` is the session's first problem, which is never called "the next problem".
+    """
     _count_checked("dividend", dividend, minimum=0)
     _count_checked("divisor", divisor, minimum=1)
     if word_text is not None and word_text.strip():
@@ -142,7 +170,19 @@ def introduce_question(
             Utterance(word_text.strip(), None),
         ]
     return [
-        Utterance(_pick(QUESTION_LINES, variant), POINT),
+        Utterance(_pick(FIRST_QUESTION_LINES if first else QUESTION_LINES, variant), POINT),
+        Utterance(EXPRESSION_LINE.format(dividend=dividend, divisor=divisor), None),
+    ]
+
+
+def same_question(dividend: int, divisor: int, word_text: str | None = None) -> list[Utterance]:
+    """Back to the problem the child was on (after a game or a tutorial): the same one again."""
+    _count_checked("dividend", dividend, minimum=0)
+    _count_checked("divisor", divisor, minimum=1)
+    if word_text is not None and word_text.strip():
+        return [Utterance(SAME_QUESTION_LINE, POINT), Utterance(word_text.strip(), None)]
+    return [
+        Utterance(SAME_QUESTION_LINE, POINT),
         Utterance(EXPRESSION_LINE.format(dividend=dividend, divisor=divisor), None),
     ]
 
@@ -153,20 +193,34 @@ def right_answer(variant: int = 0) -> list[Utterance]:
     return [Utterance(text, gesture)]
 
 
-def wrong_answer(attempt: int, variant: int = 0) -> list[Utterance]:
-    """What the robot says after wrong attempt number ``attempt`` (1, 2 or 3) on a problem.
+def wrong_answer(attempt: int, variant: int = 0, close: bool = False) -> list[Utterance]:
+    """What the robot says after wrong attempt number ``attempt`` (1 or 2) on a problem;
+    ``close`` when the answer was close (then, and only then, "close, but not quite").
 
-    After the third the tutor moves on, and the robot says so.
+    After the third, :func:`out_of_tries` says it.
     """
-    if isinstance(attempt, bool) or not isinstance(attempt, int) or not 1 <= attempt <= 3:
+    if isinstance(attempt, bool) or not isinstance(attempt, int) or not 1 <= attempt <= 2:
         raise ValueError(
-            f"The 'attempt' of a wrong answer must be an integer in 1..3. Got {attempt!r} instead."
+            f"The 'attempt' of a wrong answer with tries left must be 1 or 2. Got {attempt!r} instead."
         )
-    if attempt == 1:
-        return [Utterance(_pick(WRONG_FIRST_LINES, variant), THINK)]
-    if attempt == 2:
-        return [Utterance(_pick(WRONG_SECOND_LINES, variant), THINK)]
-    return [Utterance(_pick(WRONG_THIRD_LINES, variant), NOD), Utterance(MOVE_ON_LINE, POINT)]
+    if close:
+        return [Utterance(_pick(CLOSE_LINES, variant), THINK)]
+    lines = WRONG_FIRST_LINES if attempt == 1 else WRONG_SECOND_LINES
+    return [Utterance(_pick(lines, variant), THINK)]
+
+
+def out_of_tries(problem: DivisionProblem, variant: int = 0, moving_on: bool = True) -> list[Utterance]:
+    """After the third wrong attempt: comfort, the right answer and how to get it, then (when
+    another problem follows, ``moving_on``) that the tutor moves on."""
+    quotient, remainder = problem.quotient, problem.remainder
+    numbers = {"dividend": problem.dividend, "divisor": problem.divisor, "quotient": quotient, "remainder": remainder}
+    way = REMAINDER_WAY_LINE if remainder else EXACT_WAY_LINE
+    lines = [
+        Utterance(_pick(WRONG_THIRD_LINES, variant), NOD),
+        Utterance(ANSWER_LINE.format(answer=spoken_answer(problem)), POINT),
+        Utterance(way.format(product=quotient * problem.divisor, **numbers), None),
+    ]
+    return lines + [Utterance(MOVE_ON_LINE, POINT)] if moving_on else lines
 
 
 def goodbye(session_number: int, variant: int = 0) -> list[Utterance]:

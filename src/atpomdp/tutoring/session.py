@@ -16,7 +16,7 @@ from __future__ import annotations
 import time
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -27,7 +27,7 @@ from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import Policy
 from atpomdp.tutoring import rules, script
 from atpomdp.tutoring.actions import HelpAction, Utterance, as_kind
-from atpomdp.tutoring.content.answers import NotAnAnswer, parse_answer
+from atpomdp.tutoring.content.answers import NotAnAnswer, ParsedAnswer, is_close, parse_answer
 from atpomdp.tutoring.content.bank import ProblemBank
 from atpomdp.tutoring.content.division import DivisionProblem
 from atpomdp.tutoring.events import Event, EventType
@@ -94,8 +94,13 @@ class SessionSettings:
     Attributes
     ----------
     session_minutes : float
-        Session length; the session ends at the first clean point after it (an answer has
-        been taken and no help activity is running).
+        Session length; the session ends at the first clean point after it: an answer has
+        been taken, or the help activity running then (a tutorial, a game) has finished, so
+        the child sees its end before the goodbye.
+    abandoned_after_seconds : float
+        A session whose time is up but whose help activity gets no input for this long after
+        the time limit (the tablet was closed or went to sleep) ends anyway, recorded at the
+        time limit.
     max_attempts : int
         Attempts per problem before moving on (3 in the study).
     initial_confidence : float
@@ -111,6 +116,7 @@ class SessionSettings:
     """
 
     session_minutes: float = 15.0
+    abandoned_after_seconds: float = 60.0
     max_attempts: int = 3
     initial_confidence: float = 0.7
     break_halfway_fraction: float = 0.5
@@ -120,6 +126,10 @@ class SessionSettings:
     def __post_init__(self) -> None:
         if not self.session_minutes > 0:
             raise ValueError(f"The 'session_minutes' setting must be positive. Got {self.session_minutes} instead.")
+        if not self.abandoned_after_seconds >= 0:
+            raise ValueError(
+                f"The 'abandoned_after_seconds' setting must be >= 0. Got {self.abandoned_after_seconds} instead."
+            )
         if self.max_attempts != rules.MAX_ATTEMPTS:
             raise ValueError(
                 f"The 'max_attempts' setting must be {rules.MAX_ATTEMPTS}: the AT-POMDP's attempt states model three. Got {self.max_attempts} instead."
@@ -145,6 +155,9 @@ class Reply:
     observation: str | None = None
     decision: Decision | None = None
     feedback: Feedback | None = None
+    #: After the last wrong attempt: the problem that was missed, its answer and the filled
+    #: long-division boxes, for the screen to show while the robot explains it.
+    solution: dict[str, Any] | None = None
 
 
 class SessionEndedError(RuntimeError):
@@ -196,6 +209,14 @@ class TutorEngine:
             return None
         return TutorSession(self, student, self.store.load_state(student_id))
 
+    def past_time_limit(self, state: dict[str, Any] | None) -> bool:
+        """Whether a saved state has a session still running past its time limit (its tablet
+        was closed or went to sleep), so it should be ended without opening every session."""
+        active = None if state is None else state.get("active")
+        if active is None:
+            return False
+        return bool(rules.time_up(self.clock.now_ms() - int(active["started_ms"]), self.settings.session_ms))
+
     def session_in_progress(self, student_id: str) -> TutorSession | None:
         """The student's session in progress as last committed, or ``None`` (no such student,
         or no session open). Only reads: nothing is started or written."""
@@ -227,6 +248,7 @@ class TutorSession:
                 rules.initial_beliefs(engine.params, np.array([self.student.pretest_level]), settings.initial_confidence)[0]
             )
             self.active: dict[str, Any] | None = None
+            self.last_ended_ms: int | None = None
         else:
             if state.get("format") != STATE_FORMAT:
                 raise ValueError(f"student {self.student.student_id!r}: unknown state format {state.get('format')!r}")
@@ -236,6 +258,7 @@ class TutorSession:
             self.fixed = FixedPolicy.from_state(state["fixed"], settings.break_halfway_fraction)
             self.pomdp.reset(np.array(state["belief"], dtype=float))
             self.active = state["active"]
+            self.last_ended_ms = state.get("last_ended_ms")
         self.activity: HelpActivity | None = None
         if self.active is not None and self.active["help"] is not None:
             help_state = self.active["help"]
@@ -257,6 +280,7 @@ class TutorSession:
             "speed": self.speed.to_state(),
             "fixed": self.fixed.to_state(),
             "active": active,
+            "last_ended_ms": self.last_ended_ms,
         }
 
     def _commit(self) -> None:
@@ -353,9 +377,18 @@ class TutorSession:
         """End the session now (a researcher's stop, or the time limit while the child is idle)."""
         return self._guarded(lambda: self._end(reason))
 
-    def end_if_time_up(self) -> Reply | None:
-        """End the session if its time is up and it is at a clean point (waiting for an answer)."""
-        if self.phase == "answer" and self._time_up():
+    def end_if_time_up(self, abandoned: bool = False) -> Reply | None:
+        """End the session if its time is up and it is at a clean point (waiting for an answer),
+        or if it was left: ``abandoned`` (no tablet has been connected since), or stuck in a
+        help activity for ``abandoned_after_seconds`` past the time limit. A left session's
+        end is recorded when its time ran out (or at the child's last input, if later), not
+        when it is noticed; at a clean point it is recorded now."""
+        if self.active is None or not self._time_up():
+            return None
+        overdue_s = (self.engine.clock.now_ms() - self._deadline_ms()) / 1000.0
+        if abandoned or (self.phase == "help" and overdue_s >= self.engine.settings.abandoned_after_seconds):
+            return self._guarded(lambda: self._end("time limit", at_ms=self._time_up_ms()))
+        if self.phase == "answer":
             return self.end("time limit")
         return None
 
@@ -371,14 +404,28 @@ class TutorSession:
             self._pending = []
             raise
 
+    def _deadline_ms(self) -> int:
+        assert self.active is not None
+        return int(self.active["started_ms"]) + self.engine.settings.session_ms
+
+    def _time_up_ms(self) -> int:
+        """When a session that ran out of time really ended: its time limit, or the last thing
+        the child did if that came later (finishing a help activity), never in the future."""
+        assert self.active is not None
+        last = int(self.active.get("last_event_ms", self.active["started_ms"]))
+        return min(self.engine.clock.now_ms(), max(self._deadline_ms(), last))
+
     # ------------------------------------------------------------------ internals
-    def _event(self, type_: EventType, **data: Any) -> None:
+    def _event(self, type_: EventType, at_ms: int | None = None, **data: Any) -> None:
+        timestamp_ms = self.engine.clock.now_ms() if at_ms is None else at_ms
+        if self.active is not None and type_ is not EventType.INVALID_INPUT:  # refused input moves nothing
+            self.active["last_event_ms"] = timestamp_ms
         self._pending.append(
             Event(
                 student_id=self.student.student_id,
                 condition=self.student.condition,
                 session_number=self.session_number,
-                timestamp_ms=self.engine.clock.now_ms(),
+                timestamp_ms=timestamp_ms,
                 type=type_,
                 problem_id=self.active["problem_id"] if self.active else None,
                 data=data,
@@ -404,12 +451,27 @@ class TutorSession:
         self._commit()
 
     def opening(self) -> list[Utterance]:
-        """What the robot says when the session (re)opens: greeting and the current question."""
+        """What the robot says when the session opens (the greeting and the first problem) or
+        is resumed (welcome back, and the help activity or the problem where the child was)."""
         problem = self.problem
         if problem is None:
             return []
-        intro = script.introduce_question(problem.dividend, problem.divisor, problem.word_text, variant=self.problem_index)
+        if not self._greeting:
+            return self.resume_lines()
+        intro = script.introduce_question(problem.dividend, problem.divisor, problem.word_text, variant=self.problem_index, first=True)
         return self._greeting + as_kind("question", intro)
+
+    def resume_lines(self) -> list[Utterance]:
+        """What the robot says to a child coming back to this session in progress."""
+        problem = self.problem
+        if problem is None:
+            return []
+        if self.phase == "help" and self.activity is not None:
+            if self.activity.action is HelpAction.BREAK:
+                return [Utterance("Welcome back! Let's finish our game. Your turn!", script.WAVE, kind="game")]
+            return [Utterance("Welcome back! Let's keep going: fill in the next box.", script.WAVE, kind="help")]
+        again = script.same_question(problem.dividend, problem.divisor, problem.word_text)
+        return [Utterance("Welcome back! Let's carry on.", script.WAVE, kind="greeting"), *as_kind("question", again)]
 
     def _show_problem(self) -> list[Utterance]:
         assert self.active is not None
@@ -461,14 +523,26 @@ class TutorSession:
         self._event(EventType.OBSERVATION, observation=observation, action=last_action.label, belief=[float(x) for x in belief])
         self.fixed.observe(correct)
         variant = self._variant()
-        utterances = as_kind("feedback", script.right_answer(variant) if correct else script.wrong_answer(attempt, variant))
         if rules.problem_done(correct, attempt):
+            time_up = self._time_up()
+            solution = None
+            if correct:
+                utterances = as_kind("feedback", script.right_answer(variant))
+            else:
+                utterances = as_kind("feedback", script.out_of_tries(problem, variant, moving_on=not time_up))
+                solution = {
+                    "dividend": problem.dividend,
+                    "divisor": problem.divisor,
+                    "answer": str(ParsedAnswer(problem.quotient, problem.remainder)),
+                    "layout": problem.layout().to_dict(include_values=True),
+                }
             self.problem_index += 1
             self.active["attempt"] = 1
-            if self._time_up():
-                return self._finish_session(utterances, "time limit", correct, observation)
+            if time_up:
+                return replace(self._finish_session(utterances, "time limit", correct, observation), solution=solution)
             utterances += self._show_problem()
-            return Reply("right" if correct else "wrong", utterances, self.view(), correct, observation)
+            return Reply("right" if correct else "wrong", utterances, self.view(), correct, observation, solution=solution)
+        utterances = as_kind("feedback", script.wrong_answer(attempt, variant, close=is_close(answer, problem)))
         self.active["attempt"] = attempt + 1
         if self._time_up():
             return self._finish_session(utterances, "time limit", correct, observation)
@@ -535,30 +609,36 @@ class TutorSession:
             summary = activity.summary()
             if activity.action is HelpAction.BREAK:
                 self._event(EventType.BREAK_RESULT, **summary)
-                utterances += as_kind("game", script.back_from_break(self._variant()))
             self._event(EventType.HELP_FINISHED, action=activity.action.label, **summary)
             self.activity = None
             self.active["help"] = None
-            utterances += as_kind("question", script.introduce_question(
-                self.problem.dividend, self.problem.divisor, self.problem.word_text, variant=self.problem_index  # type: ignore[union-attr]
-            ))
+            if self._time_up():  # the game or tutorial has had its end: now the goodbye
+                return replace(self._finish_session(utterances, "time limit", None, None), feedback=feedback)
+            problem = self.problem
+            assert problem is not None
+            if activity.action is HelpAction.BREAK:
+                utterances += as_kind("game", script.back_from_break(self._variant()))
+            utterances += as_kind("question", script.same_question(problem.dividend, problem.divisor, problem.word_text))
         return Reply("help", utterances, self.view(), feedback=feedback)
 
-    def _end(self, reason: str) -> Reply:
+    def _end(self, reason: str, at_ms: int | None = None) -> Reply:
         if self.active is None:
             raise SessionEndedError(f"session {self.session_number} of {self.student.student_id!r} has ended")
         if self.activity is not None:
-            self._event(EventType.HELP_FINISHED, action=self.activity.action.label, interrupted=True, **self.activity.summary())
-        return self._finish_session([], reason, None, None)
+            self._event(EventType.HELP_FINISHED, at_ms, action=self.activity.action.label, interrupted=True, **self.activity.summary())
+        return self._finish_session([], reason, None, None, at_ms)
 
-    def _finish_session(self, utterances: list[Utterance], reason: str, correct: bool | None, observation: str | None) -> Reply:
+    def _finish_session(
+        self, utterances: list[Utterance], reason: str, correct: bool | None, observation: str | None, at_ms: int | None = None
+    ) -> Reply:
         assert self.active is not None
         number = int(self.active["session_number"])
         mid_problem = bool(rules.ends_mid_problem(int(self.active["attempt"])))
         if mid_problem:
             self.problem_index += 1  # an unfinished problem is not resumed next session
-        self._event(EventType.SESSION_END, reason=reason, belief=[float(x) for x in self.pomdp.belief], mid_problem=mid_problem)
+        self._event(EventType.SESSION_END, at_ms, reason=reason, belief=[float(x) for x in self.pomdp.belief], mid_problem=mid_problem)
         self.sessions_completed = number
+        self.last_ended_ms = self._pending[-1].timestamp_ms
         self.active = None
         self.activity = None
         utterances = utterances + as_kind("goodbye", script.goodbye(number, variant=number))

@@ -25,7 +25,7 @@ Tablet to server::
 Server to tablet::
 
     {"type": "update", "seq", "event", "kind", "utterances", "view", "position",
-     "session_active", "sessions_completed", "feedback"}
+     "session_active", "sessions_completed", "just_ended", "solution", "feedback"}
     {"type": "error", "code", "message"}                  nothing changed
     {"type": "error", "code": "waiting", "message", "retry_after_s"}
                                                           the database cannot take it just now
@@ -41,7 +41,10 @@ inputs with a ``robot_speaking`` error. Each utterance has an ``id`` (``"{seq}.{
 
 ``event`` is ``connected`` (idle, no session running), ``started``, ``resumed`` (on connecting
 to a session in progress), ``reply`` (to an input of any tablet of the child), ``ended`` or
-``stopped``. ``seconds`` is measured on the tablet from when the question became answerable
+``stopped``. ``just_ended`` says the child's last session ended in the last
+``GOODBYE_HOURS`` (a tablet opened then shows the goodbye, with a way back to the start);
+``solution`` (after a last wrong try) is the missed problem with its answer and filled boxes.
+``seconds`` is measured on the tablet from when the question became answerable
 (the robot stopped talking) to the submit; the server refuses values that are negative, not
 finite, over ``max_attempt_seconds``, or longer than the question has been on screen.
 
@@ -89,7 +92,6 @@ from atpomdp.runtime import Runtime
 from atpomdp.service.study import StudyService
 from atpomdp.storage import UNAVAILABLE_ERRORS, SqlStore
 from atpomdp.storage.repository import PendingTestRecord, StalePendingTestError
-from atpomdp.tutoring import script
 from atpomdp.tutoring.actions import Utterance
 from atpomdp.tutoring.assessment import InvalidTestInput, TestRun
 from atpomdp.tutoring.events import EventType
@@ -111,6 +113,12 @@ TOKEN_RESCAN_INTERVAL_S = 1.0
 #: Close codes (4000-4999 are the application's): unknown token, server shutting down.
 CLOSE_UNKNOWN_TOKEN = 4404
 CLOSE_SERVER_RESTART = 1012
+#: Close code of a socket the server gave up on (its messages were not being taken): reconnect.
+CLOSE_GIVEN_UP = 1013
+#: A tablet opened this soon after the child's last session ended shows the goodbye (hours).
+GOODBYE_HOURS = 4.0
+#: How often sessions whose tablets have all gone are checked for their time limit (seconds).
+ABANDONED_CHECK_SECONDS = 15.0
 
 Purpose = Literal["tablet", "robot"]
 
@@ -302,6 +310,7 @@ class Connection:
         self.robot_name: str | None = None  # set when a robot connection sends ``attach``
         self._queue: asyncio.Queue[dict[str, Any] | None] = asyncio.Queue(MAX_QUEUED_MESSAGES)
         self._task = asyncio.create_task(self._pump())
+        self._closer: asyncio.Task[None] | None = None
 
     def send(self, message: dict[str, Any]) -> None:
         try:
@@ -309,6 +318,17 @@ class Connection:
         except asyncio.QueueFull:
             log.warning("closing a stuck %s socket of student %s", self.kind, self.student_id)
             self._task.cancel()
+            self._give_up()
+
+    def _give_up(self) -> None:
+        """Really close a socket the server no longer sends on, so the tablet reconnects (and
+        nobody types into a socket that will never answer)."""
+
+        async def close() -> None:
+            with contextlib.suppress(Exception):
+                await self.websocket.close(code=CLOSE_GIVEN_UP, reason="not keeping up")
+
+        self._closer = asyncio.get_running_loop().create_task(close())
 
     async def _pump(self) -> None:
         while True:
@@ -317,7 +337,8 @@ class Connection:
                 return
             try:
                 await self.websocket.send_text(json.dumps(message, separators=(",", ":"), allow_nan=False))
-            except Exception:  # noqa: BLE001  (the socket went away; the receive loop notices)
+            except Exception:  # noqa: BLE001  (the socket went away: close it; the receive loop notices)
+                self._give_up()
                 return
 
     async def close(self, code: int | None = None, reason: str = "") -> None:
@@ -358,6 +379,7 @@ class LiveStudent:
     robots: set[Connection] = field(default_factory=set)
     seq: int = 0
     sessions_completed: int = 0
+    last_ended_ms: int | None = None
     position: str = ""
     position_since: float = field(default_factory=time.monotonic)
     last_view: dict[str, Any] | None = None
@@ -436,20 +458,6 @@ def annotated_utterances(utterances: list[Utterance], reply: Reply | None) -> li
                 item["reveal_cell"] = int(reply.feedback.data["robot_move"])
                 break
     return out
-
-
-def resume_lines(session: TutorSession) -> list[Utterance]:
-    """What the robot says to a tablet that (re)connects to a session in progress."""
-    problem = session.problem
-    if problem is None:
-        return []
-    help_view = session.view()["help"]
-    if session.phase == "help" and help_view is not None:
-        if help_view["action"] == "break":
-            return [Utterance("Welcome back! Let's finish our game. Your turn!", script.WAVE)]
-        return [Utterance("Welcome back! Let's keep going: fill in the next box.", script.WAVE)]
-    intro = script.introduce_question(problem.dividend, problem.divisor, problem.word_text, variant=session.problem_index)
-    return [Utterance("Welcome back! Let's carry on.", script.WAVE), *intro]
 
 
 # --- the hub ------------------------------------------------------------------------------
@@ -581,14 +589,17 @@ class SessionHub:
             if live.test is not None and live.taking_test:
                 await self._show_test(live, live.test, connection)
                 return connection
-            if session is not None and session.phase == "answer" and session.time_left_s() <= 0:
-                reply = await self._call(session.end_if_time_up)
+            if session is not None and session.phase != "ended" and session.time_left_s() <= 0:
+                # No tablet was here when the time ran out (this one is the first back): the
+                # session ended then, not now.
+                abandoned = live.tablets == {connection}
+                reply = await self._call(lambda: session.end_if_time_up(abandoned=abandoned))
                 if reply is not None:
                     self._moved(live)
                     self._broadcast(live, "ended", reply.utterances, reply)
                     return connection
             if session is not None and session.phase != "ended":
-                self._send_update(live, connection, "resumed", resume_lines(session), None)
+                self._send_update(live, connection, "resumed", session.resume_lines(), None)
             else:
                 self._send_update(live, connection, "connected", [], None)
         return connection
@@ -696,7 +707,7 @@ class SessionHub:
             return
         if isinstance(message, StartMessage):
             if session is not None and session.phase != "ended":
-                self._send_update(live, connection, "resumed", resume_lines(session), None)
+                self._send_update(live, connection, "resumed", session.resume_lines(), None)
                 return
             await self._reload_test(live)  # a test set since the tablet connected comes first
             if live.test is not None:
@@ -899,6 +910,7 @@ class SessionHub:
         live.session, live.loaded = session, True
         live.test, live.test_version = self._pending_run(pending)
         live.sessions_completed = 0 if saved is None else saved.sessions_completed
+        live.last_ended_ms = None if saved is None else saved.last_ended_ms
         if live.test is not None and live.taking_test:
             position = test_position(live.test, live.test_version)
         else:
@@ -922,6 +934,11 @@ class SessionHub:
         active = view is not None and view["phase"] != "ended"
         live.last_view = view
         completed = session.sessions_completed if session is not None else live.sessions_completed
+        ended_ms = session.last_ended_ms if session is not None else live.last_ended_ms
+        just_ended = (
+            not active and ended_ms is not None
+            and self.runtime.engine.clock.now_ms() - ended_ms < GOODBYE_HOURS * 3_600_000
+        )
         return {
             "type": "update",
             "seq": live.seq,
@@ -932,6 +949,8 @@ class SessionHub:
             "position": live.position,
             "session_active": active,
             "sessions_completed": completed,
+            "just_ended": just_ended,
+            "solution": None if reply is None else reply.solution,
             "feedback": None if reply is None or reply.feedback is None else {
                 "accepted": reply.feedback.accepted, "finished": reply.feedback.finished, "data": reply.feedback.data,
             },
@@ -1050,13 +1069,20 @@ class SessionHub:
                 del self._live[live.student_id]
 
     async def _tick_forever(self) -> None:
+        last_abandoned_check = -float("inf")
         while not self._closed:
+            if time.monotonic() - last_abandoned_check >= ABANDONED_CHECK_SECONDS:
+                last_abandoned_check = time.monotonic()
+                try:
+                    await self.end_abandoned_sessions()
+                except Exception:  # the next check tries again; the failure is logged
+                    log.exception("checking sessions without a tablet for their time limit failed")
             await asyncio.sleep(self.settings.time_check_seconds)
             for live in list(self._live.values()):
                 session = live.session
                 if live.lock.locked() or session is None:
                     continue  # busy: an input is being taken; look again next time
-                if session.phase == "answer" and session.time_left_s() <= 0:
+                if session.phase != "ended" and session.time_left_s() <= 0:
                     try:
                         await self._end_if_time_up(live)
                     except Exception:  # keep checking the others; the failure is logged
@@ -1067,10 +1093,45 @@ class SessionHub:
             session = live.session
             if session is None:
                 return
-            reply = await self._call(session.end_if_time_up)
+            abandoned = not live.tablets
+            reply = await self._call(lambda: session.end_if_time_up(abandoned=abandoned))
             if reply is not None:
                 self._moved(live)
                 self._broadcast(live, "ended", reply.utterances, reply)
+
+    async def end_abandoned_sessions(self) -> list[str]:
+        """End, at their time limit, the sessions of children with no tablet connected (the tab
+        was closed, the tablet slept): the end is recorded when the time ran out, the live view
+        and the posttest see it at once. Returns the students whose session was ended."""
+        engine, store = self.runtime.engine, self.runtime.store
+        connected = {student_id for student_id, live in self._live.items() if live.tablets}
+
+        def sweep() -> list[str]:
+            return [
+                student.student_id
+                for student in store.list_students()
+                if student.student_id not in connected and engine.past_time_limit(store.load_state(student.student_id))
+            ]
+
+        due = await self._call(sweep)
+        done = []
+        for student_id in due:
+            live = self._live_for(student_id)
+            try:
+                async with live.lock:
+                    if live.tablets:
+                        continue  # a tablet came back meanwhile: its own check ends it
+                    session = await self._load(live)
+                    if session is None or session.phase == "ended":
+                        continue
+                    reply = await self._call(lambda s=session: s.end_if_time_up(abandoned=True))
+                    if reply is not None:
+                        self._moved(live)
+                        self._broadcast(live, "ended", reply.utterances, reply)
+                        done.append(student_id)
+            finally:
+                await self._forget_if_unused(live)
+        return done
 
 
 #: What a tablet is told while the database cannot take inputs, and how soon to try again.

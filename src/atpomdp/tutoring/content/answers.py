@@ -99,3 +99,20 @@ def check_answer(problem: DivisionProblem, text: str) -> bool:
     """
     answer = parse_answer(text)
     return answer.quotient == problem.quotient and answer.remainder == problem.remainder
+
+
+def is_close(answer: ParsedAnswer, problem: DivisionProblem) -> bool:
+    """Whether a wrong answer is close: the quotient right and only the remainder wrong (or
+    missing), or the remainder right and the quotient off in exactly one digit (as many digits
+    as the right one, one of them different: 31 or 22 for 21, not 12 or 2; a one-digit
+    quotient only one away: 6 or 8 for 7)."""
+    if answer.quotient == problem.quotient and answer.remainder == problem.remainder:
+        return False
+    if answer.quotient == problem.quotient:
+        return True
+    if answer.remainder != problem.remainder:
+        return False
+    typed, right = str(answer.quotient), str(problem.quotient)
+    if len(right) == 1:
+        return abs(answer.quotient - problem.quotient) == 1
+    return len(typed) == len(right) and sum(a != b for a, b in zip(typed, right, strict=True)) == 1

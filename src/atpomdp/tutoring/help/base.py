@@ -50,7 +50,7 @@ class HelpActivity(ABC):
 
     def submit(self, value: str) -> Feedback:
         """Take one input from the child; raises :class:`InvalidHelpInput` for input it cannot use."""
-        raise InvalidHelpInput(f"{self.action.label} takes no input")
+        raise InvalidHelpInput("There is nothing to type here right now.")
 
     def summary(self) -> dict[str, Any]:
         """Facts for the event log when the activity finishes."""

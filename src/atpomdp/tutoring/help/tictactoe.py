@@ -322,21 +322,15 @@ class TicTacToeBreak(HelpActivity):
 
     def _parse_cell(self, value: str) -> int:
         if self.finished:
-            raise InvalidHelpInput(
-                f"The game is over (result: {self.board.result}); no more moves can be played."
-            )
+            raise InvalidHelpInput("The game is over. Good game!")
         text = value.strip() if isinstance(value, str) else ""
         if not _CELL_TEXT.fullmatch(text):
-            raise InvalidHelpInput(
-                f"A tic-tac-toe move must be a cell number in 0..8. Got {value!r} instead."
-            )
+            raise InvalidHelpInput("Pick an empty square to play.")
         cell = int(text)
         if not 0 <= cell <= 8:
-            raise InvalidHelpInput(
-                f"A tic-tac-toe move must be a cell number in 0..8. Got {value!r} instead."
-            )
+            raise InvalidHelpInput("Pick an empty square to play.")
         if self.board.cells[cell] is not None:
-            raise InvalidHelpInput(f"Cell {cell} is already taken. Pick an empty square.")
+            raise InvalidHelpInput("That square is taken. Pick an empty one.")
         return cell
 
     def submit(self, value: str) -> Feedback:

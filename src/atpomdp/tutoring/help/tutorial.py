@@ -151,12 +151,10 @@ class InteractiveTutorial(HelpActivity):
         """Check the child's number for the current box and move the tutorial on."""
         box = self.current_box
         if box is None:
-            raise InvalidHelpInput("The tutorial is finished; it takes no more entries.")
+            raise InvalidHelpInput("We've finished this one together.")
         text = value.strip() if isinstance(value, str) else ""
         if not _WHOLE_NUMBER.fullmatch(text):
-            raise InvalidHelpInput(
-                f"Each box takes a whole number like 3 or 12. Got {value!r} instead."
-            )
+            raise InvalidHelpInput("Type a number in the box, like 3 or 12.")
         entered = int(text)
         data: dict[str, Any] = {
             "box": box.box_id,

@@ -77,24 +77,28 @@ def _box_narration(layout: LongDivisionLayout, box: Box, variant: int) -> str:
     return pick(options, variant, salt)
 
 
-def _conclusion(example: DivisionProblem, variant: int) -> str:
+def _conclusion(example: DivisionProblem, variant: int, problem: DivisionProblem | None) -> str:
+    """The last line: the example's answer, then what the child does next, which is to answer
+    their own problem in the answer box (the example's boxes are not theirs to fill)."""
     d, v, answer = example.dividend, example.divisor, spoken_answer(example)
+    yours = "your problem" if problem is None else f"{problem.dividend} divided by {problem.divisor}"
     options = (
-        f"So {d} divided by {v} is {answer}. Now try yours the same way!",
-        f"That's it: {d} divided by {v} is {answer}. Your turn now, step by step!",
+        f"So {d} divided by {v} is {answer}. Now use the same steps for {yours}, and type your answer!",
+        f"That's it: {d} divided by {v} is {answer}. Your turn: work out {yours} the same way and type your answer.",
     )
     return pick(options, variant)
 
 
-def narrate(example: DivisionProblem, variant: int = 0) -> list[NarrationStep]:
-    """The narration of ``example``: an introduction, one step per box, and the answer."""
+def narrate(example: DivisionProblem, variant: int = 0, problem: DivisionProblem | None = None) -> list[NarrationStep]:
+    """The narration of ``example``: an introduction, one step per box, and the answer, with
+    what to do next on ``problem`` (the child's own)."""
     layout = example.layout()
     steps = [NarrationStep(Utterance(_introduction(example, variant), "wave"))]
     for box in layout.boxes:
         steps.append(
             NarrationStep(Utterance(_box_narration(layout, box, variant), "point"), (box.box_id,))
         )
-    steps.append(NarrationStep(Utterance(_conclusion(example, variant), "nod")))
+    steps.append(NarrationStep(Utterance(_conclusion(example, variant, problem), "nod")))
     return steps
 
 
@@ -119,7 +123,7 @@ class WorkedExample(HelpActivity):
         self.problem = problem
         self.example = example
         self.variant = variant
-        self.narration = narrate(example, variant)
+        self.narration = narrate(example, variant, problem)
 
     def opening(self) -> list[Utterance]:
         return [step.utterance for step in self.narration]

@@ -161,12 +161,15 @@
 
     function open() {
       retryTimer = null;
-      socket = new WebSocket(url);
-      socket.addEventListener("open", () => {
+      const mine = new WebSocket(url);
+      socket = mine;
+      mine.addEventListener("open", () => {
+        if (socket !== mine) return;
         attempt = 0;
         if (handlers.open) handlers.open();
       });
-      socket.addEventListener("message", (event) => {
+      mine.addEventListener("message", (event) => {
+        if (socket !== mine) return;
         let message;
         try {
           message = JSON.parse(event.data);
@@ -175,7 +178,8 @@
         }
         handlers.message(message);
       });
-      socket.addEventListener("close", (event) => {
+      mine.addEventListener("close", (event) => {
+        if (socket !== mine) return; // a socket given up by restart(): its successor is open
         const final = stopped || event.code === 4404;
         if (handlers.close) handlers.close(event, final);
         if (final) return;
@@ -202,6 +206,20 @@
       },
       get open() {
         return Boolean(socket && socket.readyState === WebSocket.OPEN);
+      },
+      /** Give up the current socket (no replies came) and connect again at once. */
+      restart() {
+        const old = socket;
+        if (!old || stopped) return;
+        socket = null;
+        try {
+          old.close(4000, "no reply");
+        } catch (error) {
+          // closing a broken socket may throw; it is dropped either way
+        }
+        if (handlers.close) handlers.close({ code: 4000 }, false);
+        if (retryTimer !== null) clearTimeout(retryTimer);
+        retryTimer = setTimeout(open, 200);
       },
     };
   }

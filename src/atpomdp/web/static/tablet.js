@@ -19,6 +19,7 @@
     startText: $("start-text"),
     startButton: $("start-button"),
     goodbyeCard: $("goodbye-card"),
+    againButton: $("again-button"),
     questionArea: $("question-area"),
     wordText: $("word-text"),
     expression: $("expression"),
@@ -42,6 +43,14 @@
   };
   const keys = Array.from(el.keypad.querySelectorAll(".key"));
   const REPLY_TIMEOUT_MS = 15000;
+  //: A socket that has said nothing for this long (pings are answered) is given up and reopened.
+  const SILENCE_MS = 60000;
+  //: What the child reads when the server could not take an input (never the server's own words).
+  const CHILD_ERRORS = {
+    server_error: "The tutor could not take that just now. Please try again.",
+    no_session: "This session has finished.",
+    default: "That didn't work. Please try again.",
+  };
   const BOX_NAMES = {
     quotient: "the next digit of the answer",
     product: "the number you get when you multiply",
@@ -51,6 +60,7 @@
 
   const state = {
     online: false,
+    lastMessageAt: Date.now(),
     mode: "idle", // idle | answer | tutorial | break | test | goodbye | invalid-link
     view: null,
     position: null,
@@ -87,7 +97,10 @@
       Robot.setConnection(el.connection, true, "Connected");
       updateControls();
     },
-    message: onMessage,
+    message(message) {
+      state.lastMessageAt = Date.now();
+      onMessage(message);
+    },
     close(event, final) {
       state.online = false;
       stopWaiting();
@@ -128,7 +141,7 @@
     stopWaiting();
     if (message.code === "stale") return; // an update with the current state comes with it
     if (message.code === "unknown_token") return;
-    el.entryMessage.textContent = message.message;
+    el.entryMessage.textContent = CHILD_ERRORS[message.code] || CHILD_ERRORS.default;
     updateControls();
   }
 
@@ -202,9 +215,11 @@
     el.questionArea.hidden = !active;
     if (!active) {
       el.keypad.hidden = true;
-      if (message.event === "ended" || message.event === "stopped") {
+      if (message.event === "ended" || message.event === "stopped" || message.just_ended) {
         state.mode = "goodbye";
         el.goodbyeCard.hidden = false;
+        const next = (message.sessions_completed || 0) + 1;
+        el.againButton.textContent = "Start session " + next;
       } else {
         state.mode = "idle";
         const done = message.sessions_completed || 0;
@@ -242,11 +257,21 @@
     return node;
   }
 
+  function renderSolution(panel, solution) {
+    panel.appendChild(make("h3", "help-title", "The answer: " + solution.dividend + " ÷ " + solution.divisor + " = " + solution.answer));
+    state.revealed = new Set(solution.layout.boxes.map((b) => b.id));
+    panel.appendChild(divisionGrid(solution.layout, { mode: "reveal" }));
+  }
+
   function renderHelp(help, message) {
     const panel = el.helpContent;
     const previous = state.lastHelp;
     state.lastHelp = help;
     clear(panel);
+    if (!help && message && message.solution) {
+      renderSolution(panel, message.solution);
+      return;
+    }
     if (!help) {
       const feedback = message && message.feedback;
       if (previous && feedback && previous.action === "break" && feedback.data && feedback.data.result) {
@@ -470,7 +495,7 @@
     el.startCard.hidden = true;
     el.goodbyeCard.hidden = true;
     el.questionArea.hidden = true;
-    el.enterKey.textContent = "Next";
+    el.enterKey.textContent = "Next box";
     state.lastHelp = null;
     clear(el.helpContent);
     el.helpContent.appendChild(make("p", "help-text", "This is a test, so the robot doesn't help this time. Fill in the boxes to show your working, then type your answer. Just try your best!"));
@@ -583,9 +608,7 @@
     state.testInFlight = state.testOutbox.shift();
     clearTimeout(state.testTimer);
     state.testTimer = setTimeout(() => {
-      state.testInFlight = null;
-      stopWaiting();
-      updateControls();
+      socket.restart(); // no reply: reopen the connection (see send)
     }, REPLY_TIMEOUT_MS);
   }
 
@@ -615,6 +638,7 @@
     const ready = canAct();
     const mode = state.mode;
     el.startButton.disabled = !(state.online && !state.waiting && mode === "idle");
+    el.againButton.disabled = !(state.online && !state.waiting && mode === "goodbye" && !speaker.busy);
     el.answerInput.disabled = !(ready && mode === "answer");
     const boxInput = $("box-input");
     if (boxInput) boxInput.disabled = !(ready && mode === "tutorial");
@@ -623,7 +647,8 @@
     const onAnswer = state.lastTestInput === el.testAnswer;
     for (const key of keys) {
       const isR = key.dataset.key === "R";
-      key.disabled = !ready || !(mode === "answer" || (mode === "tutorial" && !isR) || (mode === "test" && (!isR || onAnswer)));
+      const isEnter = key === el.enterKey;
+      key.disabled = !ready || !(mode === "answer" || (mode === "tutorial" && !isR) || (mode === "test" && (isEnter ? !onAnswer : !isR || onAnswer)));
     }
     const view = state.view && state.view.help && state.view.help.view;
     for (const cell of el.helpContent.querySelectorAll(".ttt-cell")) {
@@ -659,8 +684,9 @@
     state.waiting = true;
     clearTimeout(state.waitTimer);
     state.waitTimer = setTimeout(() => {
-      state.waiting = false;
-      updateControls();
+      // No reply: the connection is broken even if it looks open. Reopen it; the controls
+      // stay off until the server says where the session stands.
+      socket.restart();
     }, REPLY_TIMEOUT_MS);
     updateControls();
     return true;
@@ -753,7 +779,12 @@
   el.startButton.addEventListener("click", () => {
     if (!el.startButton.disabled) send({ type: "start" });
   });
+  el.againButton.addEventListener("click", () => {
+    if (!el.againButton.disabled) send({ type: "start" });
+  });
   setInterval(() => {
-    if (state.online) socket.send({ type: "ping" });
+    if (!state.online) return;
+    if (Date.now() - state.lastMessageAt > SILENCE_MS) socket.restart();
+    else socket.send({ type: "ping" });
   }, 25000);
 })();
