@@ -336,7 +336,7 @@ def _forced_engine(paper_params, paper_model, paper_policy, actions, minutes=15.
     store = InMemoryStore()
     store.add_student(StudentRecord("kid", condition="pomdp", pretest_level=2))
     clock = ManualClock(1_000_000)
-    return make_engine_for(paper_params, paper_model, ForcedPolicy(paper_policy, actions), store, minutes, clock), clock
+    return make_engine_for(paper_params, paper_model, ForcedPolicy(paper_model, paper_policy, actions), store, minutes, clock), clock
 
 
 def test_the_first_problem_is_not_the_next_one_and_help_goes_back_to_the_same_problem(paper_params, paper_model, paper_policy) -> None:
