@@ -75,3 +75,18 @@ def test_every_field_is_in_the_readme_table() -> None:
     assert documented - fields - {"TEST_POSTGRES_URL"} == set(), (
         "README documents settings that do not exist"
     )
+
+
+def test_tls_needs_a_certificate_and_its_key_both_readable(tmp_path: Path) -> None:
+    import pytest
+    from pydantic import ValidationError
+
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    cert.write_text("certificate"), key.write_text("key")
+    both = Settings(ssl_certfile=cert, ssl_keyfile=key)
+    assert (both.ssl_certfile, both.ssl_keyfile) == (cert, key)
+    assert Settings().ssl_certfile is None  # plain HTTP by default, as `make run` serves
+    with pytest.raises(ValidationError, match="both"):
+        Settings(ssl_certfile=cert)
+    with pytest.raises(ValidationError, match="readable file"):
+        Settings(ssl_certfile=cert, ssl_keyfile=tmp_path / "missing.pem")

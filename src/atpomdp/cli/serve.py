@@ -21,6 +21,8 @@ def serve(
     policy_file: Path | None = typer.Option(None, "--policy", help="A saved policy (.json or .alpha); solved and cached if omitted (env ATPOMDP_POLICY_FILE)."),
     session_minutes: float | None = typer.Option(None, "--session-minutes", help="Session length (env ATPOMDP_SESSION_MINUTES, default 15).", callback=positive(MAX_SESSION_MINUTES)),
     time_limit: float | None = typer.Option(None, "--time-limit", help="Solver time limit at start-up (env ATPOMDP_SOLVER_TIME_LIMIT, default 20).", callback=positive(MAX_TIME_LIMIT_S)),
+    ssl_certfile: Path | None = typer.Option(None, "--ssl-certfile", help="TLS certificate (PEM) to serve HTTPS/WSS itself; needs --ssl-keyfile (env ATPOMDP_SSL_CERTFILE)."),
+    ssl_keyfile: Path | None = typer.Option(None, "--ssl-keyfile", help="The certificate's private key (PEM) (env ATPOMDP_SSL_KEYFILE)."),
     allow_demo: bool | None = typer.Option(None, "--demo/--no-demo", help="Offer demo sessions for throw-away students on the start page (env ATPOMDP_ALLOW_DEMO, default off; `make run` turns it on)."),
 ) -> None:
     """Start the tutor's web server (tablet pages, robot channel, dashboard).
@@ -41,6 +43,7 @@ def serve(
     given = {
         "host": host, "port": port, "db": db, "params": params, "policy_file": policy_file,
         "session_minutes": session_minutes, "solver_time_limit": time_limit, "allow_demo": allow_demo,
+        "ssl_certfile": ssl_certfile, "ssl_keyfile": ssl_keyfile,
     }
     try:
         settings = Settings(**{name: value for name, value in given.items() if value is not None})
@@ -52,7 +55,8 @@ def serve(
     except (ParamsError, ValueError, OSError) as exc:
         raise fail(str(exc)) from None
     app = create_app(settings, runtime)
-    base_url = f"http://{_shown_host(settings.host)}:{settings.port}"
+    scheme = "https" if settings.ssl_certfile is not None else "http"
+    base_url = f"{scheme}://{_shown_host(settings.host)}:{settings.port}"
     link = accounts.new_setup_link(runtime.store)
     if link is not None:
         console.print(
@@ -70,6 +74,8 @@ def serve(
         timeout_graceful_shutdown=5,
         proxy_headers=False,  # the app reads forwarded headers itself (settings.forwarded_allow_ips)
         log_level="warning",
+        ssl_certfile=None if settings.ssl_certfile is None else str(settings.ssl_certfile),
+        ssl_keyfile=None if settings.ssl_keyfile is None else str(settings.ssl_keyfile),
     )
 
 

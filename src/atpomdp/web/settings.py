@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 from sqlalchemy import make_url
 
@@ -94,6 +94,9 @@ class Settings(BaseSettings):
     cache_dir
         Where solved policies are cached (unset: the domain's default, ``$XDG_CACHE_HOME`` or
         ``~/.cache``, under ``atpomdp``).
+    ssl_certfile, ssl_keyfile
+        A TLS certificate (PEM, with its chain) and its private key: given both, the server
+        speaks HTTPS and WSS itself (uvicorn's TLS) for tablets on a school network.
     robot_speech_timeout_s
         While a physical robot is attached to a child's session, the tablet waits for it to
         report each utterance spoken; after this many seconds without a report the session
@@ -128,6 +131,20 @@ class Settings(BaseSettings):
     worker_threads: int = Field(8, ge=1, le=64)
     cache_dir: Path | None = None
     robot_speech_timeout_s: float = Field(20.0, gt=0, le=600)
+    ssl_certfile: Path | None = None
+    ssl_keyfile: Path | None = None
+
+    @model_validator(mode="after")
+    def _certificate_and_key_together(self) -> Settings:
+        if (self.ssl_certfile is None) != (self.ssl_keyfile is None):
+            given = "ssl_certfile" if self.ssl_certfile is not None else "ssl_keyfile"
+            raise ValueError(
+                f"TLS needs both the 'ssl_certfile' and the 'ssl_keyfile' settings. Got only {given!r}."
+            )
+        for name, path in (("ssl_certfile", self.ssl_certfile), ("ssl_keyfile", self.ssl_keyfile)):
+            if path is not None and not path.is_file():
+                raise ValueError(f"The '{name}' setting must name a readable file. Got {str(path)!r}, which is not one.")
+        return self
 
     @field_validator("secret_key")
     @classmethod
