@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from atpomdp import __version__
-from atpomdp.cli import admin, demo, export, model, robot, serve, solve, study, tutor
+from atpomdp.cli import admin, demo, export, fit, model, robot, serve, solve, study, tutor
 
 app = typer.Typer(
     help="Personalised robot tutoring with the Assistive Tutor POMDP (AT-POMDP).",
@@ -21,6 +21,7 @@ app.add_typer(admin.app, name="admin")
 app.command("serve")(serve.serve)
 app.command("export")(export.export)
 app.add_typer(robot.app, name="robot")
+app.command("fit")(fit.fit)
 
 
 @app.command("version")

@@ -9,6 +9,7 @@ attempt, previous problem wrong), A1 (second attempt), A2 (third attempt). Obser
 from __future__ import annotations
 
 import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -98,44 +99,101 @@ def state_name(params: ATPOMDPParams, s: int) -> str:
     return f"{params.knowledge_states[k]}-{params.engagement_states[e]}-{params.attempt_states[att]}"
 
 
+#: The parameter fields that define T and O, in the order :func:`transition_and_observation` takes them.
+PROBABILITY_FIELDS = (
+    "prob_knowledge_gain",
+    "action_prob_knowledge_gain_mult",
+    "prob_engagement_gain",
+    "action_prob_engagement_gain_mult",
+    "prob_engagement_loss",
+    "prob_correct_answer",
+    "prob_correct_answer_after_1_attempt",
+    "prob_drop_for_low_engagement",
+    "prob_speeds_for_high_engagement",
+    "prob_speeds_for_low_engagement",
+    "action_speed_multipliers",
+)
+
+
+def probability_arrays(params: ATPOMDPParams) -> dict[str, np.ndarray]:
+    """The fields of :data:`PROBABILITY_FIELDS` as float arrays (the drop probability a 0-d array)."""
+    return {name: np.asarray(getattr(params, name), dtype=float) for name in PROBABILITY_FIELDS}
+
+
+def transition_and_observation(p: Mapping[str, Any], xp: Any = np) -> tuple[Any, Any]:
+    """``T[a, s, s']`` and ``O[a, s', o]`` from the arrays of :data:`PROBABILITY_FIELDS`.
+
+    The one statement of how the parameters become the model (the semantics are in the module
+    docstring of :mod:`atpomdp.domain` and the reference notes). ``xp`` is the array namespace:
+    numpy, or a drop-in such as ``autograd.numpy`` when the fitting code differentiates the
+    likelihood through this function; only broadcasting, ``where`` and ``stack`` are used, no
+    assignment into arrays. Shapes: ``p["prob_knowledge_gain"]`` (2,), the action multipliers
+    (A,), the per-knowledge fields (K,), the drop probability (), the speed lists (SP,),
+    ``action_speed_multipliers`` (A, SP); T is (A, S, S) and O is (A, S, 2 * SP) with
+    S = 8 K.
+    """
+    r = xp.reshape  # traced arrays get new axes by reshape only (autograd's indexing gradient
+    # does not broadcast back through ``x[:, None]``)
+    gain_mult = p["action_prob_knowledge_gain_mult"]
+    n_a, n_k = gain_mult.shape[0], p["prob_correct_answer"].shape[0]
+    n_s = n_k * 8
+    top = n_k - 1
+    # Knowledge factor W_k[a, k, e, k']: a jump of d > 0 levels has weight g**d, staying 1 - g.
+    gain = r(p["prob_knowledge_gain"], (1, 1, 2, 1)) * r(gain_mult, (n_a, 1, 1, 1))  # (A, 1, E, 1)
+    level = np.arange(n_k)
+    jump = (level[None, :] - level[:, None])[None, :, None, :]  # (1, K, 1, K'): k' - k
+    stay = xp.where(level[None, :, None, None] == top, 1.0, 1.0 - gain)  # (A, K, E, 1)
+    w_knowledge = xp.where(jump > 0, gain ** np.maximum(jump, 1), xp.where(jump == 0, stay, 0.0))
+    # Engagement factor W_e[a, k, e, e'] (knowledge of the start state).
+    up = r(p["prob_engagement_gain"], (1, n_k)) * r(p["action_prob_engagement_gain_mult"], (n_a, 1))
+    down = r(p["prob_engagement_loss"], (1, n_k)) * np.ones((n_a, 1))  # (A, K)
+    from_low = xp.stack([1.0 - up, up], axis=-1)  # (A, K, E')
+    from_high = xp.stack([down, 1.0 - down], axis=-1)
+    w_engagement = xp.stack([from_low, from_high], axis=2)  # (A, K, E, E')
+    # Attempt factor W_att[k, e, att, att']: right goes to A0r, wrong to the next attempt kind.
+    first = np.array([1.0, 1.0, 0.0, 0.0])  # A0r, A0w are first attempts
+    p_right = r(p["prob_correct_answer"], (n_k, 1)) * first + r(
+        p["prob_correct_answer_after_1_attempt"], (n_k, 1)
+    ) * (1.0 - first)  # (K, ATT)
+    low = np.array([1.0, 0.0])  # E0
+    drop = r(p["prob_drop_for_low_engagement"], (1,)) * low + (1.0 - low)  # (E,)
+    p_right = r(p_right, (n_k, 1, 4)) * r(drop, (1, 2, 1))  # (K, E, ATT)
+    to_right = (np.arange(4) == A0R).astype(float)  # (ATT',)
+    to_wrong = (np.arange(4)[None, :] == np.array(NEXT_ATTEMPT_AFTER_WRONG)[:, None]).astype(float)
+    p_right = r(p_right, (n_k, 2, 4, 1))
+    w_attempt = p_right * to_right + (1.0 - p_right) * to_wrong  # (K, E, ATT, ATT')
+    T = (
+        r(w_knowledge, (n_a, n_k, 2, 1, n_k, 1, 1))
+        * r(w_engagement, (n_a, n_k, 2, 1, 1, 2, 1))
+        * r(w_attempt, (1, n_k, 2, 4, 1, 1, 4))
+    )  # (A, K, E, ATT, K', E', ATT')
+    T = r(T, (n_a, n_s, n_s))
+    T = T / xp.sum(T, axis=2, keepdims=True)
+    # O[a, (k', e', att'), (c, sp)]: correctness is certain from att', speed by e' and action.
+    n_sp = p["prob_speeds_for_high_engagement"].shape[0]
+    base = xp.stack([p["prob_speeds_for_low_engagement"], p["prob_speeds_for_high_engagement"]])  # (E', SP)
+    speed = r(base, (1, 2, n_sp)) * r(p["action_speed_multipliers"], (n_a, 1, n_sp))  # (A, E', SP)
+    speed = speed / xp.sum(speed, axis=2, keepdims=True)
+    correctness = np.stack([to_right, 1.0 - to_right], axis=1)  # (ATT', C)
+    O = r(speed, (n_a, 1, 2, 1, 1, n_sp)) * np.ones((1, n_k, 1, 1, 1, 1)) * correctness[:, :, None]
+    O = r(O, (n_a, n_s, 2 * n_sp))
+    return T, O
+
+
 def build_model(params: ATPOMDPParams, b0: np.ndarray | None = None) -> TabularPOMDP:
     """The AT-POMDP for ``params``; ``b0`` defaults to uniform over the ``*-A0r`` states."""
     n_k, n_e, n_att = len(params.knowledge_states), len(params.engagement_states), len(params.attempt_states)
-    n_a, n_sp = len(params.actions), len(params.speed_obs)
+    n_a = len(params.actions)
     layout = StateLayout(n_k, n_e, n_att)
     n_s = layout.n_states
     top = n_k - 1
     states = layout.states()
+    T, O = transition_and_observation(probability_arrays(params))
 
-    T = np.zeros((n_a, n_s, n_s))
     R = np.zeros((n_a, n_s, n_s))
     for a in range(n_a):
         for s, (k, e, att) in enumerate(states):
-            gain = params.prob_knowledge_gain[e] * params.action_prob_knowledge_gain_mult[a]
-            if e == 0:
-                up = params.prob_engagement_gain[k] * params.action_prob_engagement_gain_mult[a]
-                engagement_w = (1.0 - up, up)
-            else:
-                down = params.prob_engagement_loss[k]
-                engagement_w = (down, 1.0 - down)
-            p_right = (params.prob_correct_answer if att in (A0R, A0W) else params.prob_correct_answer_after_1_attempt)[k]
-            if e == 0:
-                p_right *= params.prob_drop_for_low_engagement
             for s2, (k2, e2, att2) in enumerate(states):
-                if k2 > k:
-                    w_k = gain ** (k2 - k)
-                elif k2 == k:
-                    w_k = 1.0 if k == top else 1.0 - gain
-                else:
-                    w_k = 0.0
-                if att2 == A0R:
-                    w_att = p_right
-                elif att2 == NEXT_ATTEMPT_AFTER_WRONG[att]:
-                    w_att = 1.0 - p_right
-                else:
-                    w_att = 0.0
-                T[a, s, s2] = w_k * engagement_w[e2] * w_att
-
                 r = 0.0
                 if k2 > k:
                     r += params.knowledge_reward * (k2 - k)
@@ -146,16 +204,6 @@ def build_model(params: ATPOMDPParams, b0: np.ndarray | None = None) -> TabularP
                 if a != 0 and att in (A0R, A0W):
                     r += params.reward_for_first_attempt_actions
                 R[a, s, s2] = r
-    T /= T.sum(axis=2, keepdims=True)
-
-    O = np.zeros((n_a, n_s, 2 * n_sp))
-    for a in range(n_a):
-        for s2, (_, e2, att2) in enumerate(states):
-            base = params.prob_speeds_for_high_engagement if e2 == 1 else params.prob_speeds_for_low_engagement
-            speed = np.asarray(base) * np.asarray(params.action_speed_multipliers[a])
-            speed = speed / speed.sum()
-            correctness = 0 if att2 == A0R else 1
-            O[a, s2, correctness * n_sp : (correctness + 1) * n_sp] = speed
 
     names = [state_name(params, s) for s in range(n_s)]
     observations = [f"{c}-{sp}" for c in params.correctness_obs for sp in params.speed_obs]
