@@ -38,3 +38,14 @@ def test_held_fields_and_anchors_are_not_in_the_vector() -> None:
     names = [name for name, _ in space.entry_names()]
     assert "action_prob_knowledge_gain_mult[0]" not in names and "action_prob_knowledge_gain_mult[5]" in names
     assert len(names) == space.n_file_parameters == 9
+
+
+def test_the_differentiable_build_is_build_models() -> None:
+    import autograd.numpy as anp
+
+    from atpomdp.domain import build_model
+    from atpomdp.domain.model import probability_arrays, transition_and_observation
+
+    model = build_model(PAPER)
+    T, O = transition_and_observation(probability_arrays(PAPER), anp)
+    assert np.allclose(T, model.T, rtol=1e-14, atol=0) and np.array_equal(O, model.O)

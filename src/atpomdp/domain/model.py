@@ -9,6 +9,7 @@ attempt, previous problem wrong), A1 (second attempt), A2 (third attempt). Obser
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -143,7 +144,7 @@ def transition_and_observation(p: Mapping[str, Any], xp: Any = np) -> tuple[Any,
     level = np.arange(n_k)
     jump = (level[None, :] - level[:, None])[None, :, None, :]  # (1, K, 1, K'): k' - k
     stay = xp.where(level[None, :, None, None] == top, 1.0, 1.0 - gain)  # (A, K, E, 1)
-    w_knowledge = xp.where(jump > 0, gain ** np.maximum(jump, 1), xp.where(jump == 0, stay, 0.0))
+    w_knowledge = xp.where(jump > 0, _power(gain, np.maximum(jump, 1), xp), xp.where(jump == 0, stay, 0.0))
     # Engagement factor W_e[a, k, e, e'] (knowledge of the start state).
     up = r(p["prob_engagement_gain"], (1, n_k)) * r(p["action_prob_engagement_gain_mult"], (n_a, 1))
     down = r(p["prob_engagement_loss"], (1, n_k)) * np.ones((n_a, 1))  # (A, K)
@@ -178,6 +179,16 @@ def transition_and_observation(p: Mapping[str, Any], xp: Any = np) -> tuple[Any,
     O = r(speed, (n_a, 1, 2, 1, 1, n_sp)) * np.ones((1, n_k, 1, 1, 1, 1)) * correctness[:, :, None]
     O = r(O, (n_a, n_s, 2 * n_sp))
     return T, O
+
+
+def _power(base: Any, exponent: np.ndarray, xp: Any) -> Any:
+    """``base ** exponent``, broadcast. With numpy, C's ``pow`` elementwise: numpy's own
+    vectorised power differs from it in the last bit for exponents above 2, and the model's
+    numbers (and the cached policies keyed by them) must not depend on the CPU's vector unit."""
+    if xp is np:
+        base, exponent = np.broadcast_arrays(np.asarray(base, dtype=float), exponent)
+        return np.frompyfunc(math.pow, 2, 1)(base, exponent).astype(float)
+    return base**exponent
 
 
 def build_model(params: ATPOMDPParams, b0: np.ndarray | None = None) -> TabularPOMDP:

@@ -126,7 +126,7 @@ def forward(table: np.ndarray, initial: np.ndarray, kinds: np.ndarray) -> tuple[
     alphas[0] = initial
     scales = np.empty((n, length))
     for t in range(length):
-        joint = np.einsum("ns,nst->nt", alphas[t], table[kinds[:, t]])
+        joint = np.matmul(alphas[t][:, None, :], table[kinds[:, t]])[:, 0, :]
         scale = joint.sum(axis=1)
         scales[:, t] = scale
         alphas[t + 1] = joint / scale[:, None]
@@ -158,7 +158,7 @@ def expected_counts(
         matrices = table[kinds[:, t]]  # (N, H, H)
         weighted = beta / scales[:, t][:, None]
         moves[t] = (alphas[t][:, :, None] * matrices * weighted[:, None, :]).reshape(n, -1)
-        beta = np.einsum("nst,nt->ns", matrices, weighted)
+        beta = np.matmul(matrices, weighted[:, :, None])[:, :, 0]
     counts = grouping @ moves.reshape(length * n, -1)
     return ExpectedCounts(
         loglik=np.log(scales).sum(axis=1),
