@@ -229,7 +229,7 @@ def test_reload_and_a_dropped_connection_resume_then_the_session_ends_with_a_goo
     server = thread_server(rig.app).__enter__()
     try:
         page.goto(f"{server.url}/tablet/{token}")
-        robot_link = page.locator(".tablet-footer a").get_attribute("href")
+        robot_link = page.locator(".robot-link a").get_attribute("href")
         robot_page = page.context.new_page()
         robot_page.goto(server.url + robot_link)
         expect(robot_page.locator("#connection")).to_have_text("Connected", timeout=10_000)

@@ -182,6 +182,7 @@
     state.view = message.view;
     if (message.kind !== "invalid") el.entryMessage.textContent = "";
     render(message);
+    fitGrids();
     state.robotSpeaks = Boolean(message.robot_speaks);
     state.robotSeq = state.robotSpeaks ? message.seq : null;
     speaker.muted = state.robotSpeaks;
@@ -245,6 +246,26 @@
     else state.mode = "answer";
     renderHelp(help, message);
   }
+
+  /** Shrink a long-division grid that is taller or wider than the room its panel has left,
+   *  so the whole structure stays on screen (large layouts on small tablets). */
+  function fitGrids() {
+    for (const grid of el.helpContent.querySelectorAll(".division")) {
+      grid.style.transform = "";
+      grid.style.marginBottom = "";
+      const panel = grid.closest(".panel");
+      const style = getComputedStyle(panel);
+      const bottom = panel.getBoundingClientRect().bottom - parseFloat(style.paddingBottom) - parseFloat(style.borderBottomWidth);
+      const room = bottom - grid.getBoundingClientRect().top - 8;
+      const width = panel.clientWidth - parseFloat(style.paddingLeft) - parseFloat(style.paddingRight);
+      const scale = Math.min(1, room / grid.offsetHeight, width / grid.offsetWidth);
+      if (scale < 1 && scale > 0) {
+        grid.style.transform = "scale(" + scale.toFixed(3) + ")";
+        grid.style.marginBottom = (-(1 - scale) * grid.offsetHeight).toFixed(1) + "px";
+      }
+    }
+  }
+  window.addEventListener("resize", () => window.requestAnimationFrame(fitGrids));
 
   function clear(node) {
     while (node.firstChild) node.removeChild(node.firstChild);
@@ -467,6 +488,7 @@
     if (!state.testOutbox.length) stopWaiting();
     state.position = message.position;
     renderTest(message);
+    fitGrids();
     speaker.say(message.utterances);
     pumpTest();
     updateControls();
@@ -497,8 +519,11 @@
     el.questionArea.hidden = true;
     el.enterKey.textContent = "Next box";
     state.lastHelp = null;
-    clear(el.helpContent);
-    el.helpContent.appendChild(make("p", "help-text", "This is a test, so the robot doesn't help this time. Fill in the boxes to show your working, then type your answer. Just try your best!"));
+    if (el.testWorking.parentNode !== el.helpContent) { // rebuilt only when the test begins: moving the boxes would lose the focus
+      clear(el.helpContent);
+      el.helpContent.appendChild(make("p", "help-text", "A little test: the robot doesn't help this time. Show your working in the boxes, then type your answer."));
+      el.helpContent.appendChild(el.testWorking); // the boxes beside the answer and keypad
+    }
     if (message.kind === "test_pending") {
       state.mode = "idle";
       el.testArea.hidden = true;
@@ -617,7 +642,7 @@
     for (const box of testBoxes()) commitBox(box);
     const text = el.testAnswer.value.trim();
     if (!skip && !text) {
-      el.testMessage.textContent = "Type your answer first, or choose Skip this question.";
+      el.testMessage.textContent = "Type your answer first, or choose Skip.";
       el.testAnswer.focus();
       return;
     }
