@@ -189,3 +189,22 @@ def test_tiger_golden_value_from_exact_vi_agrees_with_point_based() -> None:
     assert pb["lower_bound"] <= exact["upper_bound"] + 1e-9
     assert exact["lower_bound"] <= pb["upper_bound"] + 1e-9
     assert pb["lower_bound"] == pytest.approx(exact["lower_bound"], abs=2e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 6), st.integers(1, 30))
+def test_dominance_kernel_agrees_with_reference(seed: int, n_states: int, n: int) -> None:
+    from atpomdp.pomdp.solvers.bounds import undominated
+
+    rng = np.random.default_rng(seed)
+    alphas = rng.integers(-3, 3, (n, n_states)).astype(float)  # small integers: ties and copies
+    padded = np.hstack([alphas, rng.normal(size=(n, 2))])  # entries past the block size are ignored
+    keep = undominated(alphas)
+    np.testing.assert_array_equal(kernels.undominated(padded, n, n_states), keep)
+    kept = alphas[keep]
+    # what is dropped is dominated by something kept, and nothing kept dominates another kept
+    for row in alphas[~keep]:
+        assert np.any(np.all(kept >= row, axis=1))
+    for i, row in enumerate(kept):
+        others = np.delete(kept, i, axis=0)
+        assert not np.any(np.all(others >= row, axis=1))
