@@ -123,8 +123,12 @@ def main(quick: bool = False, console: Console | None = None, argv: list[str] | 
 
     with tempfile.TemporaryDirectory(prefix="solver-baseline-") as tmp:
         baseline_src = extract_baseline(args.baseline, Path(tmp)) if baseline_limits else None
-        jobs = [(name, spec, limit, "ours") for name, spec in models for limit in limits]
-        jobs += [(name, spec, limit, "baseline") for name, spec in models for limit in baseline_limits]
+        # shortest limits first, baseline beside ours, so an interrupted run has every model
+        jobs = []
+        for limit in sorted(set(limits) | set(baseline_limits)):
+            for name, spec in models:
+                jobs += [(name, spec, limit, "ours")] if limit in limits else []
+                jobs += [(name, spec, limit, "baseline")] if limit in baseline_limits else []
         results: dict[tuple[str, float, str], dict[str, Any]] = {}
         with Progress(console=console, transient=True) as progress:
             task = progress.add_task("solves", total=len(jobs))
@@ -135,6 +139,8 @@ def main(quick: bool = False, console: Console | None = None, argv: list[str] | 
                 else:
                     assert baseline_src is not None
                     results[(spec, limit, which)] = run_one(spec, limit, 0, baseline_src, 4 * limit + 900)
+                progress.console.print(f"{which} {name} @ {limit:g} s: {json.dumps(results[(spec, limit, which)])}",
+                                       style="dim", soft_wrap=True)
                 progress.advance(task)
 
     table = Table(title=f"point-based solver: proven bounds at b0, Monte Carlo ({args.episodes:,} episodes) of each policy, baseline {args.baseline}")
