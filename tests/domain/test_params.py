@@ -336,3 +336,31 @@ def test_parse_params_names_its_origin() -> None:
 
 def test_params_error_is_a_value_error() -> None:
     assert issubclass(ParamsError, ValueError)
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ('{"discount": ' + "9" * 4301 + "}", "line 1: a number with 4301 digits"),
+        ("[" * 100_000, "line 1: JSON nested more than 64 deep"),
+    ],
+    ids=["4301-digit int", "deep nesting"],
+)
+def test_hostile_json_is_a_params_error(tmp_path: Path, text: str, fragment: str) -> None:
+    message, _ = error_for(tmp_path, text)
+    assert fragment in message
+
+
+@pytest.mark.parametrize(
+    ("field", "labels", "fragment"),
+    [
+        ("knowledge_states", ["K 0", "K1", "K2", "K3"], "field 'knowledge_states.0' is 'K 0'"),
+        ("actions", ["no-action", "", "worked-example", "hint", "think-aloud", "break"], "field 'actions.1' is ''"),
+        ("actions", ["no-action", "hint", "worked-example", "hint", "think-aloud", "break"],
+         "field 'actions.3' repeats 'hint' (already actions.1)"),
+        ("speed_obs", ["slow", "med", "slow"], "field 'speed_obs.2' repeats 'slow'"),
+    ],
+)
+def test_labels_must_be_distinct_names(tmp_path: Path, field: str, labels: list[str], fragment: str) -> None:
+    message, _ = error_for(tmp_path, {**PAPER, field: labels})
+    assert fragment in message

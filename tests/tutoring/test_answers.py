@@ -130,3 +130,23 @@ def test_check_answer_examples() -> None:
 def test_a_wrong_answer_is_close_when_only_the_remainder_or_one_digit_is_off(typed, right, close) -> None:
     problem = DivisionProblem("p", *right, 3)
     assert is_close(parse_answer(typed), problem) is close
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["9" * 4301, "9" * 20_000 + "x", "1" + " " * 20_000 + "x", "16 R " + "1" * 5000, "3/" * 10_000],
+    ids=["4301 digits", "20000 digits and x", "spaces", "long remainder", "many fractions"],
+)
+def test_huge_inputs_are_refused_in_words(text: str) -> None:
+    with pytest.raises(NotAnAnswer, match="too long for an answer"):
+        parse_answer(text)
+
+
+@given(st.text(max_size=60))
+def test_any_text_is_an_answer_or_not_an_answer(text: str) -> None:
+    try:
+        answer = parse_answer(text)
+    except NotAnAnswer as refusal:
+        assert str(refusal)  # always says how to type one
+    else:
+        assert parse_answer(str(answer)) == answer

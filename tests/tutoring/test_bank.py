@@ -368,3 +368,33 @@ def test_a_teachers_file_with_only_test_questions_is_refused(tmp_path: Path) -> 
     path.write_text(json.dumps([{"id": "a", "dividend": 56, "divisor": 7, "level": 1}]))
     with pytest.warns(TestOverlapWarning), pytest.raises(ValueError, match="not a pretest/posttest question"):
         ProblemBank.from_file(path)
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "fragment"),
+    [
+        ("big.json", b'[{"id": "a", "dividend": ' + b"9" * 4301 + b', "divisor": 3, "level": 5}]',
+         "line 1: a number with 4301 digits"),
+        ("deep.json", b"[" * 100_000, "line 1: JSON nested more than 64 deep"),
+        ("latin1.json", b'[{"id": "\xe9l\xe8ve", "dividend": 84, "divisor": 4, "level": 2}]', "line 1: the problem file is not UTF-8"),
+        ("latin1.csv", b"id,dividend,divisor,level\n\xe9,84,4,2\n", "line 2: the problem file is not UTF-8"),
+        ("wide.csv", b"id,dividend,divisor,level,word_text\na,84,4,2," + b"x" * 140_000 + b"\n", "line 2: not valid CSV"),
+        ("twenty.csv", b"id,dividend,divisor,level\na,12345678901234567890,7,5\n", "line 2: the field 'dividend'"),
+        ("twenty.json", b'[{"id": "a", "dividend": 12345678901234567890, "divisor": 7, "level": 5}]',
+         "problem 1: the field 'dividend'"),
+    ],
+)
+def test_hostile_files_are_the_banks_own_error(tmp_path: Path, name: str, content: bytes, fragment: str) -> None:
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(ProblemFileError) as info:
+        load_problems(path)
+    assert str(info.value).startswith(str(path)) and fragment in str(info.value)
+    assert len(str(info.value)) < 400  # the input is quoted shortened, never whole
+
+
+def test_the_longest_dividend_a_file_may_hold_gets_its_worked_example(tmp_path: Path) -> None:
+    path = tmp_path / "long.csv"
+    path.write_text("id,dividend,divisor,level\na,999999999999999,7,5\n")
+    (problem,) = load_problems(path)
+    assert comparable_problem(problem).level == 5

@@ -7,6 +7,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from atpomdp.tutoring.speed import (
+    MAX_ATTEMPT_SECONDS,
     Speed,
     SpeedClassifier,
     SpeedSettings,
@@ -200,3 +201,12 @@ def test_classification_agrees_with_the_scipy_reference(earlier, t):
     assume(min(abs(z - 2.0), abs(z + 1.0)) > 1e-9)
     expected = Speed.SLOW if z > 2.0 else Speed.FAST if z < -1.0 else Speed.MEDIUM
     assert classify_time(a, t) is expected
+
+
+@pytest.mark.parametrize("seconds", [1e29, MAX_ATTEMPT_SECONDS + 0.001, float("inf"), -1.0])
+def test_an_attempt_time_out_of_bounds_never_enters_the_childs_times(seconds: float) -> None:
+    speeds = SpeedClassifier([10.0] * 12)
+    with pytest.raises(ValueError, match="The 'seconds' of an attempt must be"):
+        speeds.record(seconds)
+    assert speeds.times == (10.0,) * 12
+    assert speeds.record(MAX_ATTEMPT_SECONDS) is not None  # the bound itself is a time

@@ -281,3 +281,38 @@ def test_reload_and_a_dropped_connection_resume_then_the_session_ends_with_a_goo
     assert [(e.type, e.data["attempt"]) for e in logged] == [(EventType.ATTEMPT_WRONG, 1), (EventType.ATTEMPT_RIGHT, 2)]
     ends = [e for e in rig.store.events("r01") if e.type is EventType.SESSION_END]
     assert [e.data["reason"] for e in ends] == ["time limit"]
+
+
+def test_while_the_database_cannot_store_the_tablet_waits_then_sends_the_answer_again(make_rig, sqlite_db_url, thread_server, page: Page, shoot) -> None:
+    from sqlalchemy.exc import OperationalError
+
+    rig = make_rig(sqlite_db_url, **FAST_CAPTIONS)
+    rig.add_student("p09", join_code="WAITING")
+    store, real_commit = rig.store, rig.store.commit
+    database = {"full": False}
+
+    def commit(*args: Any, **kwargs: Any) -> None:
+        if database["full"]:
+            raise OperationalError("COMMIT", {}, Exception("database or disk is full"))
+        real_commit(*args, **kwargs)
+
+    store.commit = commit  # the real store, its commits refused while "full"
+    with thread_server(rig.app) as server:
+        page.goto(server.url + "/")
+        page.locator("#join-code").fill("waiting")
+        page.get_by_role("button", name="Join").click()
+        page.locator("#start-button").click()
+        answerable(page)
+        problem = shown_problem(page)
+        database["full"] = True
+        tap(page, right(problem))
+        expect(page.locator("#connection")).to_contain_text("Waiting for the tutor", timeout=10_000)
+        expect(page.locator("#answer-input")).to_be_disabled()
+        shoot(page, "waiting")
+        time.sleep(3)  # the tablet keeps trying; nothing is stored meanwhile
+        assert attempts(rig, "p09") == []
+        database["full"] = False
+        expect(page.locator("#connection")).to_have_text("Connected", timeout=15_000)
+        answerable(page)  # the next question: the answer was taken when the database came back
+        assert shown_problem(page) != problem
+    assert [e.type for e in attempts(rig, "p09")] == [EventType.ATTEMPT_RIGHT]  # sent again, counted once
