@@ -297,53 +297,6 @@ _BANK_ROWS = [
 ]
 
 
-#: The tiger problem in the .pomdpx format (as the .pomdpx reader's tests write it).
-_TIGER_POMDPX = b"""<?xml version="1.0" encoding="ISO-8859-1"?>
-<pomdpx version="1.0" id="tiger">
-<Discount>0.95</Discount>
-<Variable>
-  <StateVar vnamePrev="tiger_0" vnameCurr="tiger_1" fullyObs="false">
-    <ValueEnum>tiger-left tiger-right</ValueEnum>
-  </StateVar>
-  <ObsVar vname="heard"><ValueEnum>tiger-left tiger-right</ValueEnum></ObsVar>
-  <ActionVar vname="act"><ValueEnum>listen open-left open-right</ValueEnum></ActionVar>
-  <RewardVar vname="gain"/>
-</Variable>
-<InitialStateBelief>
-  <CondProb><Var>tiger_0</Var><Parent>null</Parent>
-    <Parameter type="TBL"><Entry><Instance>-</Instance><ProbTable>uniform</ProbTable></Entry></Parameter>
-  </CondProb>
-</InitialStateBelief>
-<StateTransitionFunction>
-  <CondProb><Var>tiger_1</Var><Parent>act tiger_0</Parent>
-    <Parameter type="TBL">
-      <Entry><Instance>listen - -</Instance><ProbTable>identity</ProbTable></Entry>
-      <Entry><Instance>open-left * -</Instance><ProbTable>uniform</ProbTable></Entry>
-      <Entry><Instance>open-right * -</Instance><ProbTable>0.5 0.5</ProbTable></Entry>
-    </Parameter>
-  </CondProb>
-</StateTransitionFunction>
-<ObsFunction>
-  <CondProb><Var>heard</Var><Parent>act tiger_1</Parent>
-    <Parameter type="TBL">
-      <Entry><Instance>* * -</Instance><ProbTable>uniform</ProbTable></Entry>
-      <Entry><Instance>listen - -</Instance><ProbTable>0.85 0.15 0.15 0.85</ProbTable></Entry>
-    </Parameter>
-  </CondProb>
-</ObsFunction>
-<RewardFunction>
-  <Func><Var>gain</Var><Parent>act tiger_0</Parent>
-    <Parameter type="TBL">
-      <Entry><Instance>listen *</Instance><ValueTable>-1</ValueTable></Entry>
-      <Entry><Instance>open-left -</Instance><ValueTable>-100 10</ValueTable></Entry>
-      <Entry><Instance>open-right -</Instance><ValueTable>10 -100</ValueTable></Entry>
-    </Parameter>
-  </Func>
-</RewardFunction>
-</pomdpx>
-"""
-
-
 def _tiger_policy() -> tuple[bytes, bytes]:
     """A small real policy as JSON and as pomdp-solve's .alpha text."""
     policy = QMDPSolver().solve(read_pomdp(resources.files("atpomdp.pomdp").joinpath("problems", "tiger.pomdp")))
@@ -380,7 +333,7 @@ def targets() -> list[Target]:
                (_problem_file("tiger"), _problem_file("cheese"), _problem_file("onedim")),
                (b"states: ", b"actions: ", b"T: * : * : * ", b"uniform", b"identity", b"discount: ", b"R: * : * : * : * "),
                time_per_byte_s=PER_BYTE_S),
-        Target(".pomdpx model", _pomdpx, (PomdpxFormatError,), (_TIGER_POMDPX,),
+        Target(".pomdpx model", _pomdpx, (PomdpxFormatError,), (resources.files("atpomdp.pomdp").joinpath("problems", "tiger.pomdpx").read_bytes(),),
                (b"<Entry>", b"</Entry>", b"<Instance>", b"<ProbTable>", b"identity", b"uniform", b"<!DOCTYPE a [", b"&#"),
                time_per_byte_s=PER_BYTE_S),
         Target("policy file (JSON)", _policy(".json"), (PolicyFileError,), (policy_json,), (b'"alphas": ', b"1e308")),

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from importlib import resources
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -18,50 +20,8 @@ from atpomdp.pomdp.solvers.point_based import build_search
 from atpomdp.pomdp.solvers.structure import observable_blocks
 from atpomdp.pomdp.sparse import SparsePOMDP, as_sparse
 
-TIGER_POMDPX = """<?xml version="1.0" encoding="ISO-8859-1"?>
-<pomdpx version="1.0" id="tiger">
-<Discount>0.95</Discount>
-<Variable>
-  <StateVar vnamePrev="tiger_0" vnameCurr="tiger_1" fullyObs="false">
-    <ValueEnum>tiger-left tiger-right</ValueEnum>
-  </StateVar>
-  <ObsVar vname="heard"><ValueEnum>tiger-left tiger-right</ValueEnum></ObsVar>
-  <ActionVar vname="act"><ValueEnum>listen open-left open-right</ValueEnum></ActionVar>
-  <RewardVar vname="gain"/>
-</Variable>
-<InitialStateBelief>
-  <CondProb><Var>tiger_0</Var><Parent>null</Parent>
-    <Parameter type="TBL"><Entry><Instance>-</Instance><ProbTable>uniform</ProbTable></Entry></Parameter>
-  </CondProb>
-</InitialStateBelief>
-<StateTransitionFunction>
-  <CondProb><Var>tiger_1</Var><Parent>act tiger_0</Parent>
-    <Parameter type="TBL">
-      <Entry><Instance>listen - -</Instance><ProbTable>identity</ProbTable></Entry>
-      <Entry><Instance>open-left * -</Instance><ProbTable>uniform</ProbTable></Entry>
-      <Entry><Instance>open-right * -</Instance><ProbTable>0.5 0.5</ProbTable></Entry>
-    </Parameter>
-  </CondProb>
-</StateTransitionFunction>
-<ObsFunction>
-  <CondProb><Var>heard</Var><Parent>act tiger_1</Parent>
-    <Parameter type="TBL">
-      <Entry><Instance>* * -</Instance><ProbTable>uniform</ProbTable></Entry>
-      <Entry><Instance>listen - -</Instance><ProbTable>0.85 0.15 0.15 0.85</ProbTable></Entry>
-    </Parameter>
-  </CondProb>
-</ObsFunction>
-<RewardFunction>
-  <Func><Var>gain</Var><Parent>act tiger_0</Parent>
-    <Parameter type="TBL">
-      <Entry><Instance>listen *</Instance><ValueTable>-1</ValueTable></Entry>
-      <Entry><Instance>open-left -</Instance><ValueTable>-100 10</ValueTable></Entry>
-      <Entry><Instance>open-right -</Instance><ValueTable>10 -100</ValueTable></Entry>
-    </Parameter>
-  </Func>
-</RewardFunction>
-</pomdpx>
-"""
+#: The tiger problem as a .pomdpx file (shipped beside tiger.pomdp).
+TIGER_POMDPX = resources.files("atpomdp.pomdp.problems").joinpath("tiger.pomdpx").read_text()
 
 # Two state variables (a position that moves deterministically, a coin that a flip
 # randomises) and two observation variables, to check the flattening order and products.

@@ -8,6 +8,8 @@ Each file's header says where the problem comes from and how the file was made.
 - ``four-by-three``: Russell & Norvig's 4x3 grid world with wall-detector observations
   (11 states, 4 actions, 6 observations).
 
+``tiger.pomdpx`` is the tiger problem again in the ``.pomdpx`` format, for that reader.
+
 Examples
 --------
 >>> from atpomdp.pomdp.problems import load_problem
