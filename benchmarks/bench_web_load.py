@@ -274,7 +274,9 @@ def run(tablets: int, *, session_seconds: float, db_url: str, workdir: Path, con
         started = time.monotonic()
         while True:
             if server.poll() is not None:
-                raise RuntimeError(f"the server exited early; see {log.name}")
+                log.flush()
+                tail = (workdir / f"serve-{tablets}.log").read_text(errors="replace")[-2000:]
+                raise RuntimeError(f"the server exited early:\n{tail}")
             try:
                 if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1.0).status_code == 200:
                     break
@@ -353,13 +355,15 @@ def paced(console: Console, tablet_counts: tuple[int, ...], pacing: Pacing, back
                 if backend == "sqlite":
                     result = run(n, session_seconds=session_seconds, db_url=database_url(str(workdir / f"paced-{n}.db")),
                                  workdir=workdir, console=console, pacing=pacing)
-                    table.add_row(*_paced_row("SQLite (WAL, synchronous=FULL)", result))
+                    row = _paced_row("SQLite (WAL, synchronous=FULL)", result)
                 else:
                     with ThrowawayPostgres() as pg:
                         result = run(n, session_seconds=session_seconds, db_url=pg.url, workdir=workdir,
                                      console=console, pacing=pacing)
-                    table.add_row(*_paced_row("PostgreSQL (own cluster)", result))
-                console.print(f"[dim]done: {backend}, {n} tablets[/]")
+                    row = _paced_row("PostgreSQL (own cluster)", result)
+                table.add_row(*row)
+                # each row as soon as it is measured, so a later failure keeps it
+                console.print(" | ".join(f"{column.header} {cell}" for column, cell in zip(table.columns, row, strict=True)), highlight=False)
     console.print(table)
     console.print("one server process; latency is answer sent -> robot's reply received, on loopback; "
                   "lost = acknowledged attempts missing from the database after the server stopped")
