@@ -22,6 +22,7 @@ import signal
 import tempfile
 import time
 import tracemalloc
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -37,6 +38,7 @@ from atpomdp.tutoring.content.answers import NotAnAnswer, parse_answer
 from atpomdp.tutoring.content.bank import (
     ProblemBank,
     ProblemFileError,
+    TestOverlapWarning,
     comparable_problem,
     load_problems,
 )
@@ -253,9 +255,10 @@ def _params(data: bytes) -> object:
 
 def _bank(suffix: str) -> Callable[[bytes], object]:
     def run(data: bytes) -> object:
-        with _as_file(data, suffix) as path:
+        with _as_file(data, suffix) as path, warnings.catch_warnings():
+            warnings.simplefilter("ignore", TestOverlapWarning)  # test questions are left out, and said so
+            bank = ProblemBank.from_file(path)
             problems = load_problems(path)
-        bank = ProblemBank(problems)
         for problem in problems[:1]:  # a valid problem must get its help activities
             long_division_layout(problem.dividend, problem.divisor)
             comparable_problem(problem)

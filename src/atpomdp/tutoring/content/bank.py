@@ -189,7 +189,11 @@ class ProblemBank:
     @classmethod
     def from_file(cls, path: str | Path) -> ProblemBank:
         """A teacher's bank from a ``.json`` or ``.csv`` file (see :func:`load_problems`)."""
-        return cls(load_problems(path), source=str(path))
+        problems = load_problems(path)
+        try:
+            return cls(problems, source=str(path))
+        except ValueError as exc:  # a file the bank cannot serve from (say, only test questions)
+            raise ProblemFileError(str(exc)) from None
 
     @property
     def levels(self) -> tuple[int, ...]:
