@@ -23,7 +23,7 @@ Both reach the same maximum; direct needs far fewer forward-backward passes beca
 linear convergence is slow along the weakly identified directions (the knowledge gains).
 ``python -m benchmarks fit`` measures both.
 
-**Intervals.** ``intervals="observed-information"``: the Hessian of log L by forward
+**Intervals.** ``intervals="observed-information"``: the Hessian of log L by central
 differences of the exact gradient, inverted, carried to each entry by the delta method on the
 logit (probabilities) or log (multipliers) scale, so intervals stay inside the valid range.
 ``intervals="bootstrap"``: refits on children resampled with replacement, percentile
@@ -323,18 +323,18 @@ class _Likelihood:
         gradient = autograd.grad(self.q_function(counts, by_level))(theta)
         return float(counts.loglik.sum()), np.asarray(gradient)
 
-    def information(self, theta: np.ndarray, step: float = 1e-5) -> tuple[np.ndarray, np.ndarray]:
+    def information(self, theta: np.ndarray, step: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
         """``(observed information, gradient)`` at ``theta``: minus the Hessian of log L by
-        forward differences of the exact gradient (one pass per parameter; central
-        differences would double the cost for accuracy that intervals do not need)."""
+        central differences of the exact gradient (two passes per parameter). Forward
+        differences cost half but their error swamps the weakly informed directions at
+        5,000 children, which then look uninformed."""
         n = theta.shape[0]
-        _, gradient = self.value_and_gradient(theta)
         hessian = np.empty((n, n))
         for i in range(n):
             shift = np.zeros(n)
             shift[i] = step
-            hessian[:, i] = (self.value_and_gradient(theta + shift)[1] - gradient) / step
-        return -(hessian + hessian.T) / 2, gradient
+            hessian[:, i] = (self.value_and_gradient(theta + shift)[1] - self.value_and_gradient(theta - shift)[1]) / (2 * step)
+        return -(hessian + hessian.T) / 2, self.value_and_gradient(theta)[1]
 
 
 #: An information eigenvalue below this share of the largest marks a direction the data do
