@@ -223,7 +223,7 @@ def run_session(session: TutorSession, speaker: Voice, clock: ManualClock | Syst
     _show_question(session)
     asked = time.monotonic()
     while session.phase != "ended":
-        prompt = "answer> " if session.phase == "answer" else "help> "
+        prompt = "answer> " if session.phase == "answer" else _help_prompt(session)
         console.print(prompt, end="")
         line = _read_line()
         if line is None:
@@ -270,6 +270,11 @@ def _read_line() -> str | None:
     return line
 
 
+def _help_prompt(session: TutorSession) -> str:
+    help_view = session.view()["help"]
+    return "square> " if help_view is not None and help_view["action"] == "break" else "box> "
+
+
 def _help_value(session: TutorSession, text: str) -> str:
     """A tic-tac-toe square as the child numbers it (1-9) becomes the board's cell (0-8)."""
     help_view = session.view()["help"]
@@ -293,10 +298,14 @@ def _report(
     if show_decisions and reply.decision is not None:
         d = reply.decision
         console.print(f"[dim]tutor chose {d.action.label} (the other condition would choose {d.alternative_action.label})[/]")
-    if reply.solution is not None:  # the last try was wrong: the worked answer, before what comes next
+    utterances = list(reply.utterances)
+    if reply.solution is not None:  # the last try was wrong: the answer, said and drawn, before what comes next
+        told = next((i for i, u in enumerate(utterances) if u.text.startswith("The answer is")), len(utterances) - 1)
+        say(utterances[: told + 2], speaker)
         console.rule("The answer")
         console.print(render_layout(reply.solution["layout"]))
-    say(reply.utterances, speaker)
+        utterances = utterances[told + 2 :]
+    say(utterances, speaker)
     if before is not None and before["action"] == "break" and reply.view.get("help") is None and reply.feedback is not None:
         cells = list(before["view"]["cells"])  # the game is over: its final board
         if played is not None:

@@ -30,6 +30,7 @@
     keypad: $("keypad"),
     enterKey: $("enter-key"),
     helpContent: $("help-content"),
+    helpHeading: $("help-heading"),
     testArea: $("test-area"),
     testProgress: $("test-progress"),
     testWordText: $("test-word-text"),
@@ -518,6 +519,7 @@
     el.goodbyeCard.hidden = true;
     el.questionArea.hidden = true;
     el.enterKey.textContent = "Next box";
+    el.helpHeading.textContent = "Your working"; // no help in a test: the panel holds the child's boxes
     state.lastHelp = null;
     if (el.testWorking.parentNode !== el.helpContent) { // rebuilt only when the test begins: moving the boxes would lose the focus
       clear(el.helpContent);
@@ -569,6 +571,7 @@
     el.testArea.hidden = true;
     clear(el.testWorking);
     el.enterKey.textContent = "Check";
+    el.helpHeading.textContent = "Help";
   }
 
   function testBoxInput(box, text) {
