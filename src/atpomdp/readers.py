@@ -73,6 +73,8 @@ _JSON_SYNTAX = re.compile(r'\\.|["\[\]{}]', re.DOTALL)  # an escape pair, a quot
 def _too_deep(text: str) -> int | None:
     """The offset where nesting first exceeds :data:`MAX_JSON_DEPTH` (ignoring strings); one
     pass over the quotes, escapes and brackets, so linear in the text."""
+    if text.count("[") + text.count("{") <= MAX_JSON_DEPTH:  # cannot nest that deep
+        return None
     depth, in_string = 0, False
     for token in _JSON_SYNTAX.finditer(text):
         char = token.group()

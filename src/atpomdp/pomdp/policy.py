@@ -186,7 +186,7 @@ class AlphaVectorPolicy:
                 states=tuple(data.get("states", ())),
                 metadata=dict(data.get("metadata", {})),
             )
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: an index beyond int64
             raise PolicyFileError(f"{origin}: {exc}") from None
 
     def to_alpha_text(self) -> str:
