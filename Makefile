@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test bench install system-deps clean
+.PHONY: run test lint bench install system-deps clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -31,8 +31,13 @@ system-deps:
 run: install
 	$(BIN)/atpomdp serve --params paper --db atpomdp.db --demo
 
-## test: set up .venv with the test extras and run the whole suite
-test: install system-deps
+## lint: ruff (rules and line length in pyproject.toml) and mypy (strict on domain/ and tutoring/)
+lint: install
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/mypy
+
+## test: set up .venv with the test extras, lint, and run the whole suite
+test: install system-deps lint
 	$(BIN)/python -m pytest
 
 ## bench: print the benchmark tables

@@ -23,7 +23,6 @@ from atpomdp.storage import SqlStore, default_sqlite_url, make_engine, upgrade
 from atpomdp.tutoring.session import ManualClock, SessionSettings, TutorEngine
 from atpomdp.tutoring.store import InMemoryStore, StudentRecord
 
-
 ATTEMPTS_PER_CHILD = 150
 
 

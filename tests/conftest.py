@@ -23,7 +23,6 @@ from atpomdp.domain import build_model, load_params
 from atpomdp.domain.solved import cached_policy_path
 from atpomdp.pomdp.policy import AlphaVectorPolicy
 
-
 # Property tests: no per-example deadline on a loaded 2-core machine; on CI (CI=true) the
 # examples are derandomised, so a run is repeatable and a failure can be reproduced.
 hypothesis_settings.register_profile("dev", deadline=None)

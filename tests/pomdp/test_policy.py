@@ -13,7 +13,13 @@ from hypothesis import strategies as st
 
 from atpomdp.pomdp.generate import random_pomdp
 from atpomdp.pomdp.model import TabularPOMDP
-from atpomdp.pomdp.policy import JSON_FORMAT, AlphaVectorPolicy, LookaheadPolicy, Policy, PolicyFileError
+from atpomdp.pomdp.policy import (
+    JSON_FORMAT,
+    AlphaVectorPolicy,
+    LookaheadPolicy,
+    Policy,
+    PolicyFileError,
+)
 
 finite_floats = st.floats(allow_nan=False, allow_infinity=False)
 

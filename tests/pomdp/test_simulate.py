@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-
 import itertools
 
 import numpy as np
@@ -15,8 +14,8 @@ from scipy import stats
 from atpomdp.pomdp.belief import ImpossibleObservationError, update_belief
 from atpomdp.pomdp.generate import random_pomdp
 from atpomdp.pomdp.model import TabularPOMDP
-from atpomdp.pomdp.problems import load_problem
 from atpomdp.pomdp.policy import AlphaVectorPolicy
+from atpomdp.pomdp.problems import load_problem
 from atpomdp.pomdp.simulate import Step, discounted_return, episode_returns, stepthrough
 from atpomdp.pomdp.solvers.exact import ExactValueIteration
 from atpomdp.pomdp.solvers.mdp import QMDPSolver, blind_lower_bound_vectors

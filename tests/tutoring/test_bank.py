@@ -12,7 +12,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from atpomdp.tutoring.content.bank import (
-    DIFFICULTY_GROUPS,
     ProblemBank,
     ProblemFileError,
     TestOverlapWarning,
@@ -24,6 +23,7 @@ from atpomdp.tutoring.content.bank import (
 from atpomdp.tutoring.content.division import DivisionProblem
 from atpomdp.tutoring.content.levels import level_members, level_of
 from atpomdp.tutoring.content.test_questions import TEST_NUMBERS, TEST_QUESTIONS
+from atpomdp.tutoring.vocabulary import DIFFICULTY_LEVELS
 
 DEFAULT = ProblemBank.default()
 
@@ -31,9 +31,9 @@ DEFAULT = ProblemBank.default()
 # --- the default bank ------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("group", sorted(DIFFICULTY_GROUPS))
+@pytest.mark.parametrize("group", sorted(DIFFICULTY_LEVELS))
 def test_groups_cycle_through_their_levels(group: str) -> None:
-    levels = DIFFICULTY_GROUPS[group]
+    levels = DIFFICULTY_LEVELS[group]
     problems = [DEFAULT.problem_for(group, i) for i in range(30)]
     assert [p.level for p in problems] == [levels[i % 3] for i in range(30)]
     # Every problem meets its level's definition, not only its label.
@@ -41,12 +41,12 @@ def test_groups_cycle_through_their_levels(group: str) -> None:
 
 
 def test_group_levels_are_the_deployed_ones() -> None:
-    assert DIFFICULTY_GROUPS == {"easy": (1, 2, 3), "hard": (3, 4, 5)}
+    assert DIFFICULTY_LEVELS == {"easy": (1, 2, 3), "hard": (3, 4, 5)}
 
 
 def test_default_bank_is_the_same_for_every_child() -> None:
     other = ProblemBank.default()
-    for group in DIFFICULTY_GROUPS:
+    for group in DIFFICULTY_LEVELS:
         assert [other.problem_for(group, i) for i in range(60)] == [
             DEFAULT.problem_for(group, i) for i in range(60)
         ]
@@ -108,7 +108,7 @@ def test_problem_for_errors() -> None:
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.sampled_from(sorted(DIFFICULTY_GROUPS)), st.integers(0, 400), st.integers(0, 50))
+@given(st.sampled_from(sorted(DIFFICULTY_LEVELS)), st.integers(0, 400), st.integers(0, 50))
 def test_comparable_problem_same_level_same_shape_other_numbers(
     group: str, index: int, pick: int
 ) -> None:

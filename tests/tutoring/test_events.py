@@ -10,7 +10,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from atpomdp.tutoring.events import CSV_COLUMNS, Event, EventType, read_csv, read_jsonl, write_csv, write_jsonl
+from atpomdp.tutoring.events import (
+    CSV_COLUMNS,
+    Event,
+    EventType,
+    read_csv,
+    read_jsonl,
+    write_csv,
+    write_jsonl,
+)
 
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers(-10**9, 10**9) | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=20),

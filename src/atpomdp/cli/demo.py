@@ -10,7 +10,6 @@ import typer
 from rich.table import Table
 
 from atpomdp.cli.common import (
-    MAX_SESSION_MINUTES,
     MAX_TIME_LIMIT_S,
     SolveProgress,
     console,

@@ -6,7 +6,14 @@ from pathlib import Path
 
 import typer
 
-from atpomdp.cli.common import MAX_SESSION_MINUTES, MAX_TIME_LIMIT_S, SolveProgress, console, fail, positive
+from atpomdp.cli.common import (
+    MAX_SESSION_MINUTES,
+    MAX_TIME_LIMIT_S,
+    SolveProgress,
+    console,
+    fail,
+    positive,
+)
 
 #: Largest websocket frame uvicorn accepts, as a multiple of the app's message limit: frames a
 #: little over the limit still reach the app, which answers them with a clear error.

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 
 import typer
 from rich.table import Table
-
-from enum import StrEnum
 
 from atpomdp.cli.common import (
     MAX_TIME_LIMIT_S,

@@ -15,6 +15,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from atpomdp.cli.analyze import analyze
 from atpomdp.cli.common import (
     MAX_SESSION_MINUTES,
     MAX_TIME_LIMIT_S,
@@ -24,6 +25,7 @@ from atpomdp.cli.common import (
     fail,
     positive,
 )
+from atpomdp.cli.sweep import sweep
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT
 from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
 from atpomdp.study.analysis import analyze_log
@@ -172,9 +174,6 @@ def simulate(
     console.print(f"report: {report_path}")
 
 
-# --- `atpomdp study analyze` (the analysis of real or simulated logs) and `study sweep` ---
-from atpomdp.cli.analyze import analyze
-from atpomdp.cli.sweep import sweep
-
+# `atpomdp study analyze` (the analysis of real or simulated logs) and `study sweep`.
 app.command("analyze")(analyze)
 app.command("sweep")(sweep)

@@ -75,15 +75,18 @@ class StateLayout:
 
     def knowledge_marginal(self, beliefs: np.ndarray) -> np.ndarray:
         """P(knowledge level), shape (..., K), for beliefs (..., S)."""
-        return self.grid(np.asarray(beliefs, dtype=float)).sum(axis=(-2, -1))
+        marginal: np.ndarray = self.grid(np.asarray(beliefs, dtype=float)).sum(axis=(-2, -1))
+        return marginal
 
     def engagement_marginal(self, beliefs: np.ndarray) -> np.ndarray:
         """P(engagement level), shape (..., E), for beliefs (..., S)."""
-        return self.grid(np.asarray(beliefs, dtype=float)).sum(axis=(-3, -1))
+        marginal: np.ndarray = self.grid(np.asarray(beliefs, dtype=float)).sum(axis=(-3, -1))
+        return marginal
 
     def attempt_marginal(self, beliefs: np.ndarray) -> np.ndarray:
         """P(attempt kind), shape (..., n_attempt), for beliefs (..., S)."""
-        return self.grid(np.asarray(beliefs, dtype=float)).sum(axis=(-3, -2))
+        marginal: np.ndarray = self.grid(np.asarray(beliefs, dtype=float)).sum(axis=(-3, -2))
+        return marginal
 
 
 #: The paper's layout: 4 knowledge levels, 2 engagement levels, 4 attempt kinds (32 states).
@@ -231,7 +234,8 @@ def uniform_first_attempt_belief(params: ATPOMDPParams) -> np.ndarray:
     layout = StateLayout.of(params)
     b = np.zeros(layout.n_states)
     b[layout.attempt_states(A0R)] = 1.0
-    return b / b.sum()
+    uniform: np.ndarray = b / b.sum()
+    return uniform
 
 
 def deployed_initial_belief(params: ATPOMDPParams, pretest_level: int, confidence: float = 0.7) -> np.ndarray:

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import ErrorDetails
 
 from atpomdp.pomdp.cassandra import is_name
 from atpomdp.readers import parse_json, read_text, shown
@@ -157,7 +158,7 @@ def parse_params(text: str, origin: str = "<string>") -> ATPOMDPParams:
         raise ParamsError(f"{origin}: {problems}") from None
 
 
-def _describe(err: dict) -> str:
+def _describe(err: ErrorDetails) -> str:
     if not err["loc"]:
         # Whole-file checks: the consistency validator already names its field; anything else
         # (say, a list where an object belongs) is about the file as a whole.

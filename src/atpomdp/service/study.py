@@ -19,7 +19,7 @@ import threading
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Literal, cast, get_args
+from typing import Any, Literal, cast
 
 import numpy as np
 
@@ -34,11 +34,9 @@ from atpomdp.tutoring.assessment import (
 )
 from atpomdp.tutoring.events import Event, EventType
 from atpomdp.tutoring.session import Clock
-from atpomdp.tutoring.store import Condition, DifficultyGroup, StudentRecord, UnknownStudentError
+from atpomdp.tutoring.store import StudentRecord, UnknownStudentError
+from atpomdp.tutoring.vocabulary import CONDITIONS, DIFFICULTY_GROUPS, Condition, DifficultyGroup
 
-#: The study's conditions, in the order a seeded tie-break indexes them.
-CONDITIONS: tuple[Condition, ...] = get_args(Condition)
-DIFFICULTY_GROUPS: tuple[DifficultyGroup, ...] = get_args(DifficultyGroup)
 ConditionChoice = Literal["balanced", "pomdp", "fixed"]
 #: Demo students are marked by this id prefix, so exports and the dashboard leave them out.
 DEMO_PREFIX = "demo-"
@@ -401,4 +399,4 @@ class StudyService:
 def _checked_kind(kind: object) -> TestKind:
     if kind not in TEST_KINDS:
         raise StudyRuleError(f"The test must be 'pretest' or 'posttest'. Got {kind!r} instead.")
-    return kind  # type: ignore[return-value]
+    return kind

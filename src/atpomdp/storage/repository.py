@@ -358,7 +358,7 @@ class SqlStore:
     def commit(
         self,
         student_id: str,
-        state: dict[str, Any],
+        state: dict[str, Any] | None,
         events: Sequence[Event],
         *,
         expected_version: int | None = None,

@@ -30,6 +30,7 @@ import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, fields
+from functools import partial
 from pathlib import Path
 from typing import Any, TypeVar, overload
 
@@ -743,7 +744,7 @@ def analyze_pieces(pieces: Iterable[pa.Table]) -> StudyAnalysis:
 def _student_order(log: _Log, conditions: tuple[str, ...]) -> np.ndarray:
     """Student codes in the report's order: by condition (:func:`_ordered_conditions`), then id."""
     rank = {c: i for i, c in enumerate(conditions)}
-    return np.array(sorted(range(len(log.ids)), key=lambda i: (rank[log.condition[i]], log.ids[i])), dtype=np.int64)
+    return np.array(sorted(range(len(log.ids)), key=lambda i: (rank[str(log.condition[i])], log.ids[i])), dtype=np.int64)
 
 
 def _ordered_conditions(found: set[str]) -> tuple[str, ...]:
@@ -833,7 +834,7 @@ def _paired_comparisons(sample: list[StudentSummary], conditions: tuple[str, ...
         result = _attempt(
             f"paired t-test, pretest vs posttest, {arm}",
             f"{arm} arm, {len(pairs)} student(s) with both tests",
-            lambda pre=pre, post=post: paired_ttest(pre, post),
+            partial(paired_ttest, pre, post),
         )
         out.append(Comparison("test score", "pretest", "posttest", arm, "paired", result))
     return out
@@ -859,7 +860,7 @@ def _between_arm_comparisons(sample: list[StudentSummary], arms: tuple[str, str]
             b = [v for s in sample if s.condition == b_name and (v := value(s)) is not None]
             result = _attempt(
                 test, f"{a_name} n = {len(a)}, {b_name} n = {len(b)}",
-                lambda a=a, b=b, equal_var=equal_var: independent_ttest(a, b, equal_var=equal_var),
+                partial(independent_ttest, a, b, equal_var=equal_var),
             )
             out.append(Comparison(measure, a_name, b_name, None, kind, result))
     return out

@@ -67,8 +67,8 @@ from atpomdp.tutoring.events import Event, EventType
 from atpomdp.tutoring.params_fit import check_tutor_params
 from atpomdp.tutoring.session import ManualClock, SessionSettings, TutorEngine, TutorSession
 from atpomdp.tutoring.store import InMemoryStore, StudentRecord, TutorStore
+from atpomdp.tutoring.vocabulary import CONDITIONS, as_condition
 
-CONDITIONS = ("pomdp", "fixed")
 DIFFICULTIES = ("by-pretest", "easy", "hard")
 ENGINES = ("reference", "vectorized", "auto")
 #: ``engine="auto"`` runs the reference path up to this many children per arm.
@@ -490,8 +490,8 @@ def simulate_student(
     level = knowledge_level_for_score(pretest.score)
     record = StudentRecord(
         student_id,
-        condition=condition,
-        pretest_level=level,  # type: ignore[arg-type]
+        condition=as_condition(condition),
+        pretest_level=level,
         difficulty_group=difficulty_group_for(config.difficulty, level),
         pretest_score=pretest.score,
     )

@@ -60,7 +60,6 @@ from atpomdp.study.student import (
 from atpomdp.study.timing import draw_attempt_seconds, draw_help_seconds
 from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
-from atpomdp.tutoring.assessment import TestScore
 from atpomdp.tutoring.content.bank import ProblemBank
 from atpomdp.tutoring.content.division import DivisionProblem
 from atpomdp.tutoring.event_table import OTHER_INFO, SCHEMA

@@ -66,8 +66,8 @@ class TestScore:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> TestScore:
-        return cls(tuple(int(x) for x in data["accuracy"]), tuple(int(x) for x in data["strategy"]))  # type: ignore[union-attr]
+    def from_dict(cls, data: dict[str, Any]) -> TestScore:
+        return cls(tuple(int(x) for x in data["accuracy"]), tuple(int(x) for x in data["strategy"]))
 
 
 def score_test(accuracy: Sequence[bool | int], strategy: Sequence[bool | int]) -> TestScore:

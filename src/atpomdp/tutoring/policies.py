@@ -8,7 +8,7 @@ decision, so each decision records what the *other* condition would have chosen 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -16,8 +16,6 @@ from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import Policy
 from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
-
-Condition = Literal["pomdp", "fixed"]
 
 
 @dataclass(frozen=True)
@@ -145,7 +143,6 @@ class POMDPTutorPolicy:
 
 
 __all__ = [
-    "Condition",
     "Decision",
     "DecisionContext",
     "FixedPolicy",

@@ -32,6 +32,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from atpomdp.domain.model import (
     A0R,
@@ -150,7 +151,8 @@ def attempt_kinds(beliefs: np.ndarray, layout: StateLayout) -> np.ndarray:
     if not np.all(on.sum(axis=-1) == 1):
         spread = [np.flatnonzero(row).tolist() for row in np.atleast_2d(on) if row.sum() != 1]
         raise ValueError(f"belief is spread over attempt kinds {spread[0]}")
-    return np.argmax(on, axis=-1).astype(np.int64)
+    kinds: np.ndarray = np.argmax(on, axis=-1).astype(np.int64)
+    return kinds
 
 
 def observation_indices(correct: np.ndarray, speeds: np.ndarray, n_speeds: int) -> np.ndarray:
@@ -275,7 +277,7 @@ def classify_speeds(
         ).astype(np.int64)
 
 
-def sorted_history(times: list[float] | tuple[float, ...], width: int | None = None) -> np.ndarray:
+def sorted_history(times: npt.ArrayLike, width: int | None = None) -> np.ndarray:
     """One child's times as a history row, shape (1, W): sorted ascending, +inf padded."""
     row = np.sort(np.asarray(times, dtype=float))
     width = max(width or 0, row.shape[0] + 1)
@@ -296,7 +298,8 @@ def insert_times(history: np.ndarray, seconds: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- the two policies
 def greedy_actions(action_values: np.ndarray) -> np.ndarray:
     """The POMDP condition's choice (n,): the action with the highest value, first on ties."""
-    return np.argmax(action_values, axis=1).astype(np.int64)
+    actions: np.ndarray = np.argmax(action_values, axis=1).astype(np.int64)
+    return actions
 
 
 def fixed_choices(
@@ -336,22 +339,22 @@ def fixed_after_attempt(next_help: np.ndarray, correct: np.ndarray) -> np.ndarra
 
 
 # --------------------------------------------------------------------------- the session
-def needs_help(attempt: np.ndarray) -> np.ndarray:
+def needs_help(attempt: npt.ArrayLike) -> np.ndarray:
     """Help is chosen before attempts 2 and 3; the first attempt at a problem gets none."""
     return np.asarray(attempt) > 1
 
 
-def problem_done(correct: np.ndarray, attempt: np.ndarray) -> np.ndarray:
+def problem_done(correct: npt.ArrayLike, attempt: npt.ArrayLike) -> np.ndarray:
     """A right answer, or a wrong one on the last attempt, moves on to the next problem."""
     return np.asarray(correct, dtype=bool) | (np.asarray(attempt) >= MAX_ATTEMPTS)
 
 
-def time_up(elapsed_ms: np.ndarray, session_ms: int) -> np.ndarray:
+def time_up(elapsed_ms: npt.ArrayLike, session_ms: int) -> np.ndarray:
     """The session's time is up (checked after each answer, and before the next attempt)."""
     return np.asarray(elapsed_ms) >= session_ms
 
 
-def ends_mid_problem(attempt: np.ndarray) -> np.ndarray:
+def ends_mid_problem(attempt: npt.ArrayLike) -> np.ndarray:
     """A session ending before attempt 2 or 3 ends mid-problem; that problem is skipped."""
     return np.asarray(attempt) > 1
 
@@ -360,7 +363,8 @@ def ends_mid_problem(attempt: np.ndarray) -> np.ndarray:
 def scores_from_points(accuracy: np.ndarray, strategy: np.ndarray) -> np.ndarray:
     """Each child's test score (n,): points for accuracy and strategy (n, Q) over 2Q."""
     accuracy, strategy = np.asarray(accuracy), np.asarray(strategy)
-    return (accuracy.sum(axis=1) + strategy.sum(axis=1)) / (2.0 * accuracy.shape[1])
+    scores: np.ndarray = (accuracy.sum(axis=1) + strategy.sum(axis=1)) / (2.0 * accuracy.shape[1])
+    return scores
 
 
 def knowledge_levels(scores: np.ndarray) -> np.ndarray:

@@ -44,7 +44,8 @@ from atpomdp.tutoring.policies import (
     FixedPolicy,
     POMDPTutorPolicy,
 )
-from atpomdp.tutoring.speed import SpeedClassifier, SpeedSettings
+from atpomdp.tutoring.rules import SpeedSettings
+from atpomdp.tutoring.speed import SpeedClassifier
 from atpomdp.tutoring.store import StudentRecord, TutorStore, UnknownStudentError
 
 STATE_FORMAT = 1

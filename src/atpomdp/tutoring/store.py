@@ -11,12 +11,10 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Literal, Protocol
+from typing import Any, Protocol
 
 from atpomdp.tutoring.events import Event
-
-Condition = Literal["pomdp", "fixed"]
-DifficultyGroup = Literal["easy", "hard"]
+from atpomdp.tutoring.vocabulary import CONDITIONS, DIFFICULTY_GROUPS, Condition, DifficultyGroup
 
 
 @dataclass(frozen=True)
@@ -34,9 +32,9 @@ class StudentRecord:
     def __post_init__(self) -> None:
         if not self.student_id:
             raise ValueError("student_id must be non-empty")
-        if self.condition not in ("pomdp", "fixed"):
+        if self.condition not in CONDITIONS:
             raise ValueError(f"condition must be 'pomdp' or 'fixed'; got {self.condition!r}")
-        if self.difficulty_group not in ("easy", "hard"):
+        if self.difficulty_group not in DIFFICULTY_GROUPS:
             raise ValueError(f"difficulty_group must be 'easy' or 'hard'; got {self.difficulty_group!r}")
         if not 0 <= self.pretest_level <= 3:
             raise ValueError(f"pretest_level must be in 0..3; got {self.pretest_level}")
@@ -57,8 +55,8 @@ class TutorStore(Protocol):
         """The snapshot last committed for this student, or ``None``."""
         ...
 
-    def commit(self, student_id: str, state: dict[str, Any], events: Sequence[Event]) -> None:
-        """Atomically replace the student's snapshot and append the events."""
+    def commit(self, student_id: str, state: dict[str, Any] | None, events: Sequence[Event]) -> None:
+        """Atomically replace the student's snapshot (``None`` before any session) and append the events."""
         ...
 
     def events(self, student_id: str | None = None) -> list[Event]:
@@ -93,7 +91,7 @@ class InMemoryStore:
         text = self._states.get(student_id)
         return None if text is None else json.loads(text)
 
-    def commit(self, student_id: str, state: dict[str, Any], events: Sequence[Event]) -> None:
+    def commit(self, student_id: str, state: dict[str, Any] | None, events: Sequence[Event]) -> None:
         if student_id not in self._students:
             raise UnknownStudentError(student_id)
         self._states[student_id] = json.dumps(state)

@@ -3,7 +3,6 @@
 from atpomdp.tutoring.content.answers import NotAnAnswer, ParsedAnswer, check_answer, parse_answer
 from atpomdp.tutoring.content.bank import (
     DEFAULT_SEED,
-    DIFFICULTY_GROUPS,
     ProblemBank,
     ProblemFileError,
     ProblemRecord,
@@ -26,7 +25,6 @@ from atpomdp.tutoring.content.word_problems import TEMPLATES, WordTemplate, rend
 
 __all__ = [
     "DEFAULT_SEED",
-    "DIFFICULTY_GROUPS",
     "LEVELS",
     "TEMPLATES",
     "Box",

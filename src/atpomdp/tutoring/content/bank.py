@@ -36,9 +36,10 @@ from atpomdp.tutoring.content.levels import (
 )
 from atpomdp.tutoring.content.test_questions import TEST_NUMBERS
 from atpomdp.tutoring.content.word_problems import render_word_problem
+from atpomdp.tutoring.vocabulary import DIFFICULTY_GROUPS, DIFFICULTY_LEVELS
 
 #: The levels each difficulty group cycles through, one problem of each in turn.
-DIFFICULTY_GROUPS: dict[str, tuple[int, ...]] = {"easy": (1, 2, 3), "hard": (3, 4, 5)}
+
 
 #: The seed of the default bank; changing it changes every child's sequence.
 DEFAULT_SEED = 2019
@@ -61,7 +62,8 @@ class TestOverlapWarning(UserWarning):
 
 
 def _require_group_index(group: str, index: int) -> tuple[int, ...]:
-    if group not in DIFFICULTY_GROUPS:
+    levels = next((DIFFICULTY_LEVELS[g] for g in DIFFICULTY_GROUPS if g == group), None)
+    if levels is None:
         raise ValueError(
             f"The 'group' must be one of {', '.join(map(repr, DIFFICULTY_GROUPS))}. Got {group!r} instead."
         )
@@ -69,7 +71,7 @@ def _require_group_index(group: str, index: int) -> tuple[int, ...]:
         raise ValueError(
             f"The 'index' of a problem in a group must be a non-negative integer. Got {index!r} instead."
         )
-    return DIFFICULTY_GROUPS[group]
+    return levels
 
 
 class _Pool(Protocol):

@@ -65,20 +65,25 @@ class HelpActivity(ABC):
     def from_state(cls, state: dict[str, Any]) -> HelpActivity: ...
 
 
+def _division_problem(owner: str, name: str, value: object) -> DivisionProblem:
+    if not isinstance(value, DivisionProblem):
+        raise TypeError(
+            f"The '{name}' of {owner} must be a DivisionProblem. Got {type(value).__name__} instead."
+        )
+    return value
+
+
 def check_example_arguments(owner: str, problem: object, example: object, variant: object) -> None:
     """Validate what a help activity on a comparable problem is built from.
 
     ``owner`` names the activity with its article ("a WorkedExample") for the messages.
     """
-    for name, value in (("problem", problem), ("example", example)):
-        if not isinstance(value, DivisionProblem):
-            raise TypeError(
-                f"The '{name}' of {owner} must be a DivisionProblem. Got {type(value).__name__} instead."
-            )
-    if example.numbers == problem.numbers:  # type: ignore[union-attr]
+    problem = _division_problem(owner, "problem", problem)
+    example = _division_problem(owner, "example", example)
+    if example.numbers == problem.numbers:
         raise ValueError(
             f"The 'example' of {owner} must differ from the current problem. "
-            f"Got {example.expression} for both."  # type: ignore[union-attr]
+            f"Got {example.expression} for both."
         )
     if isinstance(variant, bool) or not isinstance(variant, int) or variant < 0:
         raise ValueError(f"The 'variant' of {owner} must be a non-negative integer. Got {variant!r} instead.")

@@ -25,7 +25,7 @@ RULE_LEVELS = (1,)
 def _rule_text(problem: DivisionProblem, variant: int) -> str:
     v, d = problem.divisor, problem.dividend
     if problem.remainder == 0:
-        options = (
+        options: tuple[str, ...] = (
             f"Division is the opposite of multiplication: what times {v} makes {d}?",
             f"Think of your {v} times table: which number times {v} gives {d}?",
             f"Dividing undoes multiplying. Count up in {v}s until you reach {d}: how many {v}s did you count?",

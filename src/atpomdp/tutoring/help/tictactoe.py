@@ -181,7 +181,10 @@ class TicTacToe:
             )
         if self._cells[cell] is not None:
             raise IllegalMove(f"Cell {cell} is already taken by {self._cells[cell]}.")
-        self._cells = _placed(self._cells, cell, self.to_move)
+        mark = self.to_move
+        if mark is None:  # not reached: a game that is not over has a player to move
+            raise IllegalMove("The game is over; no more moves can be played.")
+        self._cells = _placed(self._cells, cell, mark)
 
     def choose_robot_move(self, rng_or_seed: RngOrSeed) -> int:
         """The cell the robot would play now (see the module docstring); the board is unchanged."""
@@ -344,8 +347,9 @@ class TicTacToeBreak(HelpActivity):
         self.board.play(cell)
         self._moves.append(cell)
         robot_cell: int | None = None
-        if self.board.is_over:
-            utterances = list(RESULT_LINES[self.board.result])
+        result = self.board.result
+        if result is not None:
+            utterances = list(RESULT_LINES[result])
         else:
             utterances = [CHILD_MOVE_LINE, ROBOT_TURN_LINE]
             robot_cell = self.board.robot_move([self.seed, len(self._moves)])
