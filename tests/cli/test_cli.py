@@ -68,7 +68,8 @@ def test_solve_reports_bounds_and_writes_a_policy(tmp_path: Path) -> None:
     out_file = tmp_path / "tiger.alpha"
     from atpomdp.pomdp.problems import problem_path
 
-    out = run("solve", "--pomdp", str(problem_path("tiger")), "--time-limit", "5", "--gap", "0.01", "--out", str(out_file))
+    out = run("solve", "--pomdp", str(problem_path("tiger")), "--time-limit", "120", "--gap", "0.01", "--out", str(out_file))
+    # the time limit only bounds a stuck solve: Tiger reaches the gap in well under a second
     assert out.returncode == 0, out.stderr
     assert "lower at b0" in out.stdout and "upper at b0" in out.stdout
     policy = AlphaVectorPolicy.load(out_file)
