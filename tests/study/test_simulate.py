@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from atpomdp.domain.model import LAYOUT
+from atpomdp.study.analysis import load_events
 from atpomdp.study.simulate import (
     AUTO_REFERENCE_MAX_PER_ARM,
     StudyConfig,
@@ -25,7 +26,6 @@ from atpomdp.tutoring import assessment
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.assessment import knowledge_level_for_score, normalized_learning_gain
 from atpomdp.tutoring.content.bank import ProblemBank
-from atpomdp.study.analysis import load_events
 from atpomdp.tutoring.events import EventType, read_events, to_csv_text
 from atpomdp.tutoring.rules import carry_over_beliefs
 from atpomdp.tutoring.store import InMemoryStore

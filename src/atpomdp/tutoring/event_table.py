@@ -26,7 +26,15 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from atpomdp.tutoring.events import CSV_COLUMNS, Event, EventType, csv_rows, read_events, write_csv, write_jsonl
+from atpomdp.tutoring.events import (
+    CSV_COLUMNS,
+    Event,
+    EventType,
+    csv_rows,
+    read_events,
+    write_csv,
+    write_jsonl,
+)
 
 #: The typed fields of ``other_info``, by the key of :attr:`Event.data` they hold.
 DATA_FIELDS: dict[str, pa.DataType] = {
