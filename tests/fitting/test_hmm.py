@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from atpomdp.domain import build_model, load_params
+from atpomdp.domain import build_model
 from atpomdp.domain.model import StateLayout
 from atpomdp.fitting.estimator import _Likelihood
 from atpomdp.fitting.parameters import ParameterSpace

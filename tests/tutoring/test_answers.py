@@ -6,7 +6,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from atpomdp.tutoring.content.answers import NotAnAnswer, ParsedAnswer, check_answer, is_close, parse_answer
+from atpomdp.tutoring.content.answers import (
+    NotAnAnswer,
+    ParsedAnswer,
+    check_answer,
+    is_close,
+    parse_answer,
+)
 from atpomdp.tutoring.content.division import DivisionProblem
 
 

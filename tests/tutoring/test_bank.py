@@ -23,7 +23,7 @@ from atpomdp.tutoring.content.bank import (
 from atpomdp.tutoring.content.division import DivisionProblem
 from atpomdp.tutoring.content.levels import level_members, level_of
 from atpomdp.tutoring.content.test_questions import TEST_NUMBERS, TEST_QUESTIONS
-from atpomdp.tutoring.vocabulary import DIFFICULTY_LEVELS
+from atpomdp.tutoring.vocabulary import DIFFICULTY_GROUPS, DIFFICULTY_LEVELS
 
 DEFAULT = ProblemBank.default()
 

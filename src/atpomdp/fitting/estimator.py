@@ -46,8 +46,20 @@ from sklearn.base import BaseEstimator
 
 from atpomdp.domain.model import A0R, StateLayout, transition_and_observation
 from atpomdp.domain.params import ATPOMDPParams, load_params
-from atpomdp.fitting.hmm import ExpectedCounts, StepTable, expected_counts, predictive, step_grouping
-from atpomdp.fitting.parameters import DEFAULT_FREE, Estimate, InitialMode, ParameterSpace, from_display
+from atpomdp.fitting.hmm import (
+    ExpectedCounts,
+    StepTable,
+    expected_counts,
+    predictive,
+    step_grouping,
+)
+from atpomdp.fitting.parameters import (
+    DEFAULT_FREE,
+    Estimate,
+    InitialMode,
+    ParameterSpace,
+    from_display,
+)
 from atpomdp.fitting.sequences import ATTEMPT, ChildSequences, sequences_from_events
 from atpomdp.tutoring.events import Event
 

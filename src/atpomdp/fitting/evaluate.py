@@ -22,6 +22,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from sklearn.metrics import roc_auc_score
@@ -54,7 +55,7 @@ def cross_validate(
     seed: int = 0,
     free: Sequence[str] | None = None,
     initial: InitialMode = "fit",
-    method: str = "direct",
+    method: Literal["direct", "em"] = "direct",
 ) -> list[HeldOutScore]:
     """The four models' scores, each attempt predicted by a model that never saw its child."""
     if isinstance(folds, bool) or not isinstance(folds, int) or not 2 <= folds <= len(seqs):
@@ -117,7 +118,7 @@ def _speed_frequencies(seqs: ChildSequences, n_sp: int) -> np.ndarray:
     return (freq / freq.sum(axis=1, keepdims=True)).ravel()
 
 
-def bkt_frame(seqs: ChildSequences, params: ATPOMDPParams) -> "pandas.DataFrame":  # type: ignore[name-defined]  # noqa: F821
+def bkt_frame(seqs: ChildSequences, params: ATPOMDPParams) -> pandas.DataFrame:  # type: ignore[name-defined]  # noqa: F821
     """The attempts as pyBKT's data frame: one skill, the help action as ``multilearn`` column."""
     import pandas as pd
 

@@ -32,7 +32,6 @@ from atpomdp.fitting.sequences import ATTEMPT, NEW_SESSION, ChildSequences
 from atpomdp.tutoring import rules
 
 
-
 class StepTable:
     """Enumerates the step matrices ``(action, attempt kind, observation)`` of a model shape.
 

@@ -264,7 +264,7 @@ class ParameterSpace:
         return xp.concatenate(parts) if parts else np.zeros(0)
 
     def start_values(self) -> np.ndarray:
-        values = []
+        values: list[float] = []
         for name in self.free:
             start = np.atleast_1d(self._start_arrays[name])
             if name in _SIMPLEX:

@@ -675,7 +675,7 @@ def block_table(block: BlockResult, labels: tuple[list[str], list[str]]) -> pa.T
     type_code = np.select(
         [kind == _PRE, kind == _POST, kind == _START, shown, attempt_row & (r.get("correct", -1) == 1),
          attempt_row, kind == _OBSERVATION, kind == _DECISION, kind == _HELP, kind == _END],
-        np.arange(10),
+        list(range(10)),
     )
     type_names = [str(t) for t in (
         EventType.PRETEST, EventType.POSTTEST, EventType.SESSION_START, EventType.PROBLEM_SHOWN,

@@ -281,7 +281,8 @@ def sorted_history(times: npt.ArrayLike, width: int | None = None) -> np.ndarray
     """One child's times as a history row, shape (1, W): sorted ascending, +inf padded."""
     row = np.sort(np.asarray(times, dtype=float))
     width = max(width or 0, row.shape[0] + 1)
-    return np.concatenate([row, np.full(width - row.shape[0], np.inf)])[None, :]
+    padded: np.ndarray = np.concatenate([row, np.full(width - row.shape[0], np.inf)])[None, :]
+    return padded
 
 
 def insert_times(history: np.ndarray, seconds: np.ndarray) -> np.ndarray:
