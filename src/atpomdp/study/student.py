@@ -57,8 +57,8 @@ from atpomdp.study.timing import (
 from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.assessment import TestScore
-from atpomdp.tutoring.content.test_questions import TEST_QUESTIONS
 from atpomdp.tutoring.content.division import DivisionProblem, LongDivisionLayout
+from atpomdp.tutoring.content.test_questions import TEST_QUESTIONS
 from atpomdp.tutoring.help.tictactoe import CHILD_MARK, ROBOT_MARK, completing_cells
 
 #: P(a test question is answered right), by true knowledge level K0..K3.
