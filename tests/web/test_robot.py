@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import time
 from pathlib import Path
@@ -9,6 +10,8 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
+from hypothesis import given
+from hypothesis import strategies as st
 from starlette.websockets import WebSocketDisconnect
 
 from atpomdp.tutoring.actions import HelpAction
@@ -18,6 +21,7 @@ from atpomdp.web.hub import capability_token
 from atpomdp.web.robot import (
     CLOSE_UNKNOWN_KEY,
     AttachedMessage,
+    BadRobotMessage,
     DecisionMessage,
     ErrorMessage,
     GestureDone,
@@ -29,6 +33,7 @@ from atpomdp.web.robot import (
     SpeechDone,
     SpeechStarted,
     StateMessage,
+    parse_robot_input,
     robot_message_adapter,
 )
 
@@ -305,3 +310,30 @@ def test_a_robot_that_disconnects_mid_sentence_releases_the_tablet_and_can_attac
     assert [kind for kind, _ in robot_events(rig, "s1", count=4)] == [
         EventType.ROBOT_ATTACHED, EventType.ROBOT_DETACHED, EventType.ROBOT_ATTACHED, EventType.ROBOT_DETACHED,
     ]
+
+
+_robot_frames = st.one_of(
+    st.text(max_size=80),
+    st.builds(
+        json.dumps,
+        st.fixed_dictionaries(
+            {"type": st.sampled_from(["ping", "attach", "speech_started", "speech_done", "gesture_done", "answer", "say", ""])},
+            optional={
+                "robot": st.one_of(st.text(max_size=70), st.integers()),
+                "utterance_id": st.one_of(st.from_regex(r"[0-9]{1,3}\.[0-9]{1,2}", fullmatch=True), st.text(max_size=12), st.none()),
+                "extra": st.integers(),
+            },
+        ),
+    ),
+)
+
+
+@given(frame=_robot_frames)
+def test_any_robot_frame_is_either_a_valid_message_or_a_named_error(frame: str) -> None:
+    try:
+        message = parse_robot_input(frame)
+    except BadRobotMessage as exc:
+        assert exc.code in ("bad_message", "read_only", "too_large") and str(exc)
+        return
+    data = json.loads(frame)
+    assert message.type == data["type"] and set(data) == set(message.model_dump())
