@@ -17,12 +17,13 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 install: $(STAMP)
 
-## system-deps: Debian's chromium (browser tests) and ROS 1 (python3-rospy, python3-rosmaster,
-## python3-genpy, ros-std-msgs: the ROS 1 adapter and its tests), installed with apt-get when missing
+## system-deps: Debian's chromium (browser tests), ROS 1 (python3-rospy, python3-rosmaster,
+## python3-genpy, ros-std-msgs: the ROS 1 adapter and its tests) and time (/usr/bin/time -v, for
+## the study benchmark), installed with apt-get when missing
 ROS1_PACKAGES := python3-rospy python3-rosmaster python3-genpy ros-std-msgs
 system-deps:
 	@missing=""; command -v chromium >/dev/null 2>&1 || missing="chromium"; \
-	for package in $(ROS1_PACKAGES); do dpkg -s $$package >/dev/null 2>&1 || missing="$$missing $$package"; done; \
+	for package in $(ROS1_PACKAGES) time; do dpkg -s $$package >/dev/null 2>&1 || missing="$$missing $$package"; done; \
 	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
 	  else echo "The tests need Debian's$$missing: sudo apt-get install$$missing" >&2; exit 1; fi; fi
@@ -41,7 +42,7 @@ test: install system-deps lint
 	$(BIN)/python -m pytest
 
 ## bench: print the benchmark tables
-bench: install
+bench: install system-deps
 	$(BIN)/python -m benchmarks
 
 clean:
