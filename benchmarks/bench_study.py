@@ -20,17 +20,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import tarfile
-from io import BytesIO
 import os
 import re
 import shutil
 import subprocess
 import sys
+import tarfile
 import tempfile
 import threading
 import time
 from dataclasses import dataclass
+from io import BytesIO
 from pathlib import Path
 
 import psutil
@@ -174,7 +174,7 @@ def end_to_end(per_arm: int, *, baseline: str, baseline_per_arm: int, seed: int 
 def engines(*, per_arm: int, reference_per_arm: int, console: Console, seed: int = 2019,
             time_limit: float = DEFAULT_TIME_LIMIT) -> None:
     """Children per second on each engine, in one process, with the same policy."""
-    common = dict(sessions=5, minutes=15.0, seed=seed, solver_time_limit=time_limit)
+    common = {"sessions": 5, "minutes": 15.0, "seed": seed, "solver_time_limit": time_limit}
     policy = build_context(StudyConfig(per_arm=1, **common)).policy
     rows = []
     for engine, n in (("reference", reference_per_arm), ("vectorized", per_arm)):

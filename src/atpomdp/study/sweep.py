@@ -457,11 +457,11 @@ def write_sweep_report(grid: Grid, results: list[dict[str, Any]], out_dir: Path)
             figures.append(plot_sweep_factor(cells, factor, [f for f in grid.factors if f != factor],
                                              out_dir / f"sweep_{factor}.png"))
     lines = ["# Design sweep", "",
-             f"{len(grid.cells)} cell(s) x {len(grid.seeds)} seed(s) (seeds {', '.join(map(str, grid.seeds))}); "
+             (f"{len(grid.cells)} cell(s) x {len(grid.seeds)} seed(s) (seeds {', '.join(map(str, grid.seeds))}); "
              "d is Cohen's d of nlg, POMDP minus fixed (positive: the POMDP arm learned more), "
              "averaged over the seeds; 95% CI: the mean of the seeds' per-study intervals; "
              f"power at the paper's {PAPER_PER_ARM} per arm and the n per arm for {POWER:.0%} power "
-             f"(two-sided, alpha {ALPHA}) at that d.", "",
+             f"(two-sided, alpha {ALPHA}) at that d."), "",
              "Shared settings: " + ", ".join(f"{k} = {v}" for k, v in grid.cells[0].items() if k not in grid.factors)
              if grid.cells else "", ""]
     header = [*columns]

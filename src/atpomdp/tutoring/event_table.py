@@ -20,7 +20,7 @@ import time
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import pyarrow as pa
@@ -210,7 +210,7 @@ class ParquetEventWriter:
     def close(self) -> None:
         self._writer.close()
 
-    def __enter__(self) -> ParquetEventWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
@@ -302,7 +302,7 @@ class EventLogWriter:
         if self._text is not None:
             self._text.close()
 
-    def __enter__(self) -> EventLogWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
