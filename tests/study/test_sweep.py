@@ -91,7 +91,7 @@ def test_a_dask_cluster_gives_the_local_results_even_when_a_worker_is_killed(
     _prepare(out, paper_model, paper_policy)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                       scheduler_port=0, dashboard_address=None) as cluster, \
-            Client(cluster.scheduler_address) as client:
+            Client(cluster.scheduler_address, set_as_default=False) as client:  # the sweep's own client only
         pids = list(client.run(os.getpid).values())
         killed: list[int] = []
 

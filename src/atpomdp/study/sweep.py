@@ -298,8 +298,9 @@ class DaskExecutor(Executor):
                     scattered.append(value)
             submitted.append(self.client.submit(fn, *scattered, pure=False))
         index = {future.key: i for i, future in enumerate(submitted)}
-        for future, value in as_completed(submitted, with_results=True):
-            on_result(index[future.key], value)
+        with self.client.as_current():  # as_completed finds its client here, not as the process default
+            for future in as_completed(submitted):
+                on_result(index[future.key], future.result())
 
     def close(self) -> None:
         self.client.close()
@@ -461,7 +462,7 @@ def write_sweep_report(grid: Grid, results: list[dict[str, Any]], out_dir: Path)
              "d is Cohen's d of nlg, POMDP minus fixed (positive: the POMDP arm learned more), "
              "averaged over the seeds; 95% CI: the mean of the seeds' per-study intervals; "
              f"power at the paper's {PAPER_PER_ARM} per arm and the n per arm for {POWER:.0%} power "
-             f"(two-sided, alpha {ALPHA}) at that d."), "",
+             f"(two-sided, alpha {ALPHA}) to detect that |d|, in either direction."), "",
              "Shared settings: " + ", ".join(f"{k} = {v}" for k, v in grid.cells[0].items() if k not in grid.factors)
              if grid.cells else "", ""]
     header = [*columns]
