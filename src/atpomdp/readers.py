@@ -2,7 +2,7 @@
 
 Every file a user hands the system (parameter files, problem banks) is read through here, so the
 same limits hold everywhere: at most :data:`MAX_FILE_BYTES` bytes, UTF-8 (a byte-order mark is
-allowed), JSON nested at most :data:`MAX_JSON_DEPTH` deep and integers of at most
+allowed), JSON nested less deep than the interpreter's recursion limit and integers of at most
 :data:`MAX_JSON_INT_DIGITS` digits. Each limit is checked before the work it protects, and a
 violation raises the caller's own error class (a :class:`ValueError` subclass), never a bare
 ``RecursionError``, ``UnicodeDecodeError`` or Python's 4,300-digit ``ValueError``.
@@ -12,21 +12,21 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from pathlib import Path
 from typing import Any
 
 #: The largest file read (parameter files are a few kB, problem banks well under a MB).
 MAX_FILE_BYTES = 16 * 1024 * 1024
-#: The deepest nesting of JSON arrays and objects accepted (the formats need 3 levels).
-MAX_JSON_DEPTH = 64
 #: The most digits a JSON integer may have.
 MAX_JSON_INT_DIGITS = 100
 
 
 def shown(value: object, limit: int = 60) -> str:
     """``repr(value)`` cut to about ``limit`` characters, for quoting a user's input in an error."""
-    text = repr(value)
+    try:
+        text = repr(value)
+    except RecursionError:  # JSON nested nearly as deep as json itself allows
+        return f"a {type(value).__name__} nested too deeply to show"
     return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
@@ -67,39 +67,14 @@ class _TooManyDigits(Exception):
         self.text = text
 
 
-_JSON_SYNTAX = re.compile(r'\\.|["\[\]{}]', re.DOTALL)  # an escape pair, a quote or a bracket
-
-
-def _too_deep(text: str) -> int | None:
-    """The offset where nesting first exceeds :data:`MAX_JSON_DEPTH` (ignoring strings); one
-    pass over the quotes, escapes and brackets, so linear in the text."""
-    if text.count("[") + text.count("{") <= MAX_JSON_DEPTH:  # cannot nest that deep
-        return None
-    depth, in_string = 0, False
-    for token in _JSON_SYNTAX.finditer(text):
-        char = token.group()
-        if char == '"':
-            in_string = not in_string
-        elif in_string or len(char) == 2:
-            continue
-        elif char in "[{":
-            depth += 1
-            if depth > MAX_JSON_DEPTH:
-                return token.start()
-        else:
-            depth -= 1
-    return None
-
-
 def parse_json(text: str, origin: str, error: type[ValueError]) -> Any:
     """``text`` as JSON, or ``error`` saying where (``origin``, line, column) and what is wrong."""
-    deep = _too_deep(text)
-    if deep is not None:
-        raise error(f"{origin}, line {_line_of(text, deep)}: JSON nested more than {MAX_JSON_DEPTH} deep.")
     try:
         return json.loads(text, parse_int=_bounded_int)
     except json.JSONDecodeError as exc:
         raise error(f"{origin}, line {exc.lineno}, column {exc.colno}: not valid JSON: {exc.msg}.") from None
+    except RecursionError:  # json's C scanner guards its own depth: about 1,000 levels
+        raise error(f"{origin}: JSON nested too deeply (arrays and objects inside each other).") from None
     except _TooManyDigits as exc:
         where = text.find(exc.text)
         raise error(

@@ -342,7 +342,7 @@ def test_params_error_is_a_value_error() -> None:
     ("text", "fragment"),
     [
         ('{"discount": ' + "9" * 4301 + "}", "line 1: a number with 4301 digits"),
-        ("[" * 100_000, "line 1: JSON nested more than 64 deep"),
+        ("[" * 100_000, "JSON nested too deeply"),
     ],
     ids=["4301-digit int", "deep nesting"],
 )

@@ -375,7 +375,7 @@ def test_a_teachers_file_with_only_test_questions_is_refused(tmp_path: Path) -> 
     [
         ("big.json", b'[{"id": "a", "dividend": ' + b"9" * 4301 + b', "divisor": 3, "level": 5}]',
          "line 1: a number with 4301 digits"),
-        ("deep.json", b"[" * 100_000, "line 1: JSON nested more than 64 deep"),
+        ("deep.json", b"[" * 100_000, "JSON nested too deeply"),
         ("latin1.json", b'[{"id": "\xe9l\xe8ve", "dividend": 84, "divisor": 4, "level": 2}]', "line 1: the problem file is not UTF-8"),
         ("latin1.csv", b"id,dividend,divisor,level\n\xe9,84,4,2\n", "line 2: the problem file is not UTF-8"),
         ("wide.csv", b"id,dividend,divisor,level,word_text\na,84,4,2," + b"x" * 140_000 + b"\n", "line 2: not valid CSV"),
