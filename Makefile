@@ -32,7 +32,7 @@ system-deps:
 run: install
 	$(BIN)/atpomdp serve --params paper --db atpomdp.db --demo
 
-## lint: ruff (rules and line length in pyproject.toml) and mypy (strict on domain/ and tutoring/)
+## lint: ruff (rules and line length in pyproject.toml) and mypy (strict on pomdp/, domain/ and tutoring/)
 lint: install
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/mypy
