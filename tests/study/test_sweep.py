@@ -82,6 +82,19 @@ def test_the_report_has_a_table_and_a_plot_per_swept_factor(local_results, tmp_p
     assert len((tmp_path / "sweep.csv").read_text().splitlines()) == 3
 
 
+def _gone(pid: int, timeout: float = 30.0) -> bool:
+    """Whether a killed process has ended: exited, or a zombie its parent has yet to reap."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if psutil.Process(pid).status() == psutil.STATUS_ZOMBIE:
+                return True
+        except psutil.NoSuchProcess:
+            return True
+        time.sleep(0.05)
+    return False
+
+
 def test_a_dask_cluster_gives_the_local_results_even_when_a_worker_is_killed(
     local_results, tmp_path: Path, paper_model, paper_policy
 ) -> None:
@@ -105,7 +118,7 @@ def test_a_dask_cluster_gives_the_local_results_even_when_a_worker_is_killed(
             results = run_sweep(parse_grid(GRID), out, executor, on_result=kill_one)
         finally:
             executor.close()
-        assert killed and not psutil.pid_exists(pids[0])
+        assert killed and _gone(pids[0])
     assert results == local_results
     assert sorted(p.stem for p in (out / "results").glob("*.json")) == sorted(r["task"] for r in local_results)
 
