@@ -109,7 +109,7 @@ def observable_blocks(
             break
         labels = new
     _, block_of = np.unique(labels, return_inverse=True)
-    return block_of.reshape(-1)
+    return np.asarray(block_of, dtype=np.int64).reshape(-1)
 
 
 @dataclass(frozen=True)
