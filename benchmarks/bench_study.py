@@ -38,7 +38,8 @@ from rich.console import Console
 from rich.table import Table
 
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT
-from atpomdp.study.simulate import StudyConfig, build_context, run_study
+from atpomdp.study.design import StudyConfig, build_context
+from atpomdp.study.simulate import run_study
 
 ROOT = Path(__file__).resolve().parent.parent
 #: The revision before the columnar event log (CSV and JSON lines, the per-event analysis).

@@ -29,7 +29,8 @@ from typer.testing import CliRunner
 import atpomdp.cli.tutor as tutor_cli
 from atpomdp.cli.main import app
 from atpomdp.storage import SqlStore, default_sqlite_url, make_engine
-from atpomdp.study.simulate import StudyConfig, run_study
+from atpomdp.study.design import StudyConfig
+from atpomdp.study.simulate import run_study
 from atpomdp.tutoring.events import Event, EventType
 
 GOLDEN = Path(__file__).parent / "golden"

@@ -9,7 +9,8 @@ import pytest
 
 from atpomdp.domain import load_params
 from atpomdp.fitting.sequences import ATTEMPT, NEW_SESSION, FitDataError, sequences_from_events
-from atpomdp.study.simulate import StudyConfig, run_study
+from atpomdp.study.design import StudyConfig
+from atpomdp.study.simulate import run_study
 from atpomdp.tutoring.events import EventType
 
 

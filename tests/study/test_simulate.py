@@ -12,16 +12,14 @@ import pytest
 
 from atpomdp.domain.model import LAYOUT
 from atpomdp.study.analysis import load_events
-from atpomdp.study.simulate import (
+from atpomdp.study.design import (
     AUTO_REFERENCE_MAX_PER_ARM,
     StudyConfig,
     StudyConfigError,
     plan_study,
-    run_study,
     session_start_ms,
-    summarize,
-    write_outputs,
 )
+from atpomdp.study.simulate import run_study, summarize, write_outputs
 from atpomdp.tutoring import assessment
 from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.assessment import knowledge_level_for_score, normalized_learning_gain
@@ -314,7 +312,8 @@ def test_unknown_parameter_preset_names_the_setting(paper_policy) -> None:
 
 
 def test_the_store_gets_every_event(paper_policy) -> None:
-    from atpomdp.study.simulate import build_context, run_reference
+    from atpomdp.study.design import build_context
+    from atpomdp.study.simulate import run_reference
 
     config = StudyConfig(per_arm=1, sessions=1, minutes=2.0, seed=3, solver_time_limit=3.0)
     store = InMemoryStore()

@@ -18,13 +18,8 @@ from scipy import stats
 
 from atpomdp.domain.model import A1, A2, LAYOUT
 from atpomdp.pomdp.policy import LookaheadPolicy
-from atpomdp.study.simulate import (
-    StudyConfig,
-    build_context,
-    plan_study,
-    run_study,
-    session_start_ms,
-)
+from atpomdp.study.design import StudyConfig, build_context, plan_study, session_start_ms
+from atpomdp.study.simulate import run_study
 from atpomdp.study.vectorized import LookaheadTable, run_vectorized
 from atpomdp.tutoring import rules
 from atpomdp.tutoring.actions import HelpAction

@@ -29,17 +29,9 @@ from atpomdp.cli.sweep import sweep
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT
 from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
 from atpomdp.study.analysis import analyze_log
+from atpomdp.study.design import DIFFICULTIES, ENGINES, StudyConfig, StudyConfigError, build_context
 from atpomdp.study.report import ReportUnavailableError, write_analysis
-from atpomdp.study.simulate import (
-    DIFFICULTIES,
-    ENGINES,
-    StudyConfig,
-    StudyConfigError,
-    build_context,
-    run_study,
-    summarize,
-    write_study_files,
-)
+from atpomdp.study.simulate import run_study, summarize, write_study_files
 from atpomdp.tutoring.event_table import (
     LOG_FORMATS,
     PARQUET_ABOVE_STUDENTS,

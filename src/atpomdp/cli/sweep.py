@@ -16,7 +16,7 @@ from rich.progress import (
 from rich.table import Table
 
 from atpomdp.cli.common import console, err_console, fail
-from atpomdp.study.simulate import StudyConfigError
+from atpomdp.study.design import StudyConfigError
 from atpomdp.study.sweep import (
     GridError,
     cell_text,

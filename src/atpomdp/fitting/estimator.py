@@ -97,7 +97,8 @@ class ATPOMDPEstimator(BaseEstimator):  # type: ignore[misc]
 
     Examples
     --------
-    >>> from atpomdp.study.simulate import StudyConfig, run_study
+    >>> from atpomdp.study.design import StudyConfig
+    >>> from atpomdp.study.simulate import run_study
     >>> events = run_study(StudyConfig(per_arm=10, engine="vectorized", seed=1)).events
     >>> est = ATPOMDPEstimator("paper", free=["prob_correct_answer"], intervals=None).fit(events)
     >>> est.params_.prob_correct_answer != est.start_params_.prob_correct_answer

@@ -46,14 +46,9 @@ from atpomdp.domain import ParamsError, build_model, load_params
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, model_digest, solve_cached
 from atpomdp.pomdp.policy import AlphaVectorPolicy
 from atpomdp.study.analysis import in_sample
+from atpomdp.study.design import DIFFICULTIES, StudyConfig, StudyConfigError, build_context
 from atpomdp.study.plots import plot_sweep_factor
-from atpomdp.study.simulate import (
-    DIFFICULTIES,
-    StudyConfig,
-    StudyConfigError,
-    build_context,
-    run_study,
-)
+from atpomdp.study.simulate import run_study
 from atpomdp.study.stats import StatsError, independent_ttest, n_per_arm_for_power, two_sample_power
 
 #: A cell's settings and their defaults.

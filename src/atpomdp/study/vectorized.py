@@ -42,7 +42,7 @@ from atpomdp.domain.model import A0R, A1, A2, NEXT_ATTEMPT_AFTER_WRONG, StateLay
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy
 from atpomdp.pomdp.solvers.exact import pointwise_undominated
-from atpomdp.study.simulate import (
+from atpomdp.study.design import (
     StudentOutcome,
     StudyContext,
     StudyPlan,

@@ -12,7 +12,7 @@ import asyncio
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from fastapi import Request
 from fastapi.concurrency import run_in_threadpool
@@ -21,9 +21,6 @@ from atpomdp.tutoring.store import StudentRecord
 from atpomdp.web.auth import client_address
 from atpomdp.web.limits import SlidingWindowLimiter
 from atpomdp.web.settings import Settings
-
-if TYPE_CHECKING:  # the hub imports the robot channel, which imports this module
-    from atpomdp.web.hub import SessionHub
 
 #: Longest join code the forms take (codes are 6 characters; a little room for spaces).
 JOIN_CODE_MAX = 64
@@ -56,6 +53,13 @@ class SlowLanes:
         return len(self._lanes)
 
 
+class JoinCodeLookup(Protocol):
+    """What joining needs of the session hub (which imports the robot channel, which imports
+    this module): finding a student by a typed code."""
+
+    def student_by_join_code(self, code: str) -> StudentRecord | None: ...
+
+
 @dataclass(frozen=True)
 class JoinAttempt:
     """What a typed join code found: the student (``None``: no such code), and whether the
@@ -73,7 +77,7 @@ async def try_join_code(request: Request, code: str) -> JoinAttempt:
     never refused.
     """
     settings: Settings = request.app.state.settings
-    hub: SessionHub = request.app.state.hub
+    hub: JoinCodeLookup = request.app.state.hub
     failures: SlidingWindowLimiter = request.app.state.join_failures
     client = client_address(request)
     slowed = failures.retry_after(client) is not None
