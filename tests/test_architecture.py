@@ -1,4 +1,4 @@
-"""The package's shape: no import cycles between its modules.
+"""The package's shape: no import cycles between its modules, and each public name means one thing.
 
 Every module is parsed (not imported), so an import inside a function or under
 ``TYPE_CHECKING`` counts as much as one at the top: a cycle hidden in a function is still a
@@ -10,6 +10,7 @@ cycle. ``from package import name`` is an edge to the package (its ``__init__``)
 from __future__ import annotations
 
 import ast
+from collections import defaultdict
 from pathlib import Path
 
 import atpomdp
@@ -118,3 +119,35 @@ def test_no_import_cycles_in_the_package() -> None:
     ]
     assert not cycles, "modules importing each other (a cycle):\n" + "\n".join(described)
 
+
+def defined_type_names() -> dict[str, list[str]]:
+    """Public type name -> the modules that define it: top-level classes and ``Literal`` aliases
+    (``Phase = Literal[...]``), which read as types beside the classes."""
+    where: dict[str, list[str]] = defaultdict(list)
+    for module, (path, _) in _modules().items():
+        for node in ast.parse(path.read_text(), filename=str(path)).body:
+            if isinstance(node, ast.ClassDef):
+                name = node.name
+            elif (
+                isinstance(node, ast.Assign)
+                and len(node.targets) == 1
+                and isinstance(node.targets[0], ast.Name)
+                and ast.unparse(node.value).startswith("Literal[")
+            ):
+                name = node.targets[0].id
+            else:
+                continue
+            if not name.startswith("_"):
+                where[name].append(module)
+    return where
+
+
+def test_the_name_finder_sees_classes_and_literal_aliases() -> None:
+    where = defined_type_names()
+    assert where["TutorSession"] == ["atpomdp.tutoring.session"]
+    assert where["Phase"] == ["atpomdp.tutoring.session"]
+
+
+def test_no_public_type_name_is_defined_in_two_modules() -> None:
+    twice = {name: modules for name, modules in defined_type_names().items() if len(modules) > 1}
+    assert not twice, f"one name for two things (rename one, or import the other): {twice}"

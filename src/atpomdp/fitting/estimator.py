@@ -63,7 +63,7 @@ from atpomdp.fitting.parameters import (
 from atpomdp.fitting.sequences import ATTEMPT, ChildSequences, sequences_from_events
 from atpomdp.tutoring.events import Event
 
-Method = Literal["direct", "em"]
+EstimationMethod = Literal["direct", "em"]
 Intervals = Literal["observed-information", "bootstrap"] | None
 Logs = ChildSequences | Iterable[Event] | str | Path
 
@@ -110,7 +110,7 @@ class ATPOMDPEstimator(BaseEstimator):  # type: ignore[misc]
         start: str | ATPOMDPParams = "paper",
         free: Sequence[str] | None = None,
         initial: InitialMode = "fit",
-        method: Method = "direct",
+        method: EstimationMethod = "direct",
         max_iter: int = 500,
         tol: float = 1e-5,
         intervals: Intervals = "observed-information",
@@ -365,7 +365,7 @@ def inverse_information(information: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return covariance, vectors[:, ~informed]
 
 
-def _maximise(problem: _Likelihood, theta0: np.ndarray, method: Method, max_iter: int, tol: float) -> tuple[np.ndarray, int, int]:
+def _maximise(problem: _Likelihood, theta0: np.ndarray, method: EstimationMethod, max_iter: int, tol: float) -> tuple[np.ndarray, int, int]:
     """``(theta, iterations, forward-backward passes)`` at the maximum of log L."""
     n_obs = max(problem.seqs.n_attempts, 1)
     passes_before = problem.passes

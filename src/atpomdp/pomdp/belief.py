@@ -49,7 +49,7 @@ def observation_probabilities(model: TabularPOMDP, belief: np.ndarray, action: i
 
 
 @dataclass
-class BeliefRecord:
+class BeliefUpdate:
     """One update: the action taken, what was observed and the belief after it."""
 
     action: int
@@ -63,7 +63,7 @@ class BeliefTracker:
 
     model: TabularPOMDP
     belief: np.ndarray = field(default=None)  # type: ignore[arg-type]  # None: start at b0
-    history: list[BeliefRecord] = field(default_factory=list)
+    history: list[BeliefUpdate] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.belief = self._checked(self.belief)
@@ -90,7 +90,7 @@ class BeliefTracker:
         a = self.model.index("action", action)
         o = self.model.index("observation", observation)
         self.belief = update_belief(self.model, self.belief, a, o)
-        self.history.append(BeliefRecord(a, o, self.belief.copy()))
+        self.history.append(BeliefUpdate(a, o, self.belief.copy()))
         return self.belief
 
     def reset(self, belief: np.ndarray | None = None) -> None:

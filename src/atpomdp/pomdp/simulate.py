@@ -17,7 +17,7 @@ from atpomdp.pomdp.belief import ImpossibleObservationError, update_belief
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy, Policy
 
-Method = Literal["auto", "loop", "vectorised"]
+SimulationMethod = Literal["auto", "loop", "vectorised"]
 #: Belief rows may sum to 1 within this much.
 _BELIEF_TOLERANCE = 1e-9
 
@@ -114,7 +114,7 @@ def discounted_return(
     max_steps: int,
     *,
     belief: np.ndarray | None = None,
-    method: Method = "auto",
+    method: SimulationMethod = "auto",
 ) -> tuple[float, float]:
     """Monte-Carlo estimate of the policy's discounted return: (mean, standard error).
 
@@ -143,7 +143,7 @@ def episode_returns(
     max_steps: int,
     *,
     belief: np.ndarray | None = None,
-    method: Method = "auto",
+    method: SimulationMethod = "auto",
 ) -> np.ndarray:
     """Discounted returns Σ_{t < max_steps} γ^t r_t of ``n_episodes`` episodes, shape (E,).
 

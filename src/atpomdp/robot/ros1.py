@@ -70,7 +70,7 @@ ANSWER_TOPIC = {
 
 
 @dataclass
-class Step:
+class GraphMessage:
     """One message of the original graph and the utterances it says."""
 
     topic: str
@@ -98,7 +98,7 @@ class Translator:
     def state(self, message: dict[str, Any]) -> None:
         self.session_number = message["session_number"]
 
-    def steps(self, say: dict[str, Any]) -> list[Step]:
+    def steps(self, say: dict[str, Any]) -> list[GraphMessage]:
         groups: list[tuple[str | None, list[dict[str, Any]]]] = []
         for utterance in say["utterances"]:
             kind = utterance.get("kind")
@@ -106,53 +106,53 @@ class Translator:
                 groups[-1][1].append(utterance)
             else:
                 groups.append((kind, [utterance]))
-        out: list[Step] = []
+        out: list[GraphMessage] = []
         for index, (kind, lines) in enumerate(groups):
             ids = [u["id"] for u in lines]
             text = " ".join(u["text"] for u in lines)
             other = json.dumps({"utterance_ids": ids})
             if kind == "greeting":
                 self.question_number = -1
-                out.append(Step("tablet_msg", tablet("START", text, question_type=str(self.session_number), other=other), ids))
+                out.append(GraphMessage("tablet_msg", tablet("START", text, question_type=str(self.session_number), other=other), ids))
             elif kind == "question":
                 self.help_action = None
                 self.question_number += 1
                 if self.question_number == 0:
-                    out.append(Step("model_decision_msg", control("QUESTION-FIRST", text, self.question_number, other=other), ids))
+                    out.append(GraphMessage("model_decision_msg", control("QUESTION-FIRST", text, self.question_number, other=other), ids))
                 else:
-                    out.append(Step("model_decision_msg", control("QUESTION-NEXT", text, self.question_number), [], answered=False))
-                    out.append(Step("tablet_msg", tablet("SHOWING-QUESTION", "", self.question_number, other=other), ids))
+                    out.append(GraphMessage("model_decision_msg", control("QUESTION-NEXT", text, self.question_number), [], answered=False))
+                    out.append(GraphMessage("tablet_msg", tablet("SHOWING-QUESTION", "", self.question_number, other=other), ids))
             elif kind == "feedback":
-                out.append(Step("tablet_msg", tablet("CA" if say["kind"] == "right" else "IA", text, self.question_number, other=other), ids))
+                out.append(GraphMessage("tablet_msg", tablet("CA" if say["kind"] == "right" else "IA", text, self.question_number, other=other), ids))
             elif kind in ("help", "game"):
                 out.append(self._help_step(say, lines[0], index == len(groups) - 1 or groups[index + 1][0] != kind, groups, index))
             elif kind == "goodbye":
-                out.append(Step("tablet_msg", tablet("END", text, other=other), ids, answered=False))
+                out.append(GraphMessage("tablet_msg", tablet("END", text, other=other), ids, answered=False))
             else:
-                out.append(Step("tablet_msg", tablet("SPEAK", text, other=other), ids))
+                out.append(GraphMessage("tablet_msg", tablet("SPEAK", text, other=other), ids))
         if say["kind"] == "wrong" and say["help_action"] == "no-action" and not any(k in ("help", "game") for k, _ in groups):
             # Another try with no help: the model's decision, with nothing to say.
             position = next((i + 1 for i, step in enumerate(out) if step.fields.get("msgType") == "IA"), len(out))
-            out.insert(position, Step("model_decision_msg", control("QUESTION-REPEAT", "", self.question_number), [], answered=False))
+            out.insert(position, GraphMessage("model_decision_msg", control("QUESTION-REPEAT", "", self.question_number), [], answered=False))
         return out
 
-    def _help_step(self, say: dict[str, Any], utterance: dict[str, Any], last_of_kind: bool, groups: Any, index: int) -> Step:
+    def _help_step(self, say: dict[str, Any], utterance: dict[str, Any], last_of_kind: bool, groups: Any, index: int) -> GraphMessage:
         ids = [utterance["id"]]
         other = json.dumps({"utterance_ids": ids})
         text = utterance["text"]
         opening = say["kind"] == "wrong" and (index == 0 or groups[index - 1][0] not in ("help", "game"))
         if opening:  # the help the model chose: its first line goes with the decision
             self.help_action = say["help_action"]
-            return Step("model_decision_msg", control(NEXT_STEP.get(str(say["help_action"]), "QUESTION-REPEAT"), text, self.question_number, other=other), ids)
+            return GraphMessage("model_decision_msg", control(NEXT_STEP.get(str(say["help_action"]), "QUESTION-REPEAT"), text, self.question_number, other=other), ids)
         activity = self.help_action
         if activity == "break" or utterance.get("kind") == "game":
             if say.get("game_result") and last_of_kind:
-                return Step("tablet_msg", tablet(GAME_END[say["game_result"]], text, self.question_number, other=other), ids)
-            return Step("tablet_inactivity_msg", tablet("TICTACTOE", text, self.question_number, other=other), ids)
+                return GraphMessage("tablet_msg", tablet(GAME_END[say["game_result"]], text, self.question_number, other=other), ids)
+            return GraphMessage("tablet_inactivity_msg", tablet("TICTACTOE", text, self.question_number, other=other), ids)
         lesson = LESSON_TYPE.get(str(activity), "LESSON")
         finished = last_of_kind and index + 1 < len(groups) and groups[index + 1][0] == "question"
         part = int(utterance["id"].split(".")[1])
-        return Step("tablet_lesson_msg", tablet(lesson + ("-DONE" if finished else ""), text, part, other=other), ids)
+        return GraphMessage("tablet_lesson_msg", tablet(lesson + ("-DONE" if finished else ""), text, part, other=other), ids)
 
 
 class Ros1Adapter:
@@ -209,7 +209,7 @@ class Ros1Adapter:
             for step in self.translator.steps(say):
                 await self._send(step)
 
-    async def _send(self, step: Step) -> None:
+    async def _send(self, step: GraphMessage) -> None:
         assert self._node is not None and self._node.stdin is not None
         while not self._answers.empty():
             self._answers.get_nowait()

@@ -122,7 +122,7 @@ class TestResult:
 
 
 @dataclass(frozen=True)
-class StudentSummary:
+class StudentProgress:
     """A study student with what they have done, for the overview table."""
 
     record: StudentRecord
@@ -172,11 +172,11 @@ class StudyService:
         """Every student but the demo ones, by id."""
         return [s for s in self.store.list_students() if not is_demo(s.student_id)]
 
-    def summaries(self) -> list[StudentSummary]:
+    def summaries(self) -> list[StudentProgress]:
         activity = self.store.student_activity()
         none = StudentActivity(0, None, 0, 0)
         return [
-            StudentSummary(record, **vars(activity.get(record.student_id, none)))
+            StudentProgress(record, **vars(activity.get(record.student_id, none)))
             for record in self.students()
         ]
 

@@ -151,7 +151,7 @@ def _plain(value: Any) -> Any:
 
 
 @dataclass(frozen=True)
-class StudentSummary:
+class StudentMeasures:
     """One student: scores, attempts and help.
 
     pretest, posttest: test scores in [0, 1], ``None`` when not logged. nlg: (post - pre) /
@@ -291,7 +291,7 @@ class StudyAnalysis:
 
     conditions: tuple[str, ...]
     arms: tuple[str, str] | None
-    students: list[StudentSummary]
+    students: list[StudentMeasures]
     help_counts: Rows[HelpCount]
     action_rates: list[ActionRate]
     score_summaries: list[ScoreSummary]
@@ -304,7 +304,7 @@ class StudyAnalysis:
     notes: list[str] = field(default_factory=list)
 
     @property
-    def sample(self) -> list[StudentSummary]:
+    def sample(self) -> list[StudentMeasures]:
         """Students in the analysis sample."""
         return [s for s in self.students if s.excluded is None]
 
@@ -756,7 +756,7 @@ def _optional(x: float) -> float | None:
     return None if math.isnan(x) else float(x)
 
 
-def _summaries(log: _Log, order: np.ndarray) -> list[StudentSummary]:
+def _summaries(log: _Log, order: np.ndarray) -> list[StudentMeasures]:
     """One summary per student, in ``order``."""
     helps = np.bincount(log.help_student, minlength=len(log.ids))
     out = []
@@ -767,7 +767,7 @@ def _summaries(log: _Log, order: np.ndarray) -> list[StudentSummary]:
         if pre is not None and post is not None and excluded is None:
             nlg = normalized_learning_gain(pre, post)
         attempts, right, sessions = int(log.attempts[i]), int(log.attempts_right[i]), int(log.sessions[i])
-        out.append(StudentSummary(
+        out.append(StudentMeasures(
             student_id=log.ids[i],
             condition=str(log.condition[i]),
             pretest=pre,
@@ -787,7 +787,7 @@ def _summaries(log: _Log, order: np.ndarray) -> list[StudentSummary]:
     return out
 
 
-def _notes(students: list[StudentSummary], conditions: tuple[str, ...], arms: tuple[str, str] | None,
+def _notes(students: list[StudentMeasures], conditions: tuple[str, ...], arms: tuple[str, str] | None,
            from_decisions: int) -> list[str]:
     notes = []
     perfect = [s for s in students if s.excluded == PERFECT_PRETEST]
@@ -824,7 +824,7 @@ def _attempt(test: str, context: str, run: Callable[[], Any]) -> Any:
         return NotComputed(test, f"{context}: {exc}")
 
 
-def _paired_comparisons(sample: list[StudentSummary], conditions: tuple[str, ...]) -> list[Comparison]:
+def _paired_comparisons(sample: list[StudentMeasures], conditions: tuple[str, ...]) -> list[Comparison]:
     out = []
     for arm in conditions:
         pairs = [(s.pretest, s.posttest) for s in sample
@@ -840,8 +840,8 @@ def _paired_comparisons(sample: list[StudentSummary], conditions: tuple[str, ...
     return out
 
 
-def _between_arm_comparisons(sample: list[StudentSummary], arms: tuple[str, str] | None) -> list[Comparison]:
-    measures: list[tuple[str, Callable[[StudentSummary], float | None], tuple[bool, ...]]] = [
+def _between_arm_comparisons(sample: list[StudentMeasures], arms: tuple[str, str] | None) -> list[Comparison]:
+    measures: list[tuple[str, Callable[[StudentMeasures], float | None], tuple[bool, ...]]] = [
         ("pretest", lambda s: s.pretest, (True,)),
         ("help actions", lambda s: float(s.help_actions), (True,)),
         ("nlg", lambda s: s.nlg, (True, False)),
@@ -920,7 +920,7 @@ def _action_rates(log: _Log, counts: np.ndarray, sample: np.ndarray, conditions:
     return rows
 
 
-def _score_summaries(sample: list[StudentSummary], conditions: tuple[str, ...]) -> list[ScoreSummary]:
+def _score_summaries(sample: list[StudentMeasures], conditions: tuple[str, ...]) -> list[ScoreSummary]:
     rows = []
     for arm in conditions:
         for measure in ("pretest", "posttest", "nlg"):

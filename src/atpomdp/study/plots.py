@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from atpomdp.study.analysis import ACTIONS, ActionRate, ScoreSummary, StudentSummary
+from atpomdp.study.analysis import ACTIONS, ActionRate, ScoreSummary, StudentMeasures
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -99,7 +99,7 @@ def plot_pre_post(summaries: Sequence[ScoreSummary], conditions: Sequence[str], 
     return _save(fig, path)
 
 
-def plot_nlg(summaries: Sequence[ScoreSummary], students: Sequence[StudentSummary],
+def plot_nlg(summaries: Sequence[ScoreSummary], students: Sequence[StudentMeasures],
              conditions: Sequence[str], path: Path) -> Path:
     """Figure 3c: mean normalised learning gain by arm, with each student as a dot (small arms)."""
     fig = _figure((4.5, 4.2))

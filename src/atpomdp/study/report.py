@@ -32,7 +32,7 @@ from atpomdp.study.analysis import (
     POMDP,
     CaseAction,
     Rows,
-    StudentSummary,
+    StudentMeasures,
     StudyAnalysis,
     analyze_events,
 )
@@ -101,7 +101,7 @@ def write_figures(analysis: StudyAnalysis, out_dir: Path) -> dict[str, Path]:
 def write_tables(analysis: StudyAnalysis, out_dir: Path) -> dict[str, Path]:
     """Each table of the analysis as ``out_dir/tables/<name>.csv``; returns the paths by name."""
     tables: dict[str, tuple[list[str], Iterable[dict[str, Any]]]] = {
-        "students": _dataclass_table(StudentSummary, analysis.students),
+        "students": _dataclass_table(StudentMeasures, analysis.students),
 
         "action_rates": _dataclass_table(None, analysis.action_rates),
         "scores": _dataclass_table(None, analysis.score_summaries),
@@ -423,10 +423,10 @@ def _received(cases: Rows[CaseAction], action: str) -> dict[str, int]:
     return dict(zip(cases.columns["student_id"][rows].tolist(), cases.columns["received"][rows].tolist(), strict=True))
 
 
-def _case_picks(students: list[StudentSummary], break_counts: dict[str, int]) -> list[tuple[str, StudentSummary]]:
+def _case_picks(students: list[StudentMeasures], break_counts: dict[str, int]) -> list[tuple[str, StudentMeasures]]:
     if not students:
         return []
-    picks: list[tuple[str, StudentSummary]] = []
+    picks: list[tuple[str, StudentMeasures]] = []
     best = max(students, key=lambda s: (s.attempt_accuracy or 0.0, s.student_id))
     worst = min(students, key=lambda s: (s.attempt_accuracy or 0.0, s.student_id))
     most_breaks = max(students, key=lambda s: (break_counts.get(s.student_id, 0), s.student_id))
@@ -437,7 +437,7 @@ def _case_picks(students: list[StudentSummary], break_counts: dict[str, int]) ->
     return picks
 
 
-def _case(label: str, student: StudentSummary, rows: list[CaseAction]) -> list[str]:
+def _case(label: str, student: StudentMeasures, rows: list[CaseAction]) -> list[str]:
     received = ", ".join(f"{r.received} {r.action}" for r in rows if r.received) or "none"
     other = "fixed policy" if student.condition == POMDP else "POMDP policy"
     alternative = ", ".join(f"{r.alternative} {r.action}" for r in rows if r.alternative)

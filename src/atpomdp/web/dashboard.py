@@ -817,7 +817,9 @@ class SessionSummary(Accuracy):
     actions: dict[str, int]
 
 
-class Decision(BaseModel):
+class LoggedDecision(BaseModel):
+    """A help decision as the event log holds it, for the student page."""
+
     timestamp_ms: int
     session_number: int
     problem_id: str | None
@@ -835,7 +837,7 @@ class StudentData(BaseModel):
     tablets: int
     accuracy: Accuracy
     sessions: list[SessionSummary]
-    decisions: list[Decision]
+    decisions: list[LoggedDecision]
     actions: list[str]
 
 

@@ -866,7 +866,7 @@ class SessionHub:
             connection.send(update)
         self._tell_robots(live, "started" if kind == "test_started" else "reply", update["utterances"])
 
-    def _tell_robots(self, live: LiveStudent, event: robot.Event, utterances: list[dict[str, Any]]) -> None:
+    def _tell_robots(self, live: LiveStudent, event: robot.SayCause, utterances: list[dict[str, Any]]) -> None:
         """The robot channel hears what the robot says during a test (no state: no session runs)."""
         self._number_utterances(live, utterances)
         if not live.robots or not utterances:

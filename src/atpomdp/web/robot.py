@@ -24,6 +24,7 @@ from atpomdp.domain.model import StateLayout
 from atpomdp.tutoring import script
 from atpomdp.tutoring.actions import HelpAction, UtteranceKind
 from atpomdp.tutoring.policies import Decision
+from atpomdp.tutoring.session import Phase
 from atpomdp.web import secure_page_headers, templates
 from atpomdp.web.auth import FormFields
 from atpomdp.web.joining import JOIN_CODE_MAX, join_code_refusal, try_join_code
@@ -36,8 +37,8 @@ CLOSE_UNKNOWN_KEY = 4404
 #: Utterance ids are ``"{seq}.{index}"``: the ``seq`` of their ``say`` and the place in it.
 UTTERANCE_ID_PATTERN = r"^[1-9][0-9]{0,9}\.(0|[1-9][0-9]{0,3})$"
 
-Event = Literal["started", "reply", "resumed", "ended", "stopped"]
-Phase = Literal["answer", "help", "ended"]
+#: What in the session made the tutor speak (a ``say`` message's ``event``).
+SayCause = Literal["started", "reply", "resumed", "ended", "stopped"]
 
 
 class _Message(BaseModel):
@@ -81,7 +82,7 @@ class SayMessage(_Message):
 
     type: Literal["say"] = "say"
     seq: int = Field(ge=1)
-    event: Event
+    event: SayCause
     kind: Literal["invalid", "right", "wrong", "help", "ended"] | None
     help_action: str | None
     utterances: list[RobotUtterance]
@@ -230,7 +231,7 @@ def parse_robot_input(text: str | None) -> RobotPing | RobotAttach | SpeechStart
 
 
 def say_message(
-    *, seq: int, event: Event, kind: str | None, help_action: str | None,
+    *, seq: int, event: SayCause, kind: str | None, help_action: str | None,
     utterances: list[dict[str, Any]], timestamp_ms: int, awaited: bool = False, game_result: str | None = None,
 ) -> dict[str, Any]:
     message = SayMessage(
