@@ -2,7 +2,8 @@
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
-STAMP  := $(VENV)/.installed
+RUN_STAMP  := $(VENV)/.installed-run
+TEST_STAMP := $(VENV)/.installed-test
 
 .PHONY: run test lint bench install system-deps clean
 
@@ -10,12 +11,17 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 
-# Reinstall when the project metadata changes.
-$(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/pip install --quiet -e '.[test]'
-	touch $(STAMP)
+# Reinstall when the project metadata changes: the tutor alone for `make run`, everything
+# (the postgresql, report and ros extras and the test tools) for `make test`.
+$(RUN_STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install --quiet -e .
+	touch $(RUN_STAMP)
 
-install: $(STAMP)
+$(TEST_STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(RUN_STAMP) $(TEST_STAMP)
+
+install: $(TEST_STAMP)
 
 ## system-deps: Debian's chromium (browser tests), ROS 1 (python3-rospy, python3-rosmaster,
 ## python3-genpy, ros-std-msgs: the ROS 1 adapter and its tests) and time (/usr/bin/time -v, for
@@ -29,7 +35,7 @@ system-deps:
 	  else echo "The tests need Debian's$$missing: sudo apt-get install$$missing" >&2; exit 1; fi; fi
 
 ## run: set up .venv, solve the paper's model (cached) and start the tutor's web server on SQLite
-run: install
+run: $(RUN_STAMP)
 	$(BIN)/atpomdp serve --params paper --db atpomdp.db --demo
 
 ## lint: ruff (rules and line length in pyproject.toml) and mypy (strict on pomdp/, domain/ and tutoring/)
