@@ -34,6 +34,7 @@ from atpomdp.tutoring.store import StudentRecord
 from atpomdp.web import auth, dashboard
 from atpomdp.web.app import create_app
 from atpomdp.web.dashboard import NewStudentForm
+from atpomdp.web.hub import capability_token
 from atpomdp.web.settings import Settings
 
 SECRET = "dashboard-test-secret-0123456789"
@@ -895,6 +896,52 @@ def test_live_view_lists_open_sessions_with_accuracy_and_time_left(
     assert row["problem_id"] == runtime.engine.open_session(student_id).problem.problem_id  # type: ignore[union-attr]
     runtime.engine.open_session(student_id).end("done")
     assert client.get("/dashboard/api/live").json()["sessions"] == []
+
+
+def test_a_closed_tab_ends_at_its_time_limit_for_the_live_view_the_posttest_and_the_export(
+    client: TestClient, researcher: str, runtime: Runtime
+) -> None:
+    """The child closes the tab mid-problem; hours later the server's sweep ends the session.
+    The live view no longer shows it, the posttest can be entered, and the exported session
+    lasts exactly its time limit (15 minutes), not until the sweep."""
+    student_id = add_student(client, researcher)
+    tablet = capability_token(SECRET, "tablet", student_id)
+    with client:  # the app's lifespan runs: the hub is started and the portal reaches it
+        with client.websocket_connect(f"/ws/tablet/{tablet}") as ws:
+            assert ws.receive_json()["event"] == "connected"
+            ws.send_json({"type": "start"})
+            started = ws.receive_json()
+            assert started["event"] == "started"
+            ws.send_json(
+                {"type": "answer", "text": "99999", "seconds": 2.0, "position": started["position"]}
+            )
+            ws.receive_json()
+        runtime.engine.clock.advance(5 * 3600)  # type: ignore[attr-defined]
+        (row,) = client.get("/dashboard/api/live").json()["sessions"]  # not noticed yet
+        assert row["student_id"] == student_id
+        assert client.portal.call(client.app.state.hub.end_abandoned_sessions) == [student_id]  # type: ignore[attr-defined]
+
+        assert client.get("/dashboard/api/live").json()["sessions"] == []
+        (shown,) = client.get(f"/dashboard/api/students/{student_id}").json()["sessions"]
+        assert shown["ended_ms"] == START_MS + 15 * 60_000
+        form = {
+            "csrf_token": researcher,
+            "test": "posttest",
+            "test_entry": "score",
+            "test_score": "0.75",
+        }
+        reply = client.post(
+            f"/dashboard/students/{student_id}/tests", data=form, follow_redirects=False
+        )
+        assert reply.status_code == 303, reply.text
+        student = runtime.store.get_student(student_id)
+        assert student is not None and student.posttest_score == 0.75
+
+        exported = list(read_csv(io.StringIO(client.get("/dashboard/export/events.csv").text)))
+    (begin,) = [e for e in exported if e.type is EventType.SESSION_START]
+    (end,) = [e for e in exported if e.type is EventType.SESSION_END]
+    assert end.data["reason"] == "time limit"
+    assert end.timestamp_ms - begin.timestamp_ms == 15 * 60_000
 
 
 def test_student_data_has_the_decisions_with_the_value_of_each_action(
