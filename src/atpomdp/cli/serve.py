@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -47,7 +48,7 @@ def serve(
     from atpomdp.web.app import create_app
     from atpomdp.web.settings import Settings
 
-    given = {
+    given: dict[str, Any] = {
         "host": host, "port": port, "db": db, "params": params, "policy_file": policy_file,
         "session_minutes": session_minutes, "solver_time_limit": time_limit, "allow_demo": allow_demo,
         "ssl_certfile": ssl_certfile, "ssl_keyfile": ssl_keyfile,

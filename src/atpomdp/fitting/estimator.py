@@ -68,7 +68,7 @@ Intervals = Literal["observed-information", "bootstrap"] | None
 Logs = ChildSequences | Iterable[Event] | str | Path
 
 
-class ATPOMDPEstimator(BaseEstimator):  # type: ignore[misc]
+class ATPOMDPEstimator(BaseEstimator):
     """Fit the parameter file's child-side fields to event logs by maximum likelihood.
 
     Parameters

@@ -106,9 +106,9 @@ class StudyResult:
         """The log as it is kept: one table per block, or the one list of events."""
         self._check_kept()
         if self._events and isinstance(self._events[0], pa.Table):
-            yield from self._events  # type: ignore[misc]
+            yield from self._events
         else:
-            yield self._events  # type: ignore[misc]
+            yield self._events
 
     def iter_events(self) -> Iterator[Event]:
         """The events, students in order, each child's in the order they were committed."""
@@ -124,8 +124,8 @@ class StudyResult:
         """The whole log as one event table."""
         self._check_kept()
         if self._events and isinstance(self._events[0], pa.Table):
-            return pa.concat_tables(self._events).unify_dictionaries()  # type: ignore[arg-type]
-        return events_to_table(self._events)  # type: ignore[arg-type]
+            return pa.concat_tables(self._events).unify_dictionaries()
+        return events_to_table(self._events)
 
 
 

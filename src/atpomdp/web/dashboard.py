@@ -57,7 +57,8 @@ from atpomdp.service.study import DEMO_PREFIX, StudyRuleError, StudyService, Tes
 from atpomdp.storage.repository import PendingTestRecord
 from atpomdp.study.report import report_available, write_report
 from atpomdp.tutoring.actions import HelpAction
-from atpomdp.tutoring.assessment import TEST_QUESTIONS, TestRun, TestScore
+from atpomdp.tutoring.assessment import TestRun, TestScore
+from atpomdp.tutoring.content.test_questions import TEST_QUESTIONS
 from atpomdp.tutoring.events import Event, EventType, write_csv, write_jsonl
 from atpomdp.tutoring.store import StudentRecord
 from atpomdp.web import PAGE_SECURITY_HEADERS, STATIC_DIR, auth, templates

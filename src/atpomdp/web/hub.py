@@ -83,6 +83,7 @@ from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Annotated, Any, Literal, TypeVar
 
 from fastapi import WebSocket
@@ -242,16 +243,11 @@ class TestSkipMessage(_TestInput):
 TEST_INPUTS = (TestBoxMessage, TestAnswerMessage, TestSkipMessage)
 MESSAGE_TYPES = ("start", "answer", "help", "test_box", "test_answer", "test_skip", "ping")
 
-TabletMessage = Annotated[
-    StartMessage
-    | AnswerMessage
-    | HelpMessage
-    | TestBoxMessage
-    | TestAnswerMessage
-    | TestSkipMessage
-    | PingMessage,
-    Field(discriminator="type"),
-]
+#: What a tablet sends that acts on the child's session or test (a ping is answered at once).
+SessionInput = (
+    StartMessage | AnswerMessage | HelpMessage | TestBoxMessage | TestAnswerMessage | TestSkipMessage
+)
+TabletMessage = Annotated[SessionInput | PingMessage, Field(discriminator="type")]
 _tablet_messages: TypeAdapter[Any] = TypeAdapter(TabletMessage)
 
 
@@ -440,7 +436,7 @@ def tablet_view(view: dict[str, Any]) -> dict[str, Any]:
 def annotated_utterances(utterances: list[Utterance], reply: Reply | None) -> list[dict[str, Any]]:
     """Utterances as JSON, each with what the screen does once it has been said: the boxes a
     worked example fills, the cell the robot plays in tic-tac-toe."""
-    out = [u.to_dict() for u in utterances]
+    out: list[dict[str, Any]] = [u.to_dict() for u in utterances]
     if reply is None:
         return out
     help_view = (reply.view.get("help") or {}) if reply.view else {}
@@ -698,7 +694,7 @@ class SessionHub:
 
     # --- inputs -----------------------------------------------------------------------------
 
-    async def _handle(self, live: LiveStudent, connection: Connection, message: TabletMessage) -> None:
+    async def _handle(self, live: LiveStudent, connection: Connection, message: SessionInput) -> None:
         session = await self._load(live)
         if isinstance(message, (AnswerMessage, HelpMessage)) and live.speech is not None:
             raise BadMessage("robot_speaking", "The robot is still speaking; answer once it has finished. Nothing was changed.")
@@ -1124,7 +1120,7 @@ class SessionHub:
                     session = await self._load(live)
                     if session is None or session.phase == "ended":
                         continue
-                    reply = await self._call(lambda s=session: s.end_if_time_up(abandoned=True))
+                    reply = await self._call(partial(session.end_if_time_up, abandoned=True))
                     if reply is not None:
                         self._moved(live)
                         self._broadcast(live, "ended", reply.utterances, reply)

@@ -12,7 +12,7 @@ build every message it sends and to validate every message it receives.
 from __future__ import annotations
 
 import json
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Final, Literal
 
 import numpy as np
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
@@ -29,7 +29,7 @@ from atpomdp.web import secure_page_headers, templates
 from atpomdp.web.auth import FormFields
 from atpomdp.web.joining import JOIN_CODE_MAX, join_code_refusal, try_join_code
 
-PROTOCOL = "atpomdp-robot"
+PROTOCOL: Final = "atpomdp-robot"
 PROTOCOL_VERSION = 2
 #: Close code sent to a subscriber whose robot key names no session.
 CLOSE_UNKNOWN_KEY = 4404
@@ -235,9 +235,9 @@ def say_message(
     utterances: list[dict[str, Any]], timestamp_ms: int, awaited: bool = False, game_result: str | None = None,
 ) -> dict[str, Any]:
     message = SayMessage(
-        seq=seq, event=event, kind=kind, help_action=help_action,  # type: ignore[arg-type]
+        seq=seq, event=event, kind=kind, help_action=help_action,
         utterances=[RobotUtterance(**u) for u in utterances], timestamp_ms=timestamp_ms, awaited=awaited,
-        game_result=game_result,  # type: ignore[arg-type]
+        game_result=game_result,
     )
     return message.model_dump(exclude_none=False)
 
