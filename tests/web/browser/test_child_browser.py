@@ -316,3 +316,40 @@ def test_while_the_database_cannot_store_the_tablet_waits_then_sends_the_answer_
         answerable(page)  # the next question: the answer was taken when the database came back
         assert shown_problem(page) != problem
     assert [e.type for e in attempts(rig, "p09")] == [EventType.ATTEMPT_RIGHT]  # sent again, counted once
+
+
+def test_a_tablet_whose_answer_gets_no_reply_keeps_input_off_and_reconnects(make_rig, sqlite_db_url, thread_server, page: Page) -> None:
+    """The server's replies stop arriving on an open socket (a proxy or a sleeping radio ate
+    them): the answer controls stay off while the tablet waits, and after its 15-s no-reply
+    limit (run on the browser's own clock, fast-forwarded) it opens a new socket and carries on
+    from where the server says the session stands."""
+    rig = make_rig(sqlite_db_url, **FAST_CAPTIONS)
+    token = rig.add_student("p11")
+    sockets: list[Any] = []
+    withheld = {"replies": False}
+
+    def relay(route: Any) -> None:
+        server = route.connect_to_server()
+        sockets.append(route)
+        server.on_message(lambda message: None if withheld["replies"] else route.send(message))
+
+    page.clock.install()
+    page.route_web_socket(re.compile(r".*/ws/tablet/.*"), relay)
+    with thread_server(rig.app) as server:
+        page.goto(f"{server.url}/tablet/{token}")
+        page.locator("#start-button").click()
+        answerable(page)
+        problem = shown_problem(page)
+        rig.policy.force(HelpAction.NO_ACTION)
+        withheld["replies"] = True
+        tap(page, wrong(problem))
+        expect(page.locator("#answer-input")).to_be_disabled()
+        page.clock.fast_forward(10_000)
+        expect(page.locator("#answer-input")).to_be_disabled()  # still waiting: nothing to type into
+        assert len(sockets) == 1
+        withheld["replies"] = False
+        page.clock.fast_forward(6_000)  # past the no-reply limit
+        expect(page.locator("#attempt-info")).to_have_text("Try 2 of 3", timeout=10_000)  # the server's word
+        answerable(page)
+        assert len(sockets) == 2
+    assert [e.type for e in attempts(rig, "p11")] == [EventType.ATTEMPT_WRONG]
