@@ -140,3 +140,23 @@ def test_a_level_1_hint_in_the_fixed_condition_does_not_crash_and_speaks_to_a_ch
     for programmer_text in ("Got ", "L1-", "observed", "tutor chose", "0..8", "(level", "q0"):
         assert programmer_text not in out.stdout
     assert "Here is our first problem." in out.stdout or "first problem" in out.stdout
+
+
+def test_a_resumed_terminal_session_redraws_the_game_that_was_open(tmp_path: Path, policy_file: Path) -> None:
+    """The child leaves mid tic-tac-toe (the fixed condition's break, given at the first wrong
+    answer past half the session); the next run on the same database draws that board again,
+    with the child's move on it, before asking for a square."""
+    db = tmp_path / "t.db"
+    common = ("tutor", "--student", "b1", "--condition", "fixed", "--db", str(db), "--policy", str(policy_file),
+              "--simulated-time", "--minutes", "10")
+    first = run(*common, stdin="1 @ 400\n5\n")
+    assert first.returncode == 0, first.stderr
+    assert "Tic-tac-toe break" in first.stdout and "stays open" in first.stdout
+    again = run(*common, stdin="")
+    assert again.returncode == 0, again.stderr
+    assert "Welcome back" in again.stdout and "Tic-tac-toe break" in again.stdout
+    redrawn = again.stdout[again.stdout.index("Tic-tac-toe break"):]
+    board = redrawn.splitlines()[1:6]
+    assert [cell.strip() for cell in board[2].split("|")][1] == "X", redrawn  # the middle square the child took
+    assert sum(line.count("O") for line in board) == 1  # and the robot's one reply
+    assert "square> " in redrawn
