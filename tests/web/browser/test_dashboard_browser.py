@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import re
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from playwright.sync_api import Browser, expect
+from websockets.sync.client import connect
 
 from atpomdp.pomdp.policy import LookaheadPolicy
 from atpomdp.runtime import Runtime
@@ -21,7 +23,9 @@ from atpomdp.service import accounts
 from atpomdp.storage import SqlStore, default_sqlite_url, make_engine, upgrade
 from atpomdp.tutoring.events import EventType
 from atpomdp.tutoring.session import ManualClock, TutorEngine, TutorSession
+from atpomdp.tutoring.store import StudentRecord
 from atpomdp.web.app import create_app
+from atpomdp.web.hub import capability_token
 from atpomdp.web.settings import Settings
 
 SECRET = "browser-test-secret-0123456789abcdef"
@@ -215,3 +219,26 @@ def test_researcher_sees_their_logins_ends_another_and_changes_the_password(
     log_in(page, server.url, new)
     office.close()
     laptop.close()
+
+
+def test_the_live_view_says_when_a_physical_robot_attaches_and_when_it_is_gone(
+    server, runtime: Runtime, page
+) -> None:
+    """A robot client joins a child's session over its websocket and says ``attach``: the live
+    view says the physical robot speaks; it disconnects: the live view says the on-screen robot
+    speaks again."""
+    runtime.store.add_student(StudentRecord(student_id="R01", condition="pomdp"))
+    runtime.engine.open_session("R01")
+    log_in(page, server.url)
+    row = page.locator("#live-sessions tbody tr[data-student-id='R01']")
+    expect(row).to_contain_text("not connected; on-screen robot", timeout=15_000)
+    key = capability_token(SECRET, "robot", "R01")
+    with connect(f"{server.ws_url}/robot/{key}") as robot:
+        robot.send(json.dumps({"type": "attach", "robot": "nao"}))
+        while json.loads(robot.recv(timeout=10))["type"] != "attached":
+            pass
+        expect(row).to_contain_text("; physical robot speaking", timeout=15_000)
+    expect(row).to_contain_text("not connected; on-screen robot", timeout=15_000)
+    expect(row).not_to_contain_text("physical robot")
+    attached = [e.type for e in runtime.store.events("R01") if e.type.name.startswith("ROBOT_")]
+    assert attached == [EventType.ROBOT_ATTACHED, EventType.ROBOT_DETACHED]
