@@ -34,6 +34,7 @@ from atpomdp.pomdp.cassandra import PomdpFormatError, read_pomdp
 from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
 from atpomdp.pomdp.pomdpx import PomdpxFormatError, read_pomdpx
 from atpomdp.pomdp.solvers import QMDPSolver
+from atpomdp.study.sweep import GridError, load_grid
 from atpomdp.tutoring.content.answers import NotAnAnswer, parse_answer
 from atpomdp.tutoring.content.bank import (
     ProblemBank,
@@ -43,6 +44,8 @@ from atpomdp.tutoring.content.bank import (
     load_problems,
 )
 from atpomdp.tutoring.content.division import long_division_layout
+from atpomdp.tutoring.event_table import read_log, table_to_events, write_parquet
+from atpomdp.tutoring.events import Event, EventLogError, EventType, to_csv_text, write_jsonl
 from atpomdp.tutoring.params_fit import check_tutor_params
 from atpomdp.web.hub import BadMessage, parse_tablet_message
 
@@ -285,6 +288,50 @@ def _policy(suffix: str) -> Callable[[bytes], object]:
     return run
 
 
+def _event_log(suffix: str) -> Callable[[bytes], object]:
+    def run(data: bytes) -> object:
+        with _as_file(data, suffix) as path:
+            table = read_log(path)
+            return list(table_to_events(table, str(path)))  # a valid log gives back its events
+
+    return run
+
+
+def _grid(data: bytes) -> object:
+    with _as_file(data, ".yaml") as path:
+        return load_grid(path)
+
+
+_EVENTS = [
+    Event("p1", "pomdp", 1, 1_700_000_000_000, EventType.SESSION_START),
+    Event("p1", "pomdp", 1, 1_700_000_001_000, EventType.PROBLEM_SHOWN, "q3", {"dividend": 84, "divisor": 4, "level": 2}),
+    Event("p1", "pomdp", 1, 1_700_000_013_500, EventType.ATTEMPT_WRONG, "q3",
+          {"answer": "16 R 1", "seconds": 12.5, "attempt": 1}),
+    Event("p1", "pomdp", 1, 1_700_000_013_600, EventType.DECISION, "q3",
+          {"action": "hint", "action_values": [1.5, -0.25], "belief": [0.5, 0.25, 0.25], "alternative_action": "none",
+           "robot": {"name": "nao", "tags": [1, 2]}}),
+    Event("p2", "control", 2, 5, EventType.SESSION_END, None, {"reason": "time", "mid_problem": False}),
+]
+
+
+def _event_logs() -> tuple[bytes, bytes, bytes]:
+    """A small log as CSV, JSON lines and Parquet."""
+    with tempfile.TemporaryDirectory() as folder:
+        lines = Path(folder) / "events.jsonl"
+        with lines.open("w") as out:
+            write_jsonl(_EVENTS, out)
+        write_parquet(_EVENTS, Path(folder) / "events.parquet")
+        return to_csv_text(_EVENTS).encode(), lines.read_bytes(), (Path(folder) / "events.parquet").read_bytes()
+
+
+_GRIDS = (
+    b"seeds: 2\nbase:\n  per_arm: 20\n  sessions: 2\naxes:\n  learning_rate: [0.5, 1.0, 2]\n  variation: [0.0, 0.15]\n",
+    b"seeds: [0, 3, 7]\nbase: {planner: paper, students: variant, minutes: 10}\naxes: {difficulty: [by-pretest]}\n"
+    b"solver_time_limit: 30\n",
+    b"# the paper's design\nseeds: 1\naxes:\n  per_arm: [14, 50]\n",
+)
+
+
 def _preset_text(name: str) -> bytes:
     return resources.files("atpomdp.domain").joinpath("presets", f"{name}.json").read_bytes()
 
@@ -315,6 +362,7 @@ def targets() -> list[Target]:
         f"{r['id']},{r['dividend']},{r['divisor']},{r['level']},{r.get('word_text', '')}\n" for r in _BANK_ROWS
     )).encode()
     policy_json, policy_alpha = _tiger_policy()
+    log_csv, log_jsonl, log_parquet = _event_logs()
     return [
         Target("answer (tablet, terminal)", _answer, (NotAnAnswer,),
                (b"16", b"16 R 1", b"16r1", b"16 remainder 1", b"016, rem. 03", b"3/4", b"12,000", b"1.5", b"-3"),
@@ -342,4 +390,11 @@ def targets() -> list[Target]:
         Target("policy file (JSON)", _policy(".json"), (PolicyFileError,), (policy_json,), (b'"alphas": ', b"1e308")),
         Target("policy file (.alpha)", _policy(".alpha"), (PolicyFileError,), (policy_alpha,), (b"1e308", b"\n\n"),
                time_per_byte_s=PER_BYTE_S),
+        Target("event log (CSV)", _event_log(".csv"), (EventLogError,), (log_csv,),
+               (b",", b'"', b"\n", b'{"a":', b"attempt_right", b"99999999999"), time_per_byte_s=PER_BYTE_S),
+        Target("event log (JSON lines)", _event_log(".jsonl"), (EventLogError,), (log_jsonl,),
+               (b'"data": ', b'"session_number": ', b'"type": "observation"', b"\n"), time_per_byte_s=PER_BYTE_S),
+        Target("event log (Parquet)", _event_log(".parquet"), (EventLogError,), (log_parquet,), (b"PAR1", b"\x00" * 8)),
+        Target("sweep grid (YAML)", _grid, (GridError,), _GRIDS,
+               (b"seeds: ", b"axes:", b"base:", b"  learning_rate: ", b"&a [", b"*a", b"!!python/object", b": [", b"- ")),
     ]

@@ -64,6 +64,22 @@ def test_the_grid_is_validated_with_file_line_and_field() -> None:
         parse_grid("axes: {students: [paper, nosuch]}\n", "grid.yaml")
 
 
+@pytest.mark.parametrize(
+    ("text", "error"),
+    [
+        ("a: &x [1, 1]\nb: &y [*x, *x]\nseeds: 1\n", r"grid.yaml, line 2: YAML aliases"),
+        ("axes: {per_arm: " + "[" * 40 + "]" * 40 + "}\n", r"grid.yaml, line 1: nested more than 16"),
+        ("seeds: " + "9" * 5000 + "\n", r"grid.yaml: not a usable YAML value"),
+        (f"axes: {{per_arm: {list(range(2, 202))}, sessions: {list(range(1, 101))}}}\n",
+         r"field 'axes': the axes make more than 10000 cells"),
+        ("solver_time_limit: " + "9" * 50 + "\n", r"field 'solver_time_limit': must be a positive number"),
+    ],
+)
+def test_hostile_grids_are_a_grid_error(text: str, error: str) -> None:
+    with pytest.raises(GridError, match=error):
+        parse_grid(text, "grid.yaml")
+
+
 def test_a_cell_records_nlg_effect_size_and_power(local_results) -> None:
     assert len(local_results) == 6 and len({r["task"] for r in local_results}) == 6
     for row in local_results:

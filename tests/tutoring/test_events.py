@@ -12,7 +12,9 @@ from hypothesis import strategies as st
 
 from atpomdp.tutoring.events import (
     CSV_COLUMNS,
+    MAX_LINE_CHARS,
     Event,
+    EventLogError,
     EventType,
     read_csv,
     read_jsonl,
@@ -58,9 +60,31 @@ def test_csv_and_jsonl_round_trip(log: list[Event]) -> None:
 
 def test_bad_rows_name_the_line() -> None:
     text = ",".join(CSV_COLUMNS) + "\np1,pomdp,1,10,,attempt_right,{}\np1,pomdp,x,10,,attempt_right,{}\n"
-    with pytest.raises(ValueError, match=r"log.csv: line 3"):
+    with pytest.raises(EventLogError, match=r"log.csv, line 3, field 'session'"):
         list(read_csv(io.StringIO(text), origin="log.csv"))
-    with pytest.raises(ValueError, match="missing columns"):
+    with pytest.raises(EventLogError, match="missing columns"):
         list(read_csv(io.StringIO("participant_id,condition\n"), origin="log.csv"))
-    with pytest.raises(ValueError, match=r"log.jsonl: line 2"):
+    with pytest.raises(EventLogError, match=r"log.jsonl, line 2, field 'type'"):
         list(read_jsonl(io.StringIO('{"student_id": "a", "condition": "pomdp", "session_number": 1, "timestamp_ms": 1, "type": "observation"}\n{"type": "nope"}\n'), origin="log.jsonl"))
+
+
+@pytest.mark.parametrize(
+    ("body", "where"),
+    [
+        (b"p1,pomdp,1," + b"9" * 5000 + b",,attempt_right,{}\n", r"log.csv, line 2, field 'timestamp'"),
+        (b"p1,pomdp,1,10,,attempt_right,{}\np\xff1,pomdp,1,10,,attempt_right,{}\n", r"log.csv, line 3: not UTF-8"),
+        (b"p1,pomdp,1,10,,attempt_right,\"" + b'{""a"":' * 100 + b"1" + b"}" * 100 + b'"\n',
+         r"log.csv, line 2, field 'other_info': nested more than 64"),
+        (b"p1,pomdp,1,10,,attempt_right,{}\np1,pomdp\n", r"log.csv, line 3: 7 fields expected"),
+        (b"p1,pomdp,1,10,,attempt_right,[1]\n", r"log.csv, line 2, field 'other_info': must be a JSON object"),
+    ],
+)
+def test_malformed_csv_logs_are_an_event_log_error_naming_line_and_field(body: bytes, where: str) -> None:
+    header = ",".join(CSV_COLUMNS).encode() + b"\n"
+    with pytest.raises(EventLogError, match=where):
+        list(read_csv(io.BytesIO(header + body), origin="log.csv"))
+
+
+def test_an_overlong_jsonl_line_is_refused_without_reading_it_whole() -> None:
+    with pytest.raises(EventLogError, match=r"log.jsonl, line 1: longer than"):
+        list(read_jsonl(io.BytesIO(b'{"a": "' + b"x" * (MAX_LINE_CHARS + 10)), origin="log.jsonl"))

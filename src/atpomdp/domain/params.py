@@ -135,9 +135,13 @@ def load_params(source: str | Path) -> ATPOMDPParams:
         origin = f"preset {source!r}"
     else:
         path = Path(source)
-        if not path.is_file():
+        try:
+            is_file = path.is_file()
+        except OSError:  # a name no file can have (too long)
+            is_file = False
+        if not is_file:
             raise ParamsError(
-                f"{source}: no such parameter file (presets: {', '.join(PRESETS)})"
+                f"{str(source)[:200]}: no such parameter file (presets: {', '.join(PRESETS)})"
             )
         text = read_text(path, ParamsError, "parameter file")
         origin = str(path)

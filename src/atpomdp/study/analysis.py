@@ -56,14 +56,13 @@ from atpomdp.tutoring.actions import HelpAction
 from atpomdp.tutoring.assessment import TestScore, normalized_learning_gain
 from atpomdp.tutoring.event_table import (
     OTHER_INFO,
-    EventTableError,
     conform,
     events_to_table,
     labels,
     read_log,
     table_to_events,
 )
-from atpomdp.tutoring.events import Event, EventType
+from atpomdp.tutoring.events import Event, EventLogError, EventType
 
 POMDP = "pomdp"
 FIXED = "fixed"
@@ -336,7 +335,7 @@ def load_log(source: str | Path) -> pa.Table:
         return events_to_table(_events_from_database(default_sqlite_url(path), str(path)))
     try:
         return read_log(path)
-    except EventTableError as exc:
+    except EventLogError as exc:
         raise AnalysisError(str(exc)) from None
 
 

@@ -45,6 +45,7 @@ import yaml
 from atpomdp.domain import ParamsError, build_model, load_params
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, model_digest, solve_cached
 from atpomdp.pomdp.policy import AlphaVectorPolicy
+from atpomdp.readers import read_text, shown
 from atpomdp.study.analysis import in_sample
 from atpomdp.study.design import DIFFICULTIES, StudyConfig, StudyConfigError, build_context
 from atpomdp.study.plots import plot_sweep_factor
@@ -86,9 +87,11 @@ class Grid:
 def _check_setting(name: str, value: Any, where: str) -> Any:
     expected = type(SETTINGS[name])
     if expected is float and isinstance(value, int) and not isinstance(value, bool):
+        if abs(value) > 2**53:
+            raise GridError(f"{where}: '{name}' is too large. Got {shown(value)} instead.")
         value = float(value)
     if type(value) is not expected:
-        raise GridError(f"{where}: '{name}' must be a {expected.__name__}. Got {value!r} instead.")
+        raise GridError(f"{where}: '{name}' must be a {expected.__name__}. Got {shown(value)} instead.")
     if name in ("per_arm", "sessions") and value < (2 if name == "per_arm" else 1):
         raise GridError(f"{where}: '{name}' must be at least {2 if name == 'per_arm' else 1}. Got {value!r} instead.")
     if name in ("learning_rate", "minutes") and not (math.isfinite(value) and value > 0):
@@ -100,60 +103,112 @@ def _check_setting(name: str, value: Any, where: str) -> Any:
     return value
 
 
+#: The most seeds and cells a grid may ask for (each cell runs a study per seed).
+MAX_SEEDS = 10_000
+MAX_CELLS = 10_000
+#: The deepest nesting of a grid's lists and mappings (a grid nests three).
+MAX_GRID_DEPTH = 16
+#: The longest grid text (a grid is a few hundred bytes; YAML is parsed in Python, slowly).
+MAX_GRID_CHARS = 16 * 1024
+
+
+def _yaml_data(text: str, origin: str) -> tuple[yaml.MappingNode, Any]:
+    """The grid's root node (for line numbers) and its data; aliases are refused (a grid needs
+    none, and nested aliases expand exponentially), as is any malformed YAML."""
+    if len(text) > MAX_GRID_CHARS:
+        raise GridError(f"{origin}: longer than {MAX_GRID_CHARS} characters; a grid is a few lines.")
+    try:
+        depth = 0
+        for event in yaml.parse(text, Loader=yaml.SafeLoader):
+            depth += isinstance(event, yaml.CollectionStartEvent) - isinstance(event, yaml.CollectionEndEvent)
+            if depth > MAX_GRID_DEPTH:
+                line = event.start_mark.line + 1 if event.start_mark else 1
+                raise GridError(f"{origin}, line {line}: nested more than {MAX_GRID_DEPTH} levels deep.")
+            if isinstance(event, yaml.AliasEvent):
+                line = event.start_mark.line + 1 if event.start_mark else 1
+                raise GridError(f"{origin}, line {line}: YAML aliases (*name) are not allowed in a grid.")
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text) if isinstance(root, yaml.MappingNode) else None
+    except GridError:
+        raise
+    except yaml.YAMLError as exc:
+        raise GridError(f"{origin}: not valid YAML: {exc}") from None
+    except RecursionError:
+        raise GridError(f"{origin}: YAML nested too deeply.") from None
+    except ValueError as exc:  # an integer longer than Python converts
+        raise GridError(f"{origin}: not a usable YAML value: {str(exc)[:120]}") from None
+    if not isinstance(root, yaml.MappingNode) or not isinstance(data, dict):
+        raise GridError(f"{origin}: a grid must be a mapping with 'seeds', 'base' and 'axes'.")
+    return root, data
+
+
 def parse_grid(text: str, origin: str = "<grid>", *, base_dir: Path | None = None) -> Grid:
     """Read and validate a grid (see the module docstring); parameter files are resolved
     against ``base_dir`` (the grid file's folder)."""
-    try:
-        root = yaml.compose(text)
-    except yaml.YAMLError as exc:
-        raise GridError(f"{origin}: not valid YAML: {exc}") from None
-    if root is None or not isinstance(root, yaml.MappingNode):
-        raise GridError(f"{origin}: a grid must be a mapping with 'seeds', 'base' and 'axes'.")
-    lines = {key.value: key.start_mark.line + 1 for key, _ in root.value}
-    data = yaml.safe_load(text)
-    unknown = sorted(set(data) - {"seeds", "base", "axes", "solver_time_limit"})
+    root, data = _yaml_data(text, origin)
+    lines = {key.value: key.start_mark.line + 1 for key, _ in root.value if isinstance(key, yaml.ScalarNode)}
+    unknown = sorted(str(key) for key in set(data) - {"seeds", "base", "axes", "solver_time_limit"})
     if unknown:
-        raise GridError(f"{origin}, line {lines[unknown[0]]}: unknown field {unknown[0]!r} (expected seeds, base, axes, solver_time_limit).")
+        raise GridError(
+            f"{origin}, line {lines.get(unknown[0], 1)}: unknown field {shown(unknown[0])} "
+            "(expected seeds, base, axes, solver_time_limit)."
+        )
 
     def where(field: str) -> str:
         return f"{origin}, line {lines.get(field, 1)}, field {field!r}"
 
     seeds = data.get("seeds", [0])
-    if isinstance(seeds, int) and not isinstance(seeds, bool):
+    if isinstance(seeds, int) and not isinstance(seeds, bool) and 0 < seeds <= MAX_SEEDS:
         seeds = list(range(seeds))
-    if not isinstance(seeds, list) or not seeds or any(type(s) is not int or s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
-        raise GridError(f"{where('seeds')}: must be a count or a list of distinct integers >= 0. Got {seeds!r} instead.")
+    if (
+        not isinstance(seeds, list) or not 0 < len(seeds) <= MAX_SEEDS
+        or any(type(s) is not int or s < 0 for s in seeds) or len(set(seeds)) != len(seeds)
+    ):
+        raise GridError(
+            f"{where('seeds')}: must be a count or a list of distinct integers >= 0 (at most {MAX_SEEDS}). "
+            f"Got {shown(seeds)} instead."
+        )
     base = data.get("base") or {}
     axes = data.get("axes") or {}
     for field, mapping in (("base", base), ("axes", axes)):
         if not isinstance(mapping, dict):
-            raise GridError(f"{where(field)}: must be a mapping of settings. Got {mapping!r} instead.")
+            raise GridError(f"{where(field)}: must be a mapping of settings. Got {shown(mapping)} instead.")
         for name in mapping:
             if name not in SETTINGS:
-                raise GridError(f"{where(field)}: unknown setting {name!r} (settings: {', '.join(SETTINGS)}).")
+                raise GridError(f"{where(field)}: unknown setting {shown(name)} (settings: {', '.join(SETTINGS)}).")
     settings = dict(SETTINGS)
     for name, value in base.items():
         settings[name] = _check_setting(name, value, where("base"))
     levels: dict[str, list[Any]] = {}
     for name, values in axes.items():
         if not isinstance(values, list) or not values:
-            raise GridError(f"{where('axes')}: '{name}' must be a non-empty list of values. Got {values!r} instead.")
+            raise GridError(f"{where('axes')}: '{name}' must be a non-empty list of values. Got {shown(values)} instead.")
         levels[name] = [_check_setting(name, v, where("axes")) for v in values]
+    if math.prod(len(values) for values in levels.values()) > MAX_CELLS:
+        raise GridError(f"{where('axes')}: the axes make more than {MAX_CELLS} cells.")
     time_limit = data.get("solver_time_limit", DEFAULT_TIME_LIMIT)
-    if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) or not time_limit > 0:
-        raise GridError(f"{where('solver_time_limit')}: must be a positive number. Got {time_limit!r} instead.")
+    if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) or not 0 < time_limit < 2**53:
+        raise GridError(f"{where('solver_time_limit')}: must be a positive number. Got {shown(time_limit)} instead.")
+    sources: dict[tuple[str, str], str] = {}  # each parameter file is checked once
     cells = []
     for combination in itertools.product(*levels.values()):
         cell = {**settings, **dict(zip(levels, combination, strict=True))}
         for name in ("planner", "students"):
-            cell[name] = _params_source(cell[name], base_dir, f"{where('axes' if name in levels else 'base')}, '{name}'")
+            if (name, cell[name]) not in sources:
+                field = f"{where('axes' if name in levels else 'base')}, '{name}'"
+                sources[name, cell[name]] = _params_source(cell[name], base_dir, field)
+            cell[name] = sources[name, cell[name]]
         cells.append(cell)
     return Grid(tuple(cells), tuple(levels), tuple(seeds), float(time_limit))
 
 
 def _params_source(name: str, base_dir: Path | None, where: str) -> str:
     """A preset name as it is; a file as an absolute path (checked to load)."""
-    source = name if base_dir is None or not (base_dir / name).is_file() else str((base_dir / name).resolve())
+    try:
+        is_file = base_dir is not None and (base_dir / name).is_file()
+    except OSError:  # a name no file can have (too long): a preset name, or nothing
+        is_file = False
+    source = str((base_dir / name).resolve()) if is_file and base_dir is not None else name
     try:
         load_params(source)
     except ParamsError as exc:
@@ -162,11 +217,7 @@ def _params_source(name: str, base_dir: Path | None, where: str) -> str:
 
 
 def load_grid(path: Path) -> Grid:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise GridError(f"{path}: cannot read the grid file: {exc}") from None
-    return parse_grid(text, str(path), base_dir=path.parent)
+    return parse_grid(read_text(path, GridError, "grid file"), str(path), base_dir=path.parent)
 
 
 # --------------------------------------------------------------------------- tasks

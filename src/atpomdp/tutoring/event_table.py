@@ -15,6 +15,7 @@ columns are dictionary-encoded (a study has few distinct ids, conditions and typ
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 from collections.abc import Iterable, Iterator, Sequence
@@ -26,12 +27,14 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from atpomdp.readers import parse_json
 from atpomdp.tutoring.events import (
     CSV_COLUMNS,
     Event,
+    EventLogError,
     EventType,
     csv_rows,
-    read_events,
+    open_events,
     write_csv,
     write_jsonl,
 )
@@ -77,7 +80,11 @@ SCHEMA = pa.schema(
 assert tuple(SCHEMA.names) == CSV_COLUMNS  # the same columns as the CSV export, in its order
 
 
-class EventTableError(ValueError):
+#: Events converted at a time (between rows and columns).
+_BATCH_ROWS = 65_536
+
+
+class EventTableError(EventLogError):
     """A file or table is not an event log in this schema (the message names the file and column)."""
 
 
@@ -126,11 +133,12 @@ def events_to_table(events: Iterable[Event]) -> pa.Table:
     return pa.Table.from_pydict(columns, schema=SCHEMA)
 
 
-def table_to_events(table: pa.Table) -> Iterator[Event]:
+def table_to_events(table: pa.Table, origin: str = "<table>") -> Iterator[Event]:
     """The events of a table in :data:`SCHEMA`, in its row order (one batch in memory at a time)."""
-    table = conform(table, "<table>")
+    table = conform(table, origin)
     names = list(DATA_FIELDS)
-    for batch in table.to_batches(max_chunksize=65_536):
+    first_row = 0
+    for batch in table.to_batches(max_chunksize=_BATCH_ROWS):
         ids = batch.column("participant_id").to_pylist()
         conditions = batch.column("condition").to_pylist()
         sessions = batch.column("session").to_pylist()
@@ -143,11 +151,12 @@ def table_to_events(table: pa.Table) -> Iterator[Event]:
         for i in range(batch.num_rows):
             data = {name: fields[name][i] for name in names if fields[name][i] is not None}
             if extras[i]:
-                data.update(json.loads(extras[i]))
+                data.update(parse_json(extras[i], f"{origin}, row {first_row + i}, field 'other_info.extra'", EventTableError))
             yield Event(
                 ids[i], conditions[i], sessions[i], times[i], EventType(types[i]), questions[i],
                 {key: data[key] for key in sorted(data)},
             )
+        first_row += batch.num_rows
 
 
 def conform(table: pa.Table, origin: str) -> pa.Table:
@@ -233,7 +242,7 @@ def read_parquet(path: str | Path, *, columns: Sequence[str] | None = None,
     selected = None if columns is None else [*columns, *(f"other_info.{name}" for name in fields)]
     try:
         table = pq.read_table(path, columns=selected)
-    except (OSError, pa.ArrowInvalid, KeyError) as exc:
+    except (OSError, pa.ArrowException, KeyError) as exc:
         raise EventTableError(f"{path}: not a readable Parquet event log: {exc}") from None
     return table if columns is not None else conform(table, str(path))
 
@@ -319,4 +328,8 @@ def read_log(path: str | Path) -> pa.Table:
     path = Path(path)
     if path.suffix == ".parquet":
         return read_parquet(path)
-    return events_to_table(read_events(path))
+    with open_events(path) as events:  # streamed: one batch of events in memory at a time
+        tables = []
+        while batch := list(itertools.islice(events, _BATCH_ROWS)):
+            tables.append(events_to_table(batch))
+    return pa.concat_tables(tables) if tables else events_to_table(())
