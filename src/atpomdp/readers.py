@@ -6,6 +6,8 @@ allowed), JSON nested less deep than the interpreter's recursion limit and integ
 :data:`MAX_JSON_INT_DIGITS` digits. Each limit is checked before the work it protects, and a
 violation raises the caller's own error class (a :class:`ValueError` subclass), never a bare
 ``RecursionError``, ``UnicodeDecodeError`` or Python's 4,300-digit ``ValueError``.
+Event logs, which may be hundreds of MB, are streamed instead (:mod:`atpomdp.tutoring.events`
+bounds each line and parses each field's JSON here).
 """
 
 from __future__ import annotations

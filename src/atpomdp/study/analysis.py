@@ -382,7 +382,7 @@ def log_pieces(source: str | Path) -> Iterator[pa.Table]:
         reader = pq.ParquetFile(path, read_dictionary=[f"other_info.{n}" for n in ("action", "alternative_action")])
         for group in range(reader.metadata.num_row_groups):
             yield reader.read_row_group(group, columns=columns)
-    except (OSError, pa.ArrowInvalid, KeyError) as exc:
+    except (OSError, pa.ArrowException, KeyError) as exc:
         raise AnalysisError(f"{path}: not a readable Parquet event log: {exc}") from None
 
 
