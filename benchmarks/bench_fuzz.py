@@ -33,7 +33,8 @@ def main(quick: bool = False, console: Console | None = None, argv: list[str] | 
     for column in ("parser", "inputs", "valid", "own error", "other exception", "over time/memory", "slowest s", "peak MB", "run s"):
         table.add_column(column, justify="left" if column == "parser" else "right")
     failures: list[tuple[str, str, str]] = []
-    for target in targets():
+    every = targets()
+    for target in every:
         started = time.perf_counter()
         result = campaign(target, n, seed=seed)
         table.add_row(
@@ -43,8 +44,9 @@ def main(quick: bool = False, console: Console | None = None, argv: list[str] | 
         )
         failures += [(target.name, what, shown) for shown, what in result.failures]
     console.print(table)
+    per_byte = ", ".join(t.name for t in every if t.time_per_byte_s)
     console.print(
-        f"budget per input: {TIME_BUDGET_S:g} s (plus {PER_BYTE_S * 1e6:g} µs per byte for .pomdp and .alpha files) "
+        f"budget per input: {TIME_BUDGET_S:g} s (plus {PER_BYTE_S * 1e6:g} µs per byte for: {per_byte}) "
         f"and {MEMORY_BUDGET_BYTES // 2**20} MB traced by tracemalloc"
     )
     for name, what, shown in failures:
