@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import re
+import socket
+import time
 from typing import Any
 
 import pytest
@@ -247,3 +250,29 @@ def test_stopping_the_server_tells_tablets_to_reconnect(make_rig, sqlite_db_url:
     with pytest.raises(ConnectionClosed) as closed:
         ws.recv(timeout=10)
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 1012
+
+
+def test_a_tablet_socket_that_stops_reading_is_closed_by_the_server(
+    make_rig, sqlite_db_url: str, thread_server, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A tablet that no longer reads (its radio asleep, its tab frozen) while its socket stays
+    open: once the server's replies to it back up, the server gives the socket up and really
+    closes it (the tablet's next send fails, so it reconnects) instead of keeping a socket
+    that never answers."""
+    rig = make_rig(sqlite_db_url)
+    token = rig.add_student("s1")
+    closed: ConnectionClosed | None = None
+    with thread_server(rig.app) as server, caplog.at_level(logging.WARNING, logger="atpomdp.web.hub"):
+        raw = socket.create_connection(("127.0.0.1", server.port))
+        raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)  # a small window fills quickly
+        with connect(f"{server.ws_url}/ws/tablet/{token}", sock=raw, max_queue=1) as ws:
+            deadline = time.monotonic() + 120
+            try:
+                while time.monotonic() < deadline:  # every ping is answered with a pong nobody reads
+                    for _ in range(200):
+                        ws.send('{"type":"ping"}')
+                    time.sleep(0.001)
+            except ConnectionClosed as exc:
+                closed = exc
+    assert closed is not None, "the server kept a socket it could not deliver to"
+    assert "closing a stuck tablet socket of student s1" in caplog.text
