@@ -19,7 +19,11 @@ def version_table() -> Table:
     table = Table(title="versions")
     table.add_column("component")
     table.add_column("version")
-    rows = [("atpomdp", atpomdp.__version__), ("python", platform.python_version()), ("numpy", np.__version__)]
+    rows = [
+        ("atpomdp", atpomdp.__version__),
+        ("python", platform.python_version()),
+        ("numpy", np.__version__),
+    ]
     for name in ("scipy", "numba", "sqlalchemy", "fastapi"):
         try:
             rows.append((name, importlib.import_module(name).__version__))
@@ -33,8 +37,12 @@ def version_table() -> Table:
 
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks")
-    parser.add_argument("names", nargs="*", help="benchmarks to run (default: all): " + ", ".join(_names()))
-    parser.add_argument("--quick", action="store_true", help="shorter runs (a smoke test, not for quoting)")
+    parser.add_argument(
+        "names", nargs="*", help="benchmarks to run (default: all): " + ", ".join(_names())
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="shorter runs (a smoke test, not for quoting)"
+    )
     args, extra = parser.parse_known_args()  # options after a benchmark's name are its own
     console = Console(width=max(Console().width, 200))
     console.print(version_table())
@@ -50,7 +58,11 @@ def main() -> None:
 def _names() -> list[str]:
     import benchmarks
 
-    return sorted(m.name[len("bench_"):] for m in pkgutil.iter_modules(benchmarks.__path__) if m.name.startswith("bench_"))
+    return sorted(
+        m.name[len("bench_") :]
+        for m in pkgutil.iter_modules(benchmarks.__path__)
+        if m.name.startswith("bench_")
+    )
 
 
 if __name__ == "__main__":

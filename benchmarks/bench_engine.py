@@ -59,14 +59,36 @@ def main(quick: bool = False, console: Console | None = None) -> None:
     for column in ("store", "attempts", "median ms", "p90 ms", "p99 ms"):
         table.add_column(column, justify="right")
     settings = SessionSettings(session_minutes=15)
-    memory = TutorEngine(params=params, model=model, policy=policy, store=InMemoryStore(), settings=settings, clock=ManualClock(0))
+    memory = TutorEngine(
+        params=params,
+        model=model,
+        policy=policy,
+        store=InMemoryStore(),
+        settings=settings,
+        clock=ManualClock(0),
+    )
     rows = [("in memory", attempts(memory, "bench", n))]
     with tempfile.TemporaryDirectory() as tmp:
         sql = make_engine(default_sqlite_url(Path(tmp) / "bench.db"))
         upgrade(sql)
-        durable = TutorEngine(params=params, model=model, policy=policy, store=SqlStore(sql), settings=settings, clock=ManualClock(0))
-        rows.append(("SQLite (WAL, synchronous=FULL)", attempts(durable, "bench", max(100, n // 10))))
+        durable = TutorEngine(
+            params=params,
+            model=model,
+            policy=policy,
+            store=SqlStore(sql),
+            settings=settings,
+            clock=ManualClock(0),
+        )
+        rows.append(
+            ("SQLite (WAL, synchronous=FULL)", attempts(durable, "bench", max(100, n // 10)))
+        )
         sql.dispose()
     for name, ms in rows:
-        table.add_row(name, str(len(ms)), f"{np.median(ms):.3f}", f"{np.percentile(ms, 90):.3f}", f"{np.percentile(ms, 99):.3f}")
+        table.add_row(
+            name,
+            str(len(ms)),
+            f"{np.median(ms):.3f}",
+            f"{np.percentile(ms, 90):.3f}",
+            f"{np.percentile(ms, 99):.3f}",
+        )
     console.print(table)

@@ -39,15 +39,27 @@ def random_truth(base: ATPOMDPParams, rng: np.random.Generator) -> ATPOMDPParams
     scaled (lognormal sd 0.2), redrawn until valid."""
     while True:
         data = base.model_dump()
-        for name in ("prob_engagement_loss", "prob_correct_answer", "prob_correct_answer_after_1_attempt",
-                     "prob_engagement_gain", "prob_knowledge_gain"):
+        for name in (
+            "prob_engagement_loss",
+            "prob_correct_answer",
+            "prob_correct_answer_after_1_attempt",
+            "prob_engagement_gain",
+            "prob_knowledge_gain",
+        ):
             p = np.asarray(data[name])
-            data[name] = [float(x) for x in 1 / (1 + np.exp(-(np.log(p / (1 - p)) + rng.normal(0, 0.3, p.shape))))]
+            data[name] = [
+                float(x)
+                for x in 1 / (1 + np.exp(-(np.log(p / (1 - p)) + rng.normal(0, 0.3, p.shape))))
+            ]
         p = data["prob_drop_for_low_engagement"]
-        data["prob_drop_for_low_engagement"] = float(1 / (1 + np.exp(-(np.log(p / (1 - p)) + rng.normal(0, 0.3)))))
+        data["prob_drop_for_low_engagement"] = float(
+            1 / (1 + np.exp(-(np.log(p / (1 - p)) + rng.normal(0, 0.3))))
+        )
         for name in ("action_prob_knowledge_gain_mult", "action_prob_engagement_gain_mult"):
             m = np.asarray(data[name])
-            data[name] = [float(m[0])] + [float(x) for x in m[1:] * rng.lognormal(0, 0.2, len(m) - 1)]
+            data[name] = [float(m[0])] + [
+                float(x) for x in m[1:] * rng.lognormal(0, 0.2, len(m) - 1)
+            ]
         try:
             return ATPOMDPParams.model_validate(data)
         except ValueError:
@@ -70,14 +82,23 @@ def recovery_row(truth: ATPOMDPParams, n: int, seed: int) -> tuple[list[str], AT
     for e in est.estimates_:
         if e.name in est.not_identified_:
             continue
-        display = float(np.log(e.fitted) if e.field.startswith("action_") else np.log(e.fitted / (1 - e.fitted)))
+        display = float(
+            np.log(e.fitted) if e.field.startswith("action_") else np.log(e.fitted / (1 - e.fitted))
+        )
         errors.append(abs(display - _truth_on_display(truth, e.name, e.field)))
-        true_value = float(from_display(e.field, np.array(_truth_on_display(truth, e.name, e.field))))
+        true_value = float(
+            from_display(e.field, np.array(_truth_on_display(truth, e.name, e.field)))
+        )
         covered.append(e.low <= true_value <= e.high)
     row = [
-        f"{n:,}", f"{seqs.n_attempts:,}", f"{np.mean(errors):.3f}", f"{np.max(errors):.3f}",
-        f"{100 * np.mean(covered):.0f}% of {len(covered)}", str(len(est.not_identified_)),
-        f"{est.fit_seconds_:.1f}", str(est.n_passes_),
+        f"{n:,}",
+        f"{seqs.n_attempts:,}",
+        f"{np.mean(errors):.3f}",
+        f"{np.max(errors):.3f}",
+        f"{100 * np.mean(covered):.0f}% of {len(covered)}",
+        str(len(est.not_identified_)),
+        f"{est.fit_seconds_:.1f}",
+        str(est.n_passes_),
     ]
     return row, est
 
@@ -89,8 +110,19 @@ def main(quick: bool = False, console: Console | None = None) -> None:
     truths = {"variant": variant, "random draw": random_truth(variant, np.random.default_rng(7))}
     speed_seconds = None
     for label, truth in truths.items():
-        table = Table(title=f"recovery of '{label}' from the paper start (95% observed-information intervals)")
-        for column in ("children", "attempts", "mean |error|", "max |error|", "intervals covering", "not identified", "fit s", "passes"):
+        table = Table(
+            title=f"recovery of '{label}' from the paper start (95% observed-information intervals)"
+        )
+        for column in (
+            "children",
+            "attempts",
+            "mean |error|",
+            "max |error|",
+            "intervals covering",
+            "not identified",
+            "fit s",
+            "passes",
+        ):
             table.add_column(column, justify="right")
         for i, n in enumerate(sizes):
             row, est = recovery_row(truth, n, seed=100 + i)
@@ -100,12 +132,21 @@ def main(quick: bool = False, console: Console | None = None) -> None:
         console.print(table)
     if speed_seconds is not None:
         verdict = "within" if speed_seconds < SPEED_TARGET_S else "OVER"
-        console.print(f"1,000 children x 5 sessions fitted (with intervals) in {speed_seconds:.1f} s: {verdict} the {SPEED_TARGET_S:.0f} s target")
+        console.print(
+            f"1,000 children x 5 sessions fitted (with intervals) in {speed_seconds:.1f} s: {verdict} the {SPEED_TARGET_S:.0f} s target"
+        )
 
     events = simulate_model_children(variant, 1_000, np.random.default_rng(3))
     seqs = sequences_from_events(events, variant)
     table = Table(title="optimisers on the same 1,000 children (no intervals)")
-    for column in ("method", "iterations", "forward-backward passes", "seconds", "log-likelihood", "time / direct"):
+    for column in (
+        "method",
+        "iterations",
+        "forward-backward passes",
+        "seconds",
+        "log-likelihood",
+        "time / direct",
+    ):
         table.add_column(column, justify="right")
     results = {}
     for method in ("direct", "em"):
@@ -113,7 +154,14 @@ def main(quick: bool = False, console: Console | None = None) -> None:
         est = ATPOMDPEstimator("paper", method=method, intervals=None, max_iter=300).fit(seqs)
         results[method] = (est, time.perf_counter() - started)
     for method, (est, seconds) in results.items():
-        table.add_row(method, str(est.n_iter_), str(est.n_passes_), f"{seconds:.1f}", f"{est.loglik_:.1f}", f"{seconds / results['direct'][1]:.2f}")
+        table.add_row(
+            method,
+            str(est.n_iter_),
+            str(est.n_passes_),
+            f"{seconds:.1f}",
+            f"{est.loglik_:.1f}",
+            f"{seconds / results['direct'][1]:.2f}",
+        )
     console.print(table)
 
     table = Table(title="wrong start: paper children fitted from the variant start")
@@ -126,7 +174,9 @@ def main(quick: bool = False, console: Console | None = None) -> None:
         est = ATPOMDPEstimator("variant", intervals=None).fit(events)
         after = np.log(est.params_.action_prob_knowledge_gain_mult)
         table.add_row(
-            f"{n:,}", f"{np.linalg.norm(before - target):.3f}", f"{np.linalg.norm(after - target):.3f}",
+            f"{n:,}",
+            f"{np.linalg.norm(before - target):.3f}",
+            f"{np.linalg.norm(after - target):.3f}",
             "yes" if (after - before) @ (target - before) > 0 else "no",
         )
     console.print(table)

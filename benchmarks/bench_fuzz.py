@@ -23,14 +23,26 @@ INPUTS = 5_000
 QUICK_INPUTS = 300
 
 
-def main(quick: bool = False, console: Console | None = None, argv: list[str] | None = None) -> None:
+def main(
+    quick: bool = False, console: Console | None = None, argv: list[str] | None = None
+) -> None:
     """``python -m benchmarks fuzz [--inputs N] [--seed S]``"""
     options = parse_options(argv or [])
     console = console or Console()
     seed = options["seed"]
     n = options["inputs"] or (QUICK_INPUTS if quick else INPUTS)
     table = Table(title=f"mutation fuzzing: {n} inputs per parser (seed {seed})")
-    for column in ("parser", "inputs", "valid", "own error", "other exception", "over time/memory", "slowest s", "peak MB", "run s"):
+    for column in (
+        "parser",
+        "inputs",
+        "valid",
+        "own error",
+        "other exception",
+        "over time/memory",
+        "slowest s",
+        "peak MB",
+        "run s",
+    ):
         table.add_column(column, justify="left" if column == "parser" else "right")
     failures: list[tuple[str, str, str]] = []
     every = targets()
@@ -38,9 +50,15 @@ def main(quick: bool = False, console: Console | None = None, argv: list[str] | 
         started = time.perf_counter()
         result = campaign(target, n, seed=seed)
         table.add_row(
-            target.name, str(result.inputs), str(result.valid), str(result.own_error),
-            str(result.other_exception), str(result.over_budget), f"{result.slowest_s:.2f}",
-            f"{result.largest_bytes / 2**20:.1f}", f"{time.perf_counter() - started:.1f}",
+            target.name,
+            str(result.inputs),
+            str(result.valid),
+            str(result.own_error),
+            str(result.other_exception),
+            str(result.over_budget),
+            f"{result.slowest_s:.2f}",
+            f"{result.largest_bytes / 2**20:.1f}",
+            f"{time.perf_counter() - started:.1f}",
         )
         failures += [(target.name, what, shown) for shown, what in result.failures]
     console.print(table)
@@ -56,7 +74,12 @@ def main(quick: bool = False, console: Console | None = None, argv: list[str] | 
 def parse_options(argv: list[str]) -> dict[str, int | None]:
     """Options after ``python -m benchmarks fuzz``: ``--inputs N`` per parser, ``--seed S``."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks fuzz")
-    parser.add_argument("--inputs", type=int, default=None, help=f"inputs per parser (default {INPUTS}; --quick {QUICK_INPUTS})")
+    parser.add_argument(
+        "--inputs",
+        type=int,
+        default=None,
+        help=f"inputs per parser (default {INPUTS}; --quick {QUICK_INPUTS})",
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     return {"inputs": args.inputs, "seed": args.seed}

@@ -51,7 +51,9 @@ from benchmarks.bench_web_load import _answer_text, _free_port, _help_value
 SECRET = "robot-benchmark-secret-0123456789"
 SOLVER_TIME_LIMIT = 3.0
 
-Robot = Callable[[str, list[float]], Awaitable[Callable[[], None]]]  # (robot key, latencies) -> stop
+Robot = Callable[
+    [str, list[float]], Awaitable[Callable[[], None]]
+]  # (robot key, latencies) -> stop
 
 
 async def drive_tablet(url: str, inputs: int) -> list[float]:
@@ -83,10 +85,27 @@ async def drive_tablet(url: str, inputs: int) -> list[float]:
                 break
             sent = time.perf_counter()
             if view["phase"] == "help":
-                await tablet.send(json.dumps({"type": "help", "value": _help_value(view["help"]), "position": update["position"]}))
+                await tablet.send(
+                    json.dumps(
+                        {
+                            "type": "help",
+                            "value": _help_value(view["help"]),
+                            "position": update["position"],
+                        }
+                    )
+                )
             else:
                 text = _answer_text(view["problem"], right=rng.random() < 0.5)
-                await tablet.send(json.dumps({"type": "answer", "text": text, "seconds": 0.0, "position": update["position"]}))
+                await tablet.send(
+                    json.dumps(
+                        {
+                            "type": "answer",
+                            "text": text,
+                            "seconds": 0.0,
+                            "position": update["position"],
+                        }
+                    )
+                )
             update = await next_of("update")
     return trips
 
@@ -105,7 +124,9 @@ async def direct_robot(url: str, latencies: list[float]) -> Callable[[], None]:
                 if message["type"] == "say":
                     for utterance in message["utterances"]:
                         latencies.append(time.time() - message["timestamp_ms"] / 1000.0)
-                        await socket.send(json.dumps({"type": "speech_done", "utterance_id": utterance["id"]}))
+                        await socket.send(
+                            json.dumps({"type": "speech_done", "utterance_id": utterance["id"]})
+                        )
 
     task = asyncio.ensure_future(follow())
     await asyncio.wait_for(ready.wait(), 30)
@@ -141,11 +162,27 @@ def ros2_robot(server: str, key: str, workdir: Path) -> Robot:
         spinner = threading.Thread(target=spin, daemon=True)
         spinner.start()
         bridge = subprocess.Popen(
-            [sys.executable, "-m", "atpomdp.cli.main", "robot", "ros2", "--server", server, "--key", key, "--namespace", namespace],
-            env=os.environ, stdout=subprocess.DEVNULL, stderr=(workdir / "bridge.log").open("w"),
+            [
+                sys.executable,
+                "-m",
+                "atpomdp.cli.main",
+                "robot",
+                "ros2",
+                "--server",
+                server,
+                "--key",
+                key,
+                "--namespace",
+                namespace,
+            ],
+            env=os.environ,
+            stdout=subprocess.DEVNULL,
+            stderr=(workdir / "bridge.log").open("w"),
         )
         deadline = time.monotonic() + 60
-        while not (node.count_publishers(f"{namespace}/utterance") and done.get_subscription_count()):
+        while not (
+            node.count_publishers(f"{namespace}/utterance") and done.get_subscription_count()
+        ):
             if time.monotonic() > deadline or bridge.poll() is not None:
                 raise RuntimeError("the ROS 2 bridge did not come up; see bridge.log")
             await asyncio.sleep(0.05)
@@ -165,14 +202,19 @@ def ros2_robot(server: str, key: str, workdir: Path) -> Robot:
     return start
 
 
-def run_arm(server: str, port: int, student: str, robot: Robot, inputs: int) -> tuple[list[float], list[float]]:
+def run_arm(
+    server: str, port: int, student: str, robot: Robot, inputs: int
+) -> tuple[list[float], list[float]]:
     latencies: list[float] = []
     key = capability_token(SECRET, "robot", student)
 
     async def arm() -> list[float]:
         stop = await robot(f"ws://127.0.0.1:{port}/robot/{key}", latencies)
         try:
-            return await drive_tablet(f"ws://127.0.0.1:{port}/ws/tablet/{capability_token(SECRET, 'tablet', student)}", inputs)
+            return await drive_tablet(
+                f"ws://127.0.0.1:{port}/ws/tablet/{capability_token(SECRET, 'tablet', student)}",
+                inputs,
+            )
         finally:
             stop()
 
@@ -196,15 +238,32 @@ def main(quick: bool = False, console: Console | None = None) -> None:
         sql.dispose()
         port = _free_port()
         server = subprocess.Popen(
-            [sys.executable, "-m", "atpomdp.cli.main", "serve", "--host", "127.0.0.1", "--port", str(port), "--db", db_url,
-             "--time-limit", str(SOLVER_TIME_LIMIT)],
-            env={**os.environ, "ATPOMDP_SECRET_KEY": SECRET}, stdout=(workdir / "serve.log").open("w"), stderr=subprocess.STDOUT,
+            [
+                sys.executable,
+                "-m",
+                "atpomdp.cli.main",
+                "serve",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+                "--db",
+                db_url,
+                "--time-limit",
+                str(SOLVER_TIME_LIMIT),
+            ],
+            env={**os.environ, "ATPOMDP_SECRET_KEY": SECRET},
+            stdout=(workdir / "serve.log").open("w"),
+            stderr=subprocess.STDOUT,
         )
         try:
             deadline = time.monotonic() + 60
             while True:
                 try:
-                    if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1.0).status_code == 200:
+                    if (
+                        httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1.0).status_code
+                        == 200
+                    ):
                         break
                 except httpx.HTTPError:
                     pass
@@ -212,20 +271,47 @@ def main(quick: bool = False, console: Console | None = None) -> None:
                     raise RuntimeError("the server did not start")
                 time.sleep(0.1)
             results = {
-                "direct websocket robot (baseline)": run_arm(f"http://127.0.0.1:{port}", port, "direct", direct_robot, inputs),
-                "ROS 2 bridge + subscriber": run_arm(f"http://127.0.0.1:{port}", port, "ros2", ros2_robot(f"http://127.0.0.1:{port}", capability_token(SECRET, "robot", "ros2"), workdir), inputs),
+                "direct websocket robot (baseline)": run_arm(
+                    f"http://127.0.0.1:{port}", port, "direct", direct_robot, inputs
+                ),
+                "ROS 2 bridge + subscriber": run_arm(
+                    f"http://127.0.0.1:{port}",
+                    port,
+                    "ros2",
+                    ros2_robot(
+                        f"http://127.0.0.1:{port}",
+                        capability_token(SECRET, "robot", "ros2"),
+                        workdir,
+                    ),
+                    inputs,
+                ),
             }
         finally:
             server.terminate()
             server.wait(timeout=20)
     table = Table(title=f"robot path: {inputs} inputs of one session, zero speaking time, loopback")
-    for column in ("robot", "utterances", "decision -> robot p50 (ms)", "p99 (ms)", "inputs", "input -> robot_done p50 (ms)", "p99 (ms)", "round trip vs baseline"):
+    for column in (
+        "robot",
+        "utterances",
+        "decision -> robot p50 (ms)",
+        "p99 (ms)",
+        "inputs",
+        "input -> robot_done p50 (ms)",
+        "p99 (ms)",
+        "round trip vs baseline",
+    ):
         table.add_column(column, justify="right" if column != "robot" else "left")
     baseline = float(np.median(next(iter(results.values()))[1]))
     for name, (latencies, trips) in results.items():
         lat, trip = 1000 * np.asarray(latencies), 1000 * np.asarray(trips)
         table.add_row(
-            name, str(len(lat)), f"{np.percentile(lat, 50):.1f}", f"{np.percentile(lat, 99):.1f}", str(len(trip)),
-            f"{np.percentile(trip, 50):.1f}", f"{np.percentile(trip, 99):.1f}", f"{np.median(trips) / baseline:.2f}x",
+            name,
+            str(len(lat)),
+            f"{np.percentile(lat, 50):.1f}",
+            f"{np.percentile(lat, 99):.1f}",
+            str(len(trip)),
+            f"{np.percentile(trip, 50):.1f}",
+            f"{np.percentile(trip, 99):.1f}",
+            f"{np.median(trips) / baseline:.2f}x",
         )
     console.print(table)

@@ -33,7 +33,13 @@ from rich.progress import Progress
 from rich.table import Table
 
 ROOT = Path(__file__).resolve().parents[1]
-CLASSIC_FILES = ("Tiger.pomdp", "Hallway.pomdp", "Hallway2.pomdp", "TagAvoid.pomdp", "RockSample_7_8.pomdpx")
+CLASSIC_FILES = (
+    "Tiger.pomdp",
+    "Hallway.pomdp",
+    "Hallway2.pomdp",
+    "TagAvoid.pomdp",
+    "RockSample_7_8.pomdpx",
+)
 PRESETS = ("paper", "variant")
 #: SARSOP on the AT-POMDP's paper preset after 60 s, measured beside our solver on this
 #: machine kind when the solver issue was filed (lower, upper).
@@ -59,13 +65,20 @@ def reference_values(models: Path) -> dict[str, tuple[float, float | None]]:
     return out
 
 
-def run_one(spec: str, limit: float, episodes: int, pythonpath: Path, timeout: float) -> dict[str, Any]:
+def run_one(
+    spec: str, limit: float, episodes: int, pythonpath: Path, timeout: float
+) -> dict[str, Any]:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(pythonpath), str(ROOT)]))
     start = time.perf_counter()
     try:
         done = subprocess.run(
             [sys.executable, "-m", "benchmarks.solve_one", spec, str(limit), str(episodes)],
-            capture_output=True, text=True, env=env, cwd=ROOT, timeout=timeout, check=False,
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=ROOT,
+            timeout=timeout,
+            check=False,
         )
     except subprocess.TimeoutExpired:
         return {"error": f"over {timeout:.0f} s"}
@@ -81,7 +94,9 @@ def run_one(spec: str, limit: float, episodes: int, pythonpath: Path, timeout: f
 
 def extract_baseline(revision: str, into: Path) -> Path:
     """The package's ``src`` folder at ``revision``, extracted under ``into``."""
-    archive = subprocess.run(["git", "archive", revision, "src"], cwd=ROOT, capture_output=True, check=True).stdout
+    archive = subprocess.run(
+        ["git", "archive", revision, "src"], cwd=ROOT, capture_output=True, check=True
+    ).stdout
     with tarfile.open(fileobj=BytesIO(archive)) as tar:
         tar.extractall(into, filter="data")
     return into / "src"
@@ -95,19 +110,42 @@ def _f(value: Any, digits: int = 4) -> str:
     return "n/a" if value is None else f"{value:.{digits}f}"
 
 
-def main(quick: bool = False, console: Console | None = None, argv: list[str] | None = None) -> None:
+def main(
+    quick: bool = False, console: Console | None = None, argv: list[str] | None = None
+) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks solver")
-    parser.add_argument("--suite", choices=("shipped", "classic"), default="shipped",
-                        help="shipped: the package's problems and the AT-POMDP presets; classic: the field's files in --models")
-    parser.add_argument("--models", type=Path, help="folder with the classic benchmark files and their README")
-    parser.add_argument("--limits", default="0.5,2" if quick else "1,10,60", help="time limits in seconds")
-    parser.add_argument("--episodes", type=int, default=2000 if quick else 20000, help="Monte-Carlo episodes per solve")
-    parser.add_argument("--baseline", default=DEFAULT_BASELINE, help="git revision to compare with ('none' to skip)")
-    parser.add_argument("--baseline-limits", default="0.5" if quick else "1,10", help="time limits the baseline runs at")
+    parser.add_argument(
+        "--suite",
+        choices=("shipped", "classic"),
+        default="shipped",
+        help="shipped: the package's problems and the AT-POMDP presets; classic: the field's files in --models",
+    )
+    parser.add_argument(
+        "--models", type=Path, help="folder with the classic benchmark files and their README"
+    )
+    parser.add_argument(
+        "--limits", default="0.5,2" if quick else "1,10,60", help="time limits in seconds"
+    )
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=2000 if quick else 20000,
+        help="Monte-Carlo episodes per solve",
+    )
+    parser.add_argument(
+        "--baseline", default=DEFAULT_BASELINE, help="git revision to compare with ('none' to skip)"
+    )
+    parser.add_argument(
+        "--baseline-limits",
+        default="0.5" if quick else "1,10",
+        help="time limits the baseline runs at",
+    )
     args = parser.parse_args(argv or [])
     console = console or Console()
     limits = [float(x) for x in args.limits.split(",")]
-    baseline_limits = [float(x) for x in args.baseline_limits.split(",")] if args.baseline != "none" else []
+    baseline_limits = (
+        [float(x) for x in args.baseline_limits.split(",")] if args.baseline != "none" else []
+    )
     if args.suite == "classic":
         if args.models is None:
             parser.error("--suite classic needs --models DIR (the folder with the classic files)")
@@ -135,18 +173,44 @@ def main(quick: bool = False, console: Console | None = None, argv: list[str] | 
             for name, spec, limit, which in jobs:
                 progress.update(task, description=f"{which}: {name} @ {limit:g} s")
                 if which == "ours":
-                    results[(spec, limit, which)] = run_one(spec, limit, args.episodes, ROOT / "src", 4 * limit + 600)
+                    results[(spec, limit, which)] = run_one(
+                        spec, limit, args.episodes, ROOT / "src", 4 * limit + 600
+                    )
                 else:
                     assert baseline_src is not None
-                    results[(spec, limit, which)] = run_one(spec, limit, 0, baseline_src, 4 * limit + 900)
-                progress.console.print(f"{which} {name} @ {limit:g} s: {json.dumps(results[(spec, limit, which)])}",
-                                       style="dim", soft_wrap=True)
+                    results[(spec, limit, which)] = run_one(
+                        spec, limit, 0, baseline_src, 4 * limit + 900
+                    )
+                progress.console.print(
+                    f"{which} {name} @ {limit:g} s: {json.dumps(results[(spec, limit, which)])}",
+                    style="dim",
+                    soft_wrap=True,
+                )
                 progress.advance(task)
 
-    table = Table(title=f"point-based solver: proven bounds at b0, Monte Carlo ({args.episodes:,} episodes) of each policy, baseline {args.baseline}")
-    for column in ("model", "S", "limit s", "lower", "upper", "gap", "simulated ± SE", "solve s", "start-up s",
-                   "peak MB", "base lower", "base upper", "base solve s", "base start-up s", "base MB",
-                   "wall ratio", "memory ratio", "ref lower/upper (60 s)"):
+    table = Table(
+        title=f"point-based solver: proven bounds at b0, Monte Carlo ({args.episodes:,} episodes) of each policy, baseline {args.baseline}"
+    )
+    for column in (
+        "model",
+        "S",
+        "limit s",
+        "lower",
+        "upper",
+        "gap",
+        "simulated ± SE",
+        "solve s",
+        "start-up s",
+        "peak MB",
+        "base lower",
+        "base upper",
+        "base solve s",
+        "base start-up s",
+        "base MB",
+        "wall ratio",
+        "memory ratio",
+        "ref lower/upper (60 s)",
+    ):
         table.add_column(column, justify="left" if column == "model" else "right")
     for name, spec in models:
         reference = references.get(Path(spec).name) or references.get(spec)
@@ -162,15 +226,26 @@ def main(quick: bool = False, console: Console | None = None, argv: list[str] | 
             base_ok = bool(base) and "error" not in base and not base.get("unsupported")
             base_note = base.get("error") or ("cannot read" if base.get("unsupported") else None)
             table.add_row(
-                name, str(ours["n_states"]), f"{limit:g}", _f(ours["lower"]), _f(ours["upper"]),
-                _f(ours["upper"] - ours["lower"]), mc, _f(ours["solver_seconds"], 2), _f(_startup(ours), 2),
+                name,
+                str(ours["n_states"]),
+                f"{limit:g}",
+                _f(ours["lower"]),
+                _f(ours["upper"]),
+                _f(ours["upper"] - ours["lower"]),
+                mc,
+                _f(ours["solver_seconds"], 2),
+                _f(_startup(ours), 2),
                 _f(ours["peak_mb"], 0),
-                _f(base["lower"]) if base_ok else (base_note or ""), _f(base["upper"]) if base_ok else "",
-                _f(base["solver_seconds"], 2) if base_ok else "", _f(_startup(base), 2) if base_ok else "",
+                _f(base["lower"]) if base_ok else (base_note or ""),
+                _f(base["upper"]) if base_ok else "",
+                _f(base["solver_seconds"], 2) if base_ok else "",
+                _f(_startup(base), 2) if base_ok else "",
                 _f(base["peak_mb"], 0) if base_ok else "",
                 f"{base['to_solved_seconds'] / ours['to_solved_seconds']:.1f}x" if base_ok else "",
                 f"{base['peak_mb'] / ours['peak_mb']:.1f}x" if base_ok else "",
-                f"{reference[0]:g} / {_f(reference[1], 3)}" if reference and limit == max(limits) else "",
+                f"{reference[0]:g} / {_f(reference[1], 3)}"
+                if reference and limit == max(limits)
+                else "",
             )
     console.print(table)
     console.print(

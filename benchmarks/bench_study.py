@@ -70,7 +70,9 @@ def _tree_rss(root: psutil.Process) -> float:
 
 def extract_baseline(revision: str, into: Path) -> Path:
     """The package's ``src`` folder at ``revision``, extracted under ``into``."""
-    archive = subprocess.run(["git", "archive", revision, "src"], cwd=ROOT, capture_output=True, check=True).stdout
+    archive = subprocess.run(
+        ["git", "archive", revision, "src"], cwd=ROOT, capture_output=True, check=True
+    ).stdout
     with tarfile.open(fileobj=BytesIO(archive)) as tar:
         tar.extractall(into, filter="data")
     return into / "src"
@@ -81,8 +83,13 @@ def measure(command: list[str], env: dict[str, str] | None = None) -> Measured:
     if not Path(TIME).is_file():
         raise SystemExit(f"{TIME} is missing: install Debian's 'time' package (make system-deps)")
     with tempfile.NamedTemporaryFile("r", suffix=".time") as report:
-        process = subprocess.Popen([TIME, "-v", "-o", report.name, *command], env=env,
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        process = subprocess.Popen(
+            [TIME, "-v", "-o", report.name, *command],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         root = psutil.Process(process.pid)
         peak = 0.0
         done = threading.Event()
@@ -99,9 +106,13 @@ def measure(command: list[str], env: dict[str, str] | None = None) -> Measured:
         done.set()
         sampler.join()
         if process.returncode != 0:
-            raise SystemExit(f"{' '.join(command)} failed ({process.returncode}):\n{stderr[-2000:]}")
+            raise SystemExit(
+                f"{' '.join(command)} failed ({process.returncode}):\n{stderr[-2000:]}"
+            )
         text = Path(report.name).read_text()
-    wall = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): (?:(\d+):)?(\d+):([\d.]+)", text)
+    wall = re.search(
+        r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): (?:(\d+):)?(\d+):([\d.]+)", text
+    )
     rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", text)
     if wall is None or rss is None:
         raise SystemExit(f"could not read {TIME}'s report:\n{text}")
@@ -109,7 +120,9 @@ def measure(command: list[str], env: dict[str, str] | None = None) -> Measured:
     return Measured(seconds, int(rss.group(1)) / 1024, peak)
 
 
-def both_commands(per_arm: int, *, seed: int, src: Path | None = None) -> tuple[Measured, Measured, dict, str]:
+def both_commands(
+    per_arm: int, *, seed: int, src: Path | None = None
+) -> tuple[Measured, Measured, dict, str]:
     """``study simulate`` then ``study analyze`` of the package (or of ``src``, a baseline);
     returns both measurements, the study's ``study.json`` and a description of its log."""
     env = dict(os.environ)
@@ -118,62 +131,141 @@ def both_commands(per_arm: int, *, seed: int, src: Path | None = None) -> tuple[
     atpomdp = [sys.executable, "-m", "atpomdp.cli.main"]
     folder = Path(tempfile.mkdtemp(prefix="bench-study-"))
     try:
-        simulate = measure([*atpomdp, "study", "simulate", "--per-arm", str(per_arm), "--seed", str(seed),
-                            "--out", str(folder), "--no-report"], env)
+        simulate = measure(
+            [
+                *atpomdp,
+                "study",
+                "simulate",
+                "--per-arm",
+                str(per_arm),
+                "--seed",
+                str(seed),
+                "--out",
+                str(folder),
+                "--no-report",
+            ],
+            env,
+        )
         meta = json.loads((folder / "study.json").read_text())
         logs = sorted(folder.glob("events.*"))
         described = ", ".join(f"{p.name} {p.stat().st_size / 2**20:,.0f} MB" for p in logs)
-        analyze = measure([*atpomdp, "study", "analyze", str(folder), "--out", str(folder / "report")], env)
+        analyze = measure(
+            [*atpomdp, "study", "analyze", str(folder), "--out", str(folder / "report")], env
+        )
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     return simulate, analyze, meta, described
 
 
-def end_to_end(per_arm: int, *, baseline: str, baseline_per_arm: int, seed: int = 2019,
-               console: Console) -> None:
+def end_to_end(
+    per_arm: int, *, baseline: str, baseline_per_arm: int, seed: int = 2019, console: Console
+) -> None:
     """Both commands at ``per_arm`` against the targets, and beside the baseline at its size."""
     build_context(StudyConfig(per_arm=1))  # the planner's policy: solved once, then from the cache
     simulate, analyze, meta, log = both_commands(per_arm, seed=seed)
     simulating = meta["seconds"] - meta["log_seconds"]
-    table = Table(title=f"study simulate + study analyze, {per_arm:,} per arm x 5 sessions x 15 min "
-                        f"({log}, {meta['events']:,} events)")
-    for column in ("part", "seconds", "target s", "ratio to target", "peak MB (largest process)",
-                   "peak MB (process tree)", "target MB"):
+    table = Table(
+        title=f"study simulate + study analyze, {per_arm:,} per arm x 5 sessions x 15 min "
+        f"({log}, {meta['events']:,} events)"
+    )
+    for column in (
+        "part",
+        "seconds",
+        "target s",
+        "ratio to target",
+        "peak MB (largest process)",
+        "peak MB (process tree)",
+        "target MB",
+    ):
         table.add_column(column, justify="left" if column == "part" else "right")
     table.add_row("  simulating (in simulate)", f"{simulating:.1f}", "", "", "", "", "")
-    table.add_row("  writing the log (in simulate)", f"{meta['log_seconds']:.1f}", "", "", "", "", "")
-    table.add_row("  start-up, policy, students.csv (in simulate)", f"{simulate.wall - meta['seconds']:.1f}",
-                  "", "", "", "", "")
-    for name, m in (("study simulate", simulate), ("study analyze (reading, analysing, report)", analyze)):
-        table.add_row(name, f"{m.wall:.1f}", "", "", f"{m.peak_mb:,.0f}", f"{m.tree_peak_mb:,.0f}", f"{TARGET_MB:,.0f}")
+    table.add_row(
+        "  writing the log (in simulate)", f"{meta['log_seconds']:.1f}", "", "", "", "", ""
+    )
+    table.add_row(
+        "  start-up, policy, students.csv (in simulate)",
+        f"{simulate.wall - meta['seconds']:.1f}",
+        "",
+        "",
+        "",
+        "",
+        "",
+    )
+    for name, m in (
+        ("study simulate", simulate),
+        ("study analyze (reading, analysing, report)", analyze),
+    ):
+        table.add_row(
+            name,
+            f"{m.wall:.1f}",
+            "",
+            "",
+            f"{m.peak_mb:,.0f}",
+            f"{m.tree_peak_mb:,.0f}",
+            f"{TARGET_MB:,.0f}",
+        )
     total = simulate.wall + analyze.wall
     peak = max(simulate.peak_mb, analyze.peak_mb)
     tree = max(simulate.tree_peak_mb, analyze.tree_peak_mb)
-    table.add_row("[bold]both commands", f"[bold]{total:.1f}", f"{TARGET_SECONDS:.0f}",
-                  f"{total / TARGET_SECONDS:.2f}", f"{peak:,.0f}", f"{tree:,.0f}", f"{TARGET_MB:,.0f}")
+    table.add_row(
+        "[bold]both commands",
+        f"[bold]{total:.1f}",
+        f"{TARGET_SECONDS:.0f}",
+        f"{total / TARGET_SECONDS:.2f}",
+        f"{peak:,.0f}",
+        f"{tree:,.0f}",
+        f"{TARGET_MB:,.0f}",
+    )
     console.print(table)
-    console.print(f"wall times from {TIME} -v; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
-                  "while measuring (other work on the machine slows every part)")
+    console.print(
+        f"wall times from {TIME} -v; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+        "while measuring (other work on the machine slows every part)"
+    )
     if baseline == "none":
         return
     with tempfile.TemporaryDirectory(prefix="study-baseline-") as tmp:
         src = extract_baseline(baseline, Path(tmp))
-        rows = [("this revision", both_commands(baseline_per_arm, seed=seed)),
-                (f"baseline {baseline}", both_commands(baseline_per_arm, seed=seed, src=src))]
-    table = Table(title=f"the same commands at {baseline_per_arm:,} per arm: this revision and the baseline")
-    for column in ("revision", "log", "simulate s", "analyze s", "both s", "peak MB (largest process)"):
+        rows = [
+            ("this revision", both_commands(baseline_per_arm, seed=seed)),
+            (f"baseline {baseline}", both_commands(baseline_per_arm, seed=seed, src=src)),
+        ]
+    table = Table(
+        title=f"the same commands at {baseline_per_arm:,} per arm: this revision and the baseline"
+    )
+    for column in (
+        "revision",
+        "log",
+        "simulate s",
+        "analyze s",
+        "both s",
+        "peak MB (largest process)",
+    ):
         table.add_column(column, justify="left" if column in ("revision", "log") else "right")
     for name, (sim, ana, _, files) in rows:
-        table.add_row(name, files, f"{sim.wall:.1f}", f"{ana.wall:.1f}", f"{sim.wall + ana.wall:.1f}",
-                      f"{max(sim.peak_mb, ana.peak_mb):,.0f}")
+        table.add_row(
+            name,
+            files,
+            f"{sim.wall:.1f}",
+            f"{ana.wall:.1f}",
+            f"{sim.wall + ana.wall:.1f}",
+            f"{max(sim.peak_mb, ana.peak_mb):,.0f}",
+        )
     console.print(table)
     ours, theirs = rows[0][1], rows[1][1]
-    console.print(f"baseline / this revision, both commands: {(theirs[0].wall + theirs[1].wall) / (ours[0].wall + ours[1].wall):.1f}x "
-                  f"the time, {max(theirs[0].peak_mb, theirs[1].peak_mb) / max(ours[0].peak_mb, ours[1].peak_mb):.1f}x the memory")
+    console.print(
+        f"baseline / this revision, both commands: {(theirs[0].wall + theirs[1].wall) / (ours[0].wall + ours[1].wall):.1f}x "
+        f"the time, {max(theirs[0].peak_mb, theirs[1].peak_mb) / max(ours[0].peak_mb, ours[1].peak_mb):.1f}x the memory"
+    )
 
 
-def engines(*, per_arm: int, reference_per_arm: int, console: Console, seed: int = 2019,
-            time_limit: float = DEFAULT_TIME_LIMIT) -> None:
+def engines(
+    *,
+    per_arm: int,
+    reference_per_arm: int,
+    console: Console,
+    seed: int = 2019,
+    time_limit: float = DEFAULT_TIME_LIMIT,
+) -> None:
     """Children per second on each engine, in one process, with the same policy."""
     common = {"sessions": 5, "minutes": 15.0, "seed": seed, "solver_time_limit": time_limit}
     policy = build_context(StudyConfig(per_arm=1, **common)).policy
@@ -184,7 +276,9 @@ def engines(*, per_arm: int, reference_per_arm: int, console: Console, seed: int
         run_study(config, policy=policy, on_events=lambda table: None)
         seconds = time.perf_counter() - started
         rows.append((engine, config.n_students, seconds, config.n_students / seconds))
-    table = Table(title="simulation engines, 5 sessions x 15 min, 2 arms (event log built, not written)")
+    table = Table(
+        title="simulation engines, 5 sessions x 15 min, 2 arms (event log built, not written)"
+    )
     for column in ("engine", "students", "seconds", "students/s"):
         table.add_column(column, justify="right")
     for engine, n, seconds, rate in rows:
@@ -193,19 +287,39 @@ def engines(*, per_arm: int, reference_per_arm: int, console: Console, seed: int
     console.print(f"vectorised / reference throughput: {rows[1][3] / rows[0][3]:,.0f}x")
 
 
-def main(quick: bool = False, console: Console | None = None, argv: list[str] | None = None) -> None:
+def main(
+    quick: bool = False, console: Console | None = None, argv: list[str] | None = None
+) -> None:
     """Entry point for ``python -m benchmarks``: 10,000 per arm end to end (1,000 with --quick)."""
-    parser = argparse.ArgumentParser(prog="python -m benchmarks study", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--per-arm", type=int, default=1_000 if quick else 10_000, help="children per arm, end to end")
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks study",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--per-arm",
+        type=int,
+        default=1_000 if quick else 10_000,
+        help="children per arm, end to end",
+    )
     parser.add_argument("--seed", type=int, default=2019)
-    parser.add_argument("--baseline", default="none" if quick else DEFAULT_BASELINE,
-                        help="git revision to compare with ('none' to skip)")
-    parser.add_argument("--baseline-per-arm", type=int, default=1_000, help="children per arm for the comparison")
+    parser.add_argument(
+        "--baseline",
+        default="none" if quick else DEFAULT_BASELINE,
+        help="git revision to compare with ('none' to skip)",
+    )
+    parser.add_argument(
+        "--baseline-per-arm", type=int, default=1_000, help="children per arm for the comparison"
+    )
     args = parser.parse_args(argv or [])
     console = console or Console()
-    end_to_end(args.per_arm, baseline=args.baseline, baseline_per_arm=args.baseline_per_arm, seed=args.seed,
-               console=console)
+    end_to_end(
+        args.per_arm,
+        baseline=args.baseline,
+        baseline_per_arm=args.baseline_per_arm,
+        seed=args.seed,
+        console=console,
+    )
     engines(per_arm=1_000, reference_per_arm=3 if quick else 10, console=console)
 
 

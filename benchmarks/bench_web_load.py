@@ -121,7 +121,10 @@ def _help_value(help_: dict[str, Any]) -> str:
     if help_["action"] == "break":
         return str(view["legal_moves"][0])
     example = view["example"]
-    boxes = {b.box_id: b.value for b in long_division_layout(example["dividend"], example["divisor"]).boxes}
+    boxes = {
+        b.box_id: b.value
+        for b in long_division_layout(example["dividend"], example["divisor"]).boxes
+    }
     return str(boxes[view["current_box"]])
 
 
@@ -144,7 +147,9 @@ class Pacing:
         )
 
 
-async def _tablet(url: str, seed: int, deadline: float, pacing: Pacing | None = None) -> TabletResult:
+async def _tablet(
+    url: str, seed: int, deadline: float, pacing: Pacing | None = None
+) -> TabletResult:
     """One tablet's session: start, then answer and help, as fast as replies come or paced.
 
     An error ``waiting`` (the database cannot take it just now) means nothing was stored: the
@@ -161,8 +166,14 @@ async def _tablet(url: str, seed: int, deadline: float, pacing: Pacing | None = 
         shown_at = time.perf_counter()
         sent_at: float | None = None  # when the answer waiting for its reply was sent
         while time.monotonic() < deadline:
-            message = json.loads(await asyncio.wait_for(ws.recv(), timeout=max(0.1, deadline - time.monotonic())))
-            if message["type"] == "error" and message["code"] == "waiting" and last_sent is not None:
+            message = json.loads(
+                await asyncio.wait_for(ws.recv(), timeout=max(0.1, deadline - time.monotonic()))
+            )
+            if (
+                message["type"] == "error"
+                and message["code"] == "waiting"
+                and last_sent is not None
+            ):
                 result.waits += 1
                 await asyncio.sleep(float(message["retry_after_s"]))
                 await ws.send(json.dumps(last_sent))
@@ -201,14 +212,23 @@ async def _tablet(url: str, seed: int, deadline: float, pacing: Pacing | None = 
                 low, high = pacing.help_think_s if help_phase else pacing.answer_think_s
                 await asyncio.sleep(float(rng.uniform(low, high)))
             if help_phase:
-                last_sent = {"type": "help", "value": _help_value(view["help"]), "position": message["position"]}
+                last_sent = {
+                    "type": "help",
+                    "value": _help_value(view["help"]),
+                    "position": message["position"],
+                }
                 await ws.send(json.dumps(last_sent))
                 result.help_inputs += 1
                 continue
             text = _answer_text(view["problem"], bool(rng.random() < RIGHT_PROBABILITY))
             sent_at = time.perf_counter()
             seconds = max(0.0, sent_at - shown_at)
-            last_sent = {"type": "answer", "text": text, "seconds": round(seconds, 4), "position": message["position"]}
+            last_sent = {
+                "type": "answer",
+                "text": text,
+                "seconds": round(seconds, 4),
+                "position": message["position"],
+            }
             await ws.send(json.dumps(last_sent))
             result.attempts_sent += 1
     return result
@@ -228,7 +248,12 @@ def _count_attempts(db_url: str) -> int:
     try:
         with Session(engine) as session:
             kinds = [EventType.ATTEMPT_RIGHT.value, EventType.ATTEMPT_WRONG.value]
-            return int(session.scalar(select(func.count()).select_from(EventRow).where(EventRow.type.in_(kinds))) or 0)
+            return int(
+                session.scalar(
+                    select(func.count()).select_from(EventRow).where(EventRow.type.in_(kinds))
+                )
+                or 0
+            )
     finally:
         engine.dispose()
 
@@ -238,24 +263,40 @@ def _server_limits() -> None:
     the process (the disk-full fault sets that limit), and one socket per tablet is allowed."""
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
-    resource.setrlimit(resource.RLIMIT_NOFILE, (hard if hard != resource.RLIM_INFINITY else max(soft, 65536), hard))
+    resource.setrlimit(
+        resource.RLIMIT_NOFILE, (hard if hard != resource.RLIM_INFINITY else max(soft, 65536), hard)
+    )
 
 
-def run(tablets: int, *, session_seconds: float, db_url: str, workdir: Path, console: Console,
-        pacing: Pacing | None = None, during: Callable[[subprocess.Popen[bytes]], Awaitable[None]] | None = None,
-        solver_time_limit: float = SOLVER_TIME_LIMIT) -> RunResult:
+def run(
+    tablets: int,
+    *,
+    session_seconds: float,
+    db_url: str,
+    workdir: Path,
+    console: Console,
+    pacing: Pacing | None = None,
+    during: Callable[[subprocess.Popen[bytes]], Awaitable[None]] | None = None,
+    solver_time_limit: float = SOLVER_TIME_LIMIT,
+) -> RunResult:
     """Serve a fresh database, drive ``tablets`` sessions at once, count what was stored.
 
     ``during``, if given, runs alongside the tablets with the server process (a fault to inject).
     """
     if not 1 <= tablets <= MAX_TABLETS:
-        raise ValueError(f"The number of tablets must be in 1..{MAX_TABLETS}. Got {tablets} instead.")
+        raise ValueError(
+            f"The number of tablets must be in 1..{MAX_TABLETS}. Got {tablets} instead."
+        )
     sql = make_engine(db_url)
     upgrade(sql)
     store = SqlStore(sql)
     ids = [f"load-{tablets}-{i:04d}" for i in range(tablets)]
     for i, student_id in enumerate(ids):
-        store.add_student(StudentRecord(student_id, pretest_level=i % 4, difficulty_group="easy" if i % 2 else "hard"))
+        store.add_student(
+            StudentRecord(
+                student_id, pretest_level=i % 4, difficulty_group="easy" if i % 2 else "hard"
+            )
+        )
     sql.dispose()
     attempts_before = _count_attempts(db_url)
 
@@ -266,10 +307,24 @@ def run(tablets: int, *, session_seconds: float, db_url: str, workdir: Path, con
         "ATPOMDP_SESSION_MINUTES": str(session_seconds / 60.0),
         "ATPOMDP_TIME_CHECK_SECONDS": "0.2",
     }
-    command = [sys.executable, "-m", "atpomdp.cli.main", "serve", "--host", "127.0.0.1", "--port", str(port),
-               "--db", db_url, "--time-limit", str(solver_time_limit)]
+    command = [
+        sys.executable,
+        "-m",
+        "atpomdp.cli.main",
+        "serve",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--db",
+        db_url,
+        "--time-limit",
+        str(solver_time_limit),
+    ]
     log = (workdir / f"serve-{tablets}.log").open("wb")
-    server = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_server_limits)  # noqa: PLW1509
+    server = subprocess.Popen(
+        command, env=env, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_server_limits
+    )  # noqa: PLW1509
     try:
         started = time.monotonic()
         while True:
@@ -289,10 +344,15 @@ def run(tablets: int, *, session_seconds: float, db_url: str, workdir: Path, con
         async def drive() -> tuple[list[TabletResult], float]:
             length = pacing.stop_after_s if pacing else session_seconds
             deadline = time.monotonic() + length + 60.0
-            urls = [f"ws://127.0.0.1:{port}/ws/tablet/{capability_token(SECRET, 'tablet', s)}" for s in ids]
+            urls = [
+                f"ws://127.0.0.1:{port}/ws/tablet/{capability_token(SECRET, 'tablet', s)}"
+                for s in ids
+            ]
             t0 = time.perf_counter()
             fault = asyncio.ensure_future(during(server)) if during else None
-            results = await asyncio.gather(*(_tablet(url, seed, deadline, pacing) for seed, url in enumerate(urls)))
+            results = await asyncio.gather(
+                *(_tablet(url, seed, deadline, pacing) for seed, url in enumerate(urls))
+            )
             if fault is not None:
                 await fault
             return list(results), time.perf_counter() - t0
@@ -307,7 +367,9 @@ def run(tablets: int, *, session_seconds: float, db_url: str, workdir: Path, con
         except subprocess.TimeoutExpired:
             server.kill()
         log.close()
-    return RunResult(tablets, seconds, results, _count_attempts(db_url) - attempts_before, server_cpu)
+    return RunResult(
+        tablets, seconds, results, _count_attempts(db_url) - attempts_before, server_cpu
+    )
 
 
 def _row(result: RunResult) -> list[str]:
@@ -333,19 +395,44 @@ def _row(result: RunResult) -> list[str]:
 def _paced_row(backend: str, result: RunResult) -> list[str]:
     row = _row(result)
     waits = sum(r.waits for r in result.results)
-    return [backend, row[0], row[1], row[2], f"{result.answered / result.seconds:.1f}", row[5], row[6], row[7], row[8],
-            f"{row[9]}, {waits} waits"]
+    return [
+        backend,
+        row[0],
+        row[1],
+        row[2],
+        f"{result.answered / result.seconds:.1f}",
+        row[5],
+        row[6],
+        row[7],
+        row[8],
+        f"{row[9]}, {waits} waits",
+    ]
 
 
-def paced(console: Console, tablet_counts: tuple[int, ...], pacing: Pacing, backends: tuple[str, ...]) -> None:
+def paced(
+    console: Console, tablet_counts: tuple[int, ...], pacing: Pacing, backends: tuple[str, ...]
+) -> None:
     """Classroom pacing on each backend: p50/p99 from answer to reply, and acknowledged = stored."""
     from benchmarks.pg_cluster import ThrowawayPostgres
 
-    table = Table(title=(
-        f"paced tablets: think {pacing.answer_think_s[0]:g}-{pacing.answer_think_s[1]:g} s before each answer, "
-        f"{pacing.help_think_s[0]:g}-{pacing.help_think_s[1]:g} s before each help input, {pacing.stop_after_s:g} s per run"
-    ))
-    for column in ("database", "tablets", "run s", "attempts", "attempts/s", "p50 ms", "p99 ms", "in database", "lost", "other"):
+    table = Table(
+        title=(
+            f"paced tablets: think {pacing.answer_think_s[0]:g}-{pacing.answer_think_s[1]:g} s before each answer, "
+            f"{pacing.help_think_s[0]:g}-{pacing.help_think_s[1]:g} s before each help input, {pacing.stop_after_s:g} s per run"
+        )
+    )
+    for column in (
+        "database",
+        "tablets",
+        "run s",
+        "attempts",
+        "attempts/s",
+        "p50 ms",
+        "p99 ms",
+        "in database",
+        "lost",
+        "other",
+    ):
         table.add_column(column, justify="right")
     session_seconds = pacing.stop_after_s + 600.0  # no session ends during the run
     with tempfile.TemporaryDirectory() as tmp:
@@ -353,47 +440,104 @@ def paced(console: Console, tablet_counts: tuple[int, ...], pacing: Pacing, back
         for backend in backends:
             for n in tablet_counts:
                 if backend == "sqlite":
-                    result = run(n, session_seconds=session_seconds, db_url=database_url(str(workdir / f"paced-{n}.db")),
-                                 workdir=workdir, console=console, pacing=pacing)
+                    result = run(
+                        n,
+                        session_seconds=session_seconds,
+                        db_url=database_url(str(workdir / f"paced-{n}.db")),
+                        workdir=workdir,
+                        console=console,
+                        pacing=pacing,
+                    )
                     row = _paced_row("SQLite (WAL, synchronous=FULL)", result)
                 else:
                     with ThrowawayPostgres() as pg:
-                        result = run(n, session_seconds=session_seconds, db_url=pg.url, workdir=workdir,
-                                     console=console, pacing=pacing)
+                        result = run(
+                            n,
+                            session_seconds=session_seconds,
+                            db_url=pg.url,
+                            workdir=workdir,
+                            console=console,
+                            pacing=pacing,
+                        )
                     row = _paced_row("PostgreSQL (own cluster)", result)
                 table.add_row(*row)
                 # each row as soon as it is measured, so a later failure keeps it
-                console.print(" | ".join(f"{column.header} {cell}" for column, cell in zip(table.columns, row, strict=True)), highlight=False)
+                console.print(
+                    " | ".join(
+                        f"{column.header} {cell}"
+                        for column, cell in zip(table.columns, row, strict=True)
+                    ),
+                    highlight=False,
+                )
     console.print(table)
-    console.print("one server process; latency is answer sent -> robot's reply received, on loopback; "
-                  "lost = acknowledged attempts missing from the database after the server stopped")
+    console.print(
+        "one server process; latency is answer sent -> robot's reply received, on loopback; "
+        "lost = acknowledged attempts missing from the database after the server stopped"
+    )
 
 
 def parse_options(argv: list[str]) -> dict[str, Any]:
     """Options after ``python -m benchmarks web_load`` (see ``--help``)."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks web_load")
-    parser.add_argument("--paced", action="store_true", help="classroom pacing (think time) instead of saturation")
+    parser.add_argument(
+        "--paced", action="store_true", help="classroom pacing (think time) instead of saturation"
+    )
     parser.add_argument("--tablets", type=int, nargs="+", default=None)
-    parser.add_argument("--think-scale", type=float, default=1.0,
-                        help="multiply the think times (20-60 s, help 2-6 s) by this for a shorter run, e.g. 0.1")
-    parser.add_argument("--run-seconds", type=float, default=None, help="how long paced tablets keep answering (default 120)")
-    parser.add_argument("--backends", nargs="+", default=["sqlite", "postgresql"], choices=["sqlite", "postgresql"])
-    parser.add_argument("--session-seconds", type=float, default=None, help="saturated runs: session length")
-    parser.add_argument("--db", default=None, help="saturated runs: database URL (default: a SQLite file in a temporary folder)")
+    parser.add_argument(
+        "--think-scale",
+        type=float,
+        default=1.0,
+        help="multiply the think times (20-60 s, help 2-6 s) by this for a shorter run, e.g. 0.1",
+    )
+    parser.add_argument(
+        "--run-seconds",
+        type=float,
+        default=None,
+        help="how long paced tablets keep answering (default 120)",
+    )
+    parser.add_argument(
+        "--backends", nargs="+", default=["sqlite", "postgresql"], choices=["sqlite", "postgresql"]
+    )
+    parser.add_argument(
+        "--session-seconds", type=float, default=None, help="saturated runs: session length"
+    )
+    parser.add_argument(
+        "--db",
+        default=None,
+        help="saturated runs: database URL (default: a SQLite file in a temporary folder)",
+    )
     args = parser.parse_args(argv)
-    return {"session_seconds": args.session_seconds, "db": args.db, "paced_run": args.paced, "tablets": tuple(args.tablets) if args.tablets else None,
-            "think_scale": args.think_scale, "run_seconds": args.run_seconds, "backends": tuple(args.backends)}
+    return {
+        "session_seconds": args.session_seconds,
+        "db": args.db,
+        "paced_run": args.paced,
+        "tablets": tuple(args.tablets) if args.tablets else None,
+        "think_scale": args.think_scale,
+        "run_seconds": args.run_seconds,
+        "backends": tuple(args.backends),
+    }
 
 
-def main(quick: bool = False, console: Console | None = None, argv: list[str] | None = None) -> None:
+def main(
+    quick: bool = False, console: Console | None = None, argv: list[str] | None = None
+) -> None:
     """``python -m benchmarks web_load [--paced] [--tablets N ...] [--think-scale S] ...``"""
     benchmark(quick=quick, console=console or Console(), **parse_options(argv or []))
 
 
-def benchmark(*, quick: bool, console: Console, tablet_counts: tuple[int, ...] = (50, 200),
-              session_seconds: float | None = None, db: str | None = None, paced_run: bool = False,
-              tablets: tuple[int, ...] | None = None, think_scale: float = 1.0, run_seconds: float | None = None,
-              backends: tuple[str, ...] = ("sqlite", "postgresql")) -> None:
+def benchmark(
+    *,
+    quick: bool,
+    console: Console,
+    tablet_counts: tuple[int, ...] = (50, 200),
+    session_seconds: float | None = None,
+    db: str | None = None,
+    paced_run: bool = False,
+    tablets: tuple[int, ...] | None = None,
+    think_scale: float = 1.0,
+    run_seconds: float | None = None,
+    backends: tuple[str, ...] = ("sqlite", "postgresql"),
+) -> None:
     model = build_model(load_params("paper"))
     solve_cached(model, time_limit=SOLVER_TIME_LIMIT)  # the server then loads it from the cache
     if paced_run:
@@ -404,8 +548,21 @@ def benchmark(*, quick: bool, console: Console, tablet_counts: tuple[int, ...] =
         return
     tablet_counts = tablets or tablet_counts
     seconds = session_seconds if session_seconds is not None else (5.0 if quick else 20.0)
-    table = Table(title=f"web server under load: whole sessions of {seconds:g} s, answers as fast as replies come")
-    for column in ("tablets", "run s", "attempts", "server CPU ms/attempt", "attempts/s", "p50 ms", "p99 ms", "in database", "lost", "other"):
+    table = Table(
+        title=f"web server under load: whole sessions of {seconds:g} s, answers as fast as replies come"
+    )
+    for column in (
+        "tablets",
+        "run s",
+        "attempts",
+        "server CPU ms/attempt",
+        "attempts/s",
+        "p50 ms",
+        "p99 ms",
+        "in database",
+        "lost",
+        "other",
+    ):
         table.add_column(column, justify="right")
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp)
@@ -413,9 +570,13 @@ def benchmark(*, quick: bool, console: Console, tablet_counts: tuple[int, ...] =
             url = database_url(db) if db else database_url(str(workdir / f"load-{n}.db"))
             result = run(n, session_seconds=seconds, db_url=url, workdir=workdir, console=console)
             table.add_row(*_row(result))
-    backend = "PostgreSQL" if db and db.startswith("postgresql") else "SQLite (WAL, synchronous=FULL)"
+    backend = (
+        "PostgreSQL" if db and db.startswith("postgresql") else "SQLite (WAL, synchronous=FULL)"
+    )
     console.print(table)
-    console.print(f"database: {backend}; one server process; latency is answer sent -> robot's reply received, on loopback")
+    console.print(
+        f"database: {backend}; one server process; latency is answer sent -> robot's reply received, on loopback"
+    )
 
 
 if __name__ == "__main__":

@@ -98,8 +98,25 @@ class CampaignResult:
 # --- mutation ----------------------------------------------------------------------------
 
 _GENERIC_TOKENS = (
-    b"0", b"-1", b"1e999", b"nan", b"Infinity", b"-0", b"null", b"true", b"[]", b"{}", b'""',
-    b"\xff\xfe", b"\x00", b"\n", b"\r\n", b",", b'"', b"\\", b"\xe2\x80\xae",
+    b"0",
+    b"-1",
+    b"1e999",
+    b"nan",
+    b"Infinity",
+    b"-0",
+    b"null",
+    b"true",
+    b"[]",
+    b"{}",
+    b'""',
+    b"\xff\xfe",
+    b"\x00",
+    b"\n",
+    b"\r\n",
+    b",",
+    b'"',
+    b"\\",
+    b"\xe2\x80\xae",
 )
 
 
@@ -107,7 +124,9 @@ def _digits(rng: random.Random) -> bytes:
     return b"9" * rng.choice((19, 20, 310, 4301, 5000, 20_000))
 
 
-def mutate(data: bytes, rng: random.Random, tokens: tuple[bytes, ...], seeds: tuple[bytes, ...]) -> bytes:
+def mutate(
+    data: bytes, rng: random.Random, tokens: tuple[bytes, ...], seeds: tuple[bytes, ...]
+) -> bytes:
     """One to four random edits of ``data``."""
     out = bytearray(data)
     for _ in range(rng.randint(1, 4)):
@@ -130,7 +149,7 @@ def mutate(data: bytes, rng: random.Random, tokens: tuple[bytes, ...], seeds: tu
             i = rng.choice(digits) if digits else at
             out[i : i + 1] = _digits(rng)
         elif kind == 5:
-            out[at:at] = rng.choice((b"[", b"{\"a\":", b"(")) * rng.choice((100, 1000, 100_000))
+            out[at:at] = rng.choice((b"[", b'{"a":', b"(")) * rng.choice((100, 1000, 100_000))
         elif kind == 6:  # one character many times
             out[at:at] = bytes([rng.randrange(256)]) * rng.choice((1000, 150_000))
         elif kind == 7:  # splice another seed
@@ -259,7 +278,9 @@ def _params(data: bytes) -> object:
 def _bank(suffix: str) -> Callable[[bytes], object]:
     def run(data: bytes) -> object:
         with _as_file(data, suffix) as path, warnings.catch_warnings():
-            warnings.simplefilter("ignore", TestOverlapWarning)  # test questions are left out, and said so
+            warnings.simplefilter(
+                "ignore", TestOverlapWarning
+            )  # test questions are left out, and said so
             bank = ProblemBank.from_file(path)
             problems = load_problems(path)
         for problem in problems[:1]:  # a valid problem must get its help activities
@@ -304,13 +325,42 @@ def _grid(data: bytes) -> object:
 
 _EVENTS = [
     Event("p1", "pomdp", 1, 1_700_000_000_000, EventType.SESSION_START),
-    Event("p1", "pomdp", 1, 1_700_000_001_000, EventType.PROBLEM_SHOWN, "q3", {"dividend": 84, "divisor": 4, "level": 2}),
-    Event("p1", "pomdp", 1, 1_700_000_013_500, EventType.ATTEMPT_WRONG, "q3",
-          {"answer": "16 R 1", "seconds": 12.5, "attempt": 1}),
-    Event("p1", "pomdp", 1, 1_700_000_013_600, EventType.DECISION, "q3",
-          {"action": "hint", "action_values": [1.5, -0.25], "belief": [0.5, 0.25, 0.25], "alternative_action": "none",
-           "robot": {"name": "nao", "tags": [1, 2]}}),
-    Event("p2", "control", 2, 5, EventType.SESSION_END, None, {"reason": "time", "mid_problem": False}),
+    Event(
+        "p1",
+        "pomdp",
+        1,
+        1_700_000_001_000,
+        EventType.PROBLEM_SHOWN,
+        "q3",
+        {"dividend": 84, "divisor": 4, "level": 2},
+    ),
+    Event(
+        "p1",
+        "pomdp",
+        1,
+        1_700_000_013_500,
+        EventType.ATTEMPT_WRONG,
+        "q3",
+        {"answer": "16 R 1", "seconds": 12.5, "attempt": 1},
+    ),
+    Event(
+        "p1",
+        "pomdp",
+        1,
+        1_700_000_013_600,
+        EventType.DECISION,
+        "q3",
+        {
+            "action": "hint",
+            "action_values": [1.5, -0.25],
+            "belief": [0.5, 0.25, 0.25],
+            "alternative_action": "none",
+            "robot": {"name": "nao", "tags": [1, 2]},
+        },
+    ),
+    Event(
+        "p2", "control", 2, 5, EventType.SESSION_END, None, {"reason": "time", "mid_problem": False}
+    ),
 ]
 
 
@@ -321,7 +371,11 @@ def _event_logs() -> tuple[bytes, bytes, bytes]:
         with lines.open("w") as out:
             write_jsonl(_EVENTS, out)
         write_parquet(_EVENTS, Path(folder) / "events.parquet")
-        return to_csv_text(_EVENTS).encode(), lines.read_bytes(), (Path(folder) / "events.parquet").read_bytes()
+        return (
+            to_csv_text(_EVENTS).encode(),
+            lines.read_bytes(),
+            (Path(folder) / "events.parquet").read_bytes(),
+        )
 
 
 _GRIDS = (
@@ -341,7 +395,13 @@ def _problem_file(name: str) -> bytes:
 
 
 _BANK_ROWS = [
-    {"id": "a1", "dividend": 84, "divisor": 4, "level": 2, "word_text": "84 stickers shared by 4 friends"},
+    {
+        "id": "a1",
+        "dividend": 84,
+        "divisor": 4,
+        "level": 2,
+        "word_text": "84 stickers shared by 4 friends",
+    },
     {"id": "a2", "dividend": 97, "divisor": 5, "level": 4},
     {"id": "a3", "dividend": 12345, "divisor": 7, "level": 5, "word_text": ""},
 ]
@@ -349,7 +409,9 @@ _BANK_ROWS = [
 
 def _tiger_policy() -> tuple[bytes, bytes]:
     """A small real policy as JSON and as pomdp-solve's .alpha text."""
-    policy = QMDPSolver().solve(read_pomdp(resources.files("atpomdp.pomdp").joinpath("problems", "tiger.pomdp")))
+    policy = QMDPSolver().solve(
+        read_pomdp(resources.files("atpomdp.pomdp").joinpath("problems", "tiger.pomdp"))
+    )
     with tempfile.TemporaryDirectory() as folder:
         policy.save(Path(folder) / "p.json")
         policy.save(Path(folder) / "p.alpha")
@@ -358,43 +420,160 @@ def _tiger_policy() -> tuple[bytes, bytes]:
 
 def targets() -> list[Target]:
     """Every parser of user input, with its seeds."""
-    csv_bank = ("id,dividend,divisor,level,word_text\n" + "".join(
-        f"{r['id']},{r['dividend']},{r['divisor']},{r['level']},{r.get('word_text', '')}\n" for r in _BANK_ROWS
-    )).encode()
+    csv_bank = (
+        "id,dividend,divisor,level,word_text\n"
+        + "".join(
+            f"{r['id']},{r['dividend']},{r['divisor']},{r['level']},{r.get('word_text', '')}\n"
+            for r in _BANK_ROWS
+        )
+    ).encode()
     policy_json, policy_alpha = _tiger_policy()
     log_csv, log_jsonl, log_parquet = _event_logs()
     return [
-        Target("answer (tablet, terminal)", _answer, (NotAnAnswer,),
-               (b"16", b"16 R 1", b"16r1", b"16 remainder 1", b"016, rem. 03", b"3/4", b"12,000", b"1.5", b"-3"),
-               (b"R", b"rem", b"remainder", b" ", b"/", b".", b":")),
-        Target("terminal tutor line", _terminal_line, (NotAnAnswer, ValueError),
-               (b"16 @ 20", b"16 R 1 @ 12.5", b"abc @ 3", b"4"), (b"@", b" @ ", b"3600", b".5")),
-        Target("tablet websocket message", _tablet_message, (BadMessage,),
-               (b'{"type": "answer", "text": "16 R 1", "seconds": 12.5, "position": "abc"}',
-                b'{"type": "help", "value": "4", "position": "abc"}', b'{"type": "start"}', b'{"type": "ping"}',
-                b'{"type": "test_answer", "question": 2, "text": "3", "version": 1}'),
-               (b'"seconds": ', b'"type": ', b"1e309")),
-        Target("parameter file (JSON)", _params, (ParamsError,), (_preset_text("paper"), _preset_text("variant")),
-               (b'"K 0"', b'"no-action"', b'"dance", ', b"0.85", b"1.0, ")),
-        Target("problem bank (JSON)", _bank(".json"), (ProblemFileError,),
-               (json.dumps(_BANK_ROWS).encode(), json.dumps({"problems": _BANK_ROWS}).encode()),
-               (b'"dividend": ', b"12", b"true")),
-        Target("problem bank (CSV)", _bank(".csv"), (ProblemFileError,), (csv_bank,), (b",", b'"', b"\n", b"12")),
-        Target(".pomdp model", _pomdp, (PomdpFormatError,),
-               (_problem_file("tiger"), _problem_file("cheese"), _problem_file("onedim")),
-               (b"states: ", b"actions: ", b"T: * : * : * ", b"uniform", b"identity", b"discount: ", b"R: * : * : * : * "),
-               time_per_byte_s=PER_BYTE_S),
-        Target(".pomdpx model", _pomdpx, (PomdpxFormatError,), (resources.files("atpomdp.pomdp").joinpath("problems", "tiger.pomdpx").read_bytes(),),
-               (b"<Entry>", b"</Entry>", b"<Instance>", b"<ProbTable>", b"identity", b"uniform", b"<!DOCTYPE a [", b"&#"),
-               time_per_byte_s=PER_BYTE_S),
-        Target("policy file (JSON)", _policy(".json"), (PolicyFileError,), (policy_json,), (b'"alphas": ', b"1e308")),
-        Target("policy file (.alpha)", _policy(".alpha"), (PolicyFileError,), (policy_alpha,), (b"1e308", b"\n\n"),
-               time_per_byte_s=PER_BYTE_S),
-        Target("event log (CSV)", _event_log(".csv"), (EventLogError,), (log_csv,),
-               (b",", b'"', b"\n", b'{"a":', b"attempt_right", b"99999999999"), time_per_byte_s=PER_BYTE_S),
-        Target("event log (JSON lines)", _event_log(".jsonl"), (EventLogError,), (log_jsonl,),
-               (b'"data": ', b'"session_number": ', b'"type": "observation"', b"\n"), time_per_byte_s=PER_BYTE_S),
-        Target("event log (Parquet)", _event_log(".parquet"), (EventLogError,), (log_parquet,), (b"PAR1", b"\x00" * 8)),
-        Target("sweep grid (YAML)", _grid, (GridError,), _GRIDS,
-               (b"seeds: ", b"axes:", b"base:", b"  learning_rate: ", b"&a [", b"*a", b"!!python/object", b": [", b"- ")),
+        Target(
+            "answer (tablet, terminal)",
+            _answer,
+            (NotAnAnswer,),
+            (
+                b"16",
+                b"16 R 1",
+                b"16r1",
+                b"16 remainder 1",
+                b"016, rem. 03",
+                b"3/4",
+                b"12,000",
+                b"1.5",
+                b"-3",
+            ),
+            (b"R", b"rem", b"remainder", b" ", b"/", b".", b":"),
+        ),
+        Target(
+            "terminal tutor line",
+            _terminal_line,
+            (NotAnAnswer, ValueError),
+            (b"16 @ 20", b"16 R 1 @ 12.5", b"abc @ 3", b"4"),
+            (b"@", b" @ ", b"3600", b".5"),
+        ),
+        Target(
+            "tablet websocket message",
+            _tablet_message,
+            (BadMessage,),
+            (
+                b'{"type": "answer", "text": "16 R 1", "seconds": 12.5, "position": "abc"}',
+                b'{"type": "help", "value": "4", "position": "abc"}',
+                b'{"type": "start"}',
+                b'{"type": "ping"}',
+                b'{"type": "test_answer", "question": 2, "text": "3", "version": 1}',
+            ),
+            (b'"seconds": ', b'"type": ', b"1e309"),
+        ),
+        Target(
+            "parameter file (JSON)",
+            _params,
+            (ParamsError,),
+            (_preset_text("paper"), _preset_text("variant")),
+            (b'"K 0"', b'"no-action"', b'"dance", ', b"0.85", b"1.0, "),
+        ),
+        Target(
+            "problem bank (JSON)",
+            _bank(".json"),
+            (ProblemFileError,),
+            (json.dumps(_BANK_ROWS).encode(), json.dumps({"problems": _BANK_ROWS}).encode()),
+            (b'"dividend": ', b"12", b"true"),
+        ),
+        Target(
+            "problem bank (CSV)",
+            _bank(".csv"),
+            (ProblemFileError,),
+            (csv_bank,),
+            (b",", b'"', b"\n", b"12"),
+        ),
+        Target(
+            ".pomdp model",
+            _pomdp,
+            (PomdpFormatError,),
+            (_problem_file("tiger"), _problem_file("cheese"), _problem_file("onedim")),
+            (
+                b"states: ",
+                b"actions: ",
+                b"T: * : * : * ",
+                b"uniform",
+                b"identity",
+                b"discount: ",
+                b"R: * : * : * : * ",
+            ),
+            time_per_byte_s=PER_BYTE_S,
+        ),
+        Target(
+            ".pomdpx model",
+            _pomdpx,
+            (PomdpxFormatError,),
+            (resources.files("atpomdp.pomdp").joinpath("problems", "tiger.pomdpx").read_bytes(),),
+            (
+                b"<Entry>",
+                b"</Entry>",
+                b"<Instance>",
+                b"<ProbTable>",
+                b"identity",
+                b"uniform",
+                b"<!DOCTYPE a [",
+                b"&#",
+            ),
+            time_per_byte_s=PER_BYTE_S,
+        ),
+        Target(
+            "policy file (JSON)",
+            _policy(".json"),
+            (PolicyFileError,),
+            (policy_json,),
+            (b'"alphas": ', b"1e308"),
+        ),
+        Target(
+            "policy file (.alpha)",
+            _policy(".alpha"),
+            (PolicyFileError,),
+            (policy_alpha,),
+            (b"1e308", b"\n\n"),
+            time_per_byte_s=PER_BYTE_S,
+        ),
+        Target(
+            "event log (CSV)",
+            _event_log(".csv"),
+            (EventLogError,),
+            (log_csv,),
+            (b",", b'"', b"\n", b'{"a":', b"attempt_right", b"99999999999"),
+            time_per_byte_s=PER_BYTE_S,
+        ),
+        Target(
+            "event log (JSON lines)",
+            _event_log(".jsonl"),
+            (EventLogError,),
+            (log_jsonl,),
+            (b'"data": ', b'"session_number": ', b'"type": "observation"', b"\n"),
+            time_per_byte_s=PER_BYTE_S,
+        ),
+        Target(
+            "event log (Parquet)",
+            _event_log(".parquet"),
+            (EventLogError,),
+            (log_parquet,),
+            (b"PAR1", b"\x00" * 8),
+        ),
+        Target(
+            "sweep grid (YAML)",
+            _grid,
+            (GridError,),
+            _GRIDS,
+            (
+                b"seeds: ",
+                b"axes:",
+                b"base:",
+                b"  learning_rate: ",
+                b"&a [",
+                b"*a",
+                b"!!python/object",
+                b": [",
+                b"- ",
+            ),
+        ),
     ]

@@ -61,7 +61,9 @@ def paper_policy(paper_model, policy_cache):
     the tests' solver settings, so servers and CLIs started by the tests load it too."""
     policy = AlphaVectorPolicy.load(PAPER_POLICY_FILE)
     policy.check_model(paper_model)
-    path = cached_policy_path(paper_model, time_limit=TEST_SOLVER_TIME_LIMIT, directory=policy_cache)
+    path = cached_policy_path(
+        paper_model, time_limit=TEST_SOLVER_TIME_LIMIT, directory=policy_cache
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     policy.save(path)
     return policy
@@ -115,7 +117,9 @@ def postgresql_schema(postgresql_database: URL) -> Callable[[], AbstractContextM
             # These tests check behaviour, not PostgreSQL's durability: not waiting for the WAL
             # flush at each commit makes them several times faster.
             options = f"-csearch_path={schema} -csynchronous_commit=off"
-            yield postgresql_database.update_query_dict({"options": options}).render_as_string(hide_password=False)
+            yield postgresql_database.update_query_dict({"options": options}).render_as_string(
+                hide_password=False
+            )
         finally:
             with admin.connect() as connection:
                 connection.exec_driver_sql(f'DROP SCHEMA "{schema}" CASCADE')

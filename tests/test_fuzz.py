@@ -37,8 +37,13 @@ def _mutants(target: Target) -> st.SearchStrategy[bytes]:
 def test_every_input_is_a_result_or_the_parsers_own_error(target: Target) -> None:
     result = CampaignResult(target.name)
 
-    @settings(max_examples=SUITE_INPUTS, deadline=None, database=None, derandomize=True,
-              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    @settings(
+        max_examples=SUITE_INPUTS,
+        deadline=None,
+        database=None,
+        derandomize=True,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
     @given(_mutants(target))
     def one_input(data: bytes) -> None:
         before = (result.other_exception, result.over_budget)

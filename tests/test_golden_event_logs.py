@@ -70,7 +70,9 @@ def check_golden(name: str, lines: Iterable[str]) -> None:
     actual = text.splitlines()
     for i, (want, got) in enumerate(zip(expected, actual, strict=False), start=1):
         assert got == want, f"{path.name}: line {i} differs"
-    assert len(actual) == len(expected), f"{path.name}: {len(actual)} lines, golden has {len(expected)}"
+    assert len(actual) == len(expected), (
+        f"{path.name}: {len(actual)} lines, golden has {len(expected)}"
+    )
 
 
 STUDY = dict(per_arm=2, sessions=3, minutes=6.0, seed=2019, solver_time_limit=3.0, workers=1)
@@ -106,8 +108,31 @@ def test_vectorized_study_log_is_golden(paper_policy) -> None:
 #: One line per input: timed answers, and bare numbers for tutorial boxes and tic-tac-toe
 #: cells (an untimed answer takes 0 seconds here, see below).
 TERMINAL_SCRIPT = [
-    "1 @ 20", "abc @ 3", "2 @ 25", "0", "4", "8", "12 @ 14", "3 @ 40", "1", "2", "5", "6",
-    "7 @ 9", "0", "0", "0", "0", "0", "0", "9 @ 31", "3", "7", "24 @ 18", "5 @ 12", "8",
+    "1 @ 20",
+    "abc @ 3",
+    "2 @ 25",
+    "0",
+    "4",
+    "8",
+    "12 @ 14",
+    "3 @ 40",
+    "1",
+    "2",
+    "5",
+    "6",
+    "7 @ 9",
+    "0",
+    "0",
+    "0",
+    "0",
+    "0",
+    "0",
+    "9 @ 31",
+    "3",
+    "7",
+    "24 @ 18",
+    "5 @ 12",
+    "8",
 ] * 16
 
 
@@ -120,9 +145,22 @@ def _terminal_session(
     runner = CliRunner()
     for _ in range(2):  # two sessions: the first ends on the time limit, the second resumes
         args = [
-            "tutor", "--student", student, "--condition", condition, "--db", str(db),
-            "--policy", str(POLICY_FILE), "--simulated-time", "--minutes", "1.5",
-            "--pretest-level", "2", "--group", "hard",
+            "tutor",
+            "--student",
+            student,
+            "--condition",
+            condition,
+            "--db",
+            str(db),
+            "--policy",
+            str(POLICY_FILE),
+            "--simulated-time",
+            "--minutes",
+            "1.5",
+            "--pretest-level",
+            "2",
+            "--group",
+            "hard",
         ]
         result = runner.invoke(app, args, input="\n".join(TERMINAL_SCRIPT) + "\nquit\n")
         assert result.exit_code == 0, result.output

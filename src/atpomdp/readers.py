@@ -74,9 +74,13 @@ def parse_json(text: str, origin: str, error: type[ValueError]) -> Any:
     try:
         return json.loads(text, parse_int=_bounded_int)
     except json.JSONDecodeError as exc:
-        raise error(f"{origin}, line {exc.lineno}, column {exc.colno}: not valid JSON: {exc.msg}.") from None
+        raise error(
+            f"{origin}, line {exc.lineno}, column {exc.colno}: not valid JSON: {exc.msg}."
+        ) from None
     except RecursionError:  # json's C scanner guards its own depth: about 1,000 levels
-        raise error(f"{origin}: JSON nested too deeply (arrays and objects inside each other).") from None
+        raise error(
+            f"{origin}: JSON nested too deeply (arrays and objects inside each other)."
+        ) from None
     except _TooManyDigits as exc:
         where = text.find(exc.text)
         raise error(

@@ -40,9 +40,13 @@ def database_url(db: str | None) -> str:
     return db if "://" in db else default_sqlite_url(db)
 
 
-def load_policy(model: TabularPOMDP, policy_file: Path | None, time_limit: float = DEFAULT_TIME_LIMIT,
-                progress: Callable[[BoundsSnapshot], None] | None = None,
-                cache_dir: Path | None = None) -> AlphaVectorPolicy:
+def load_policy(
+    model: TabularPOMDP,
+    policy_file: Path | None,
+    time_limit: float = DEFAULT_TIME_LIMIT,
+    progress: Callable[[BoundsSnapshot], None] | None = None,
+    cache_dir: Path | None = None,
+) -> AlphaVectorPolicy:
     """The policy from a file, or solved (and cached in ``cache_dir``, by default the
     domain's cache directory) for the model."""
     if policy_file is not None:
@@ -74,6 +78,12 @@ def build_runtime(
     store = SqlStore(sql)
     bank = ProblemBank.from_file(bank_file) if bank_file else ProblemBank.default()
     engine = TutorEngine(
-        params=p, model=model, policy=LookaheadPolicy(model, policy), store=store, bank=bank, settings=settings, clock=clock
+        params=p,
+        model=model,
+        policy=LookaheadPolicy(model, policy),
+        store=store,
+        bank=bank,
+        settings=settings,
+        clock=clock,
     )
     return Runtime(p, model, policy, store, engine)

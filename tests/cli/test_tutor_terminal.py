@@ -42,4 +42,10 @@ def test_empty_boxes_are_dots_and_the_box_to_fill_is_a_question_mark() -> None:
 
 def test_tic_tac_toe_squares_are_numbered_1_to_9() -> None:
     drawn = plain(tutor.render_board(["X", None, None, None, "O", None, None, None, None]))
-    assert drawn.splitlines() == [" X | 2 | 3", "---+---+---", " 4 | O | 6", "---+---+---", " 7 | 8 | 9"]
+    assert drawn.splitlines() == [
+        " X | 2 | 3",
+        "---+---+---",
+        " 4 | O | 6",
+        "---+---+---",
+        " 7 | 8 | 9",
+    ]

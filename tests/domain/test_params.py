@@ -325,7 +325,9 @@ def test_missing_file_names_it_and_the_presets(tmp_path: Path) -> None:
 def test_unreadable_bytes_are_a_params_error(tmp_path: Path) -> None:
     path = tmp_path / "latin1.json"
     path.write_bytes(b'{"discount": 0.85, "name": "\xe9l\xe8ve"}')
-    with pytest.raises(ParamsError, match="^" + re.escape(f"{path}, line 1: the parameter file is not UTF-8 text")):
+    with pytest.raises(
+        ParamsError, match="^" + re.escape(f"{path}, line 1: the parameter file is not UTF-8 text")
+    ):
         load_params(path)
 
 
@@ -355,12 +357,21 @@ def test_hostile_json_is_a_params_error(tmp_path: Path, text: str, fragment: str
     ("field", "labels", "fragment"),
     [
         ("knowledge_states", ["K 0", "K1", "K2", "K3"], "field 'knowledge_states.0' is 'K 0'"),
-        ("actions", ["no-action", "", "worked-example", "hint", "think-aloud", "break"], "field 'actions.1' is ''"),
-        ("actions", ["no-action", "hint", "worked-example", "hint", "think-aloud", "break"],
-         "field 'actions.3' repeats 'hint' (already actions.1)"),
+        (
+            "actions",
+            ["no-action", "", "worked-example", "hint", "think-aloud", "break"],
+            "field 'actions.1' is ''",
+        ),
+        (
+            "actions",
+            ["no-action", "hint", "worked-example", "hint", "think-aloud", "break"],
+            "field 'actions.3' repeats 'hint' (already actions.1)",
+        ),
         ("speed_obs", ["slow", "med", "slow"], "field 'speed_obs.2' repeats 'slow'"),
     ],
 )
-def test_labels_must_be_distinct_names(tmp_path: Path, field: str, labels: list[str], fragment: str) -> None:
+def test_labels_must_be_distinct_names(
+    tmp_path: Path, field: str, labels: list[str], fragment: str
+) -> None:
     message, _ = error_for(tmp_path, {**PAPER, field: labels})
     assert fragment in message

@@ -26,8 +26,19 @@ def log_file(tmp_path_factory, variant_events) -> Path:
 def test_fit_writes_a_parameter_file_and_a_report(log_file: Path, tmp_path: Path) -> None:
     out = tmp_path / "fitted.json"
     result = CliRunner().invoke(
-        app, ["fit", str(log_file), "--from-preset", "paper", "--out", str(out), "--folds", "2",
-              "--free", "prob_correct_answer,prob_speeds_for_high_engagement"],
+        app,
+        [
+            "fit",
+            str(log_file),
+            "--from-preset",
+            "paper",
+            "--out",
+            str(out),
+            "--folds",
+            "2",
+            "--free",
+            "prob_correct_answer,prob_speeds_for_high_engagement",
+        ],
     )
     assert result.exit_code == 0, result.output
     fitted = load_params(out)  # what every --params accepts

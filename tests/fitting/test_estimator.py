@@ -16,7 +16,9 @@ def _truth(params, estimate) -> float:
     values = np.atleast_1d(np.asarray(getattr(params, estimate.field), dtype=float))
     if "speeds" in estimate.field:
         values = values / values.sum()
-    return float(values[int(estimate.name.split("[")[1][:-1])] if "[" in estimate.name else values[0])
+    return float(
+        values[int(estimate.name.split("[")[1][:-1])] if "[" in estimate.name else values[0]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -40,11 +42,16 @@ def test_well_informed_entries_are_recovered(fitted) -> None:
 
 def test_the_fit_beats_its_start_and_keeps_what_it_cannot_learn(fitted, variant_sequences) -> None:
     assert fitted.loglik_ > fitted.start_loglik_
-    assert fitted.score(variant_sequences) == pytest.approx(fitted.loglik_ / variant_sequences.n_attempts)
+    assert fitted.score(variant_sequences) == pytest.approx(
+        fitted.loglik_ / variant_sequences.n_attempts
+    )
     paper = load_params("paper")
     assert fitted.params_.action_rewards == paper.action_rewards
     assert fitted.params_.discount == paper.discount
-    assert fitted.params_.action_prob_knowledge_gain_mult[0] == paper.action_prob_knowledge_gain_mult[0]
+    assert (
+        fitted.params_.action_prob_knowledge_gain_mult[0]
+        == paper.action_prob_knowledge_gain_mult[0]
+    )
     assert fitted.aic_ == pytest.approx(2 * fitted.n_params_ - 2 * fitted.loglik_)
 
 
@@ -53,7 +60,9 @@ def test_paper_children_fitted_from_variant_move_towards_paper() -> None:
     # The two presets differ only in multipliers; the knowledge ones differ most (9.9/7.5/6.0
     # against 8.4/6.0/4.5).
     events = simulate_model_children(paper, 1000, np.random.default_rng(5))
-    est = ATPOMDPEstimator("variant", free=["action_prob_knowledge_gain_mult"], intervals=None).fit(events)
+    est = ATPOMDPEstimator("variant", free=["action_prob_knowledge_gain_mult"], intervals=None).fit(
+        events
+    )
 
     def log_mult(p) -> np.ndarray:
         return np.log(p.action_prob_knowledge_gain_mult)
@@ -67,13 +76,19 @@ def test_em_and_direct_reach_the_same_maximum(variant_sequences) -> None:
     seqs = variant_sequences.subset(np.arange(100))
     free = ["prob_correct_answer", "prob_drop_for_low_engagement"]
     direct = ATPOMDPEstimator("paper", free=free, initial="deployed", intervals=None).fit(seqs)
-    em = ATPOMDPEstimator("paper", free=free, initial="deployed", method="em", intervals=None, tol=1e-9).fit(seqs)
+    em = ATPOMDPEstimator(
+        "paper", free=free, initial="deployed", method="em", intervals=None, tol=1e-9
+    ).fit(seqs)
     assert em.loglik_ == pytest.approx(direct.loglik_, abs=0.05)
-    assert np.allclose(em.params_.prob_correct_answer, direct.params_.prob_correct_answer, atol=2e-3)
+    assert np.allclose(
+        em.params_.prob_correct_answer, direct.params_.prob_correct_answer, atol=2e-3
+    )
 
 
 def test_follows_scikit_learn_conventions(variant_sequences) -> None:
-    est = ATPOMDPEstimator("paper", free=["prob_correct_answer"], intervals="bootstrap", n_bootstrap=5, random_state=3)
+    est = ATPOMDPEstimator(
+        "paper", free=["prob_correct_answer"], intervals="bootstrap", n_bootstrap=5, random_state=3
+    )
     assert set(est.get_params()) >= {"start", "free", "method", "intervals", "random_state"}
     twin = clone(est).set_params(intervals=None)
     assert twin.intervals is None and est.intervals == "bootstrap"

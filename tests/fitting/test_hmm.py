@@ -29,7 +29,9 @@ def _loglik_by_belief_updates(params, seqs, initial_by_level) -> float:
         predicted = np.einsum("ns,nst,nto->no", beliefs[rows], model.T[a], model.O[a])
         right = o < n_sp
         by_correctness = np.where(right, predicted[:, :n_sp].sum(1), predicted[:, n_sp:].sum(1))
-        total += np.log(np.where(seqs.speed_known[rows, t], predicted[np.arange(len(rows)), o], by_correctness)).sum()
+        total += np.log(
+            np.where(seqs.speed_known[rows, t], predicted[np.arange(len(rows)), o], by_correctness)
+        ).sum()
         # Bayes' rule on the observation; for a warm-up attempt, on its correctness alone
         # (the sum of the updates over that correctness' speeds).
         full = rules.update_beliefs(model, beliefs[rows], a, o)
@@ -48,7 +50,9 @@ def test_log_likelihood_matches_the_tutors_belief_updates(variant_sequences, pap
     space = ParameterSpace(paper_params)
     theta = space.theta0 + 0.1 * np.random.default_rng(0).standard_normal(space.size)
     problem = _Likelihood(space, seqs)
-    expected = _loglik_by_belief_updates(space.params(theta), seqs, space.initial_distribution(theta))
+    expected = _loglik_by_belief_updates(
+        space.params(theta), seqs, space.initial_distribution(theta)
+    )
     assert np.isclose(problem.loglik(theta), expected, rtol=1e-9)
 
 

@@ -33,10 +33,15 @@ def test_any_vector_is_a_valid_parameter_file(theta: np.ndarray) -> None:
 
 
 def test_held_fields_and_anchors_are_not_in_the_vector() -> None:
-    space = ParameterSpace(PAPER, free=["prob_correct_answer", "action_prob_knowledge_gain_mult"], initial="deployed")
+    space = ParameterSpace(
+        PAPER, free=["prob_correct_answer", "action_prob_knowledge_gain_mult"], initial="deployed"
+    )
     assert space.size == 4 + 5  # four probabilities, five multipliers (no-action anchors)
     names = [name for name, _ in space.entry_names()]
-    assert "action_prob_knowledge_gain_mult[0]" not in names and "action_prob_knowledge_gain_mult[5]" in names
+    assert (
+        "action_prob_knowledge_gain_mult[0]" not in names
+        and "action_prob_knowledge_gain_mult[5]" in names
+    )
     assert len(names) == space.n_file_parameters == 9
 
 

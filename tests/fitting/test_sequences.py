@@ -25,7 +25,9 @@ def test_a_tutor_log_is_rebuilt_as_the_tutor_observed_it(engine_events, paper_pa
     # sequences_from_events checks every rebuilt observation and action against the tutor's
     # own observation events and raises on the first difference.
     seqs = sequences_from_events(engine_events, paper_params)
-    attempts = [e for e in engine_events if e.type in (EventType.ATTEMPT_RIGHT, EventType.ATTEMPT_WRONG)]
+    attempts = [
+        e for e in engine_events if e.type in (EventType.ATTEMPT_RIGHT, EventType.ATTEMPT_WRONG)
+    ]
     assert seqs.n_attempts == len(attempts)
     assert len(seqs) == 6
     assert ((seqs.step == NEW_SESSION).sum(axis=1) == 1).all()  # two sessions: one carry-over
@@ -36,19 +38,25 @@ def test_a_tutor_log_is_rebuilt_as_the_tutor_observed_it(engine_events, paper_pa
 
 
 def test_a_log_made_with_another_speed_rule_is_refused(engine_events, paper_params) -> None:
-    index = next(i for i, e in enumerate(engine_events) if e.type is EventType.OBSERVATION and i > 200)
+    index = next(
+        i for i, e in enumerate(engine_events) if e.type is EventType.OBSERVATION and i > 200
+    )
     event = engine_events[index]
     flipped = "R-slow" if event.data["observation"] != "R-slow" else "R-fast"
     tampered = list(engine_events)
     tampered[index] = dataclasses.replace(event, data={**event.data, "observation": flipped})
-    with pytest.raises(FitDataError, match=rf"Child '{event.student_id}', attempt \d+ \(session \d\)"):
+    with pytest.raises(
+        FitDataError, match=rf"Child '{event.student_id}', attempt \d+ \(session \d\)"
+    ):
         sequences_from_events(tampered, paper_params)
 
 
 def test_a_child_without_a_pretest_level_is_refused(engine_events, paper_params) -> None:
     child = engine_events[0].student_id
     stripped = [
-        dataclasses.replace(e, data={}) if e.student_id == child and e.type in (EventType.SESSION_START, EventType.PRETEST) else e
+        dataclasses.replace(e, data={})
+        if e.student_id == child and e.type in (EventType.SESSION_START, EventType.PRETEST)
+        else e
         for e in engine_events
         if not (e.student_id == child and e.type is EventType.PRETEST)
     ]

@@ -750,7 +750,9 @@ def test_an_index_of_thousands_of_digits_is_out_of_range() -> None:
 
 
 @pytest.mark.parametrize("states, actions", [("100000", "2"), ("3000", "3")])
-def test_declared_sizes_over_the_limit_are_refused_before_allocating(states: str, actions: str) -> None:
+def test_declared_sizes_over_the_limit_are_refused_before_allocating(
+    states: str, actions: str
+) -> None:
     with pytest.raises(PomdpFormatError, match="more than the reader's limit") as info:
         parse_pomdp(_preamble(states, actions), origin="big.pomdp")
     assert info.value.line == 3 and "T array" in info.value.reason

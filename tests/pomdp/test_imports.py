@@ -27,7 +27,10 @@ def _imports() -> dict[str, set[str]]:
             elif isinstance(node, ast.Import):
                 targets.update(alias.name for alias in node.names)
         graph[_module_name(path)] = targets
-    return {module: {t for t in targets if t in graph and t != module} for module, targets in graph.items()}
+    return {
+        module: {t for t in targets if t in graph and t != module}
+        for module, targets in graph.items()
+    }
 
 
 def test_no_import_cycles_inside_the_toolkit() -> None:

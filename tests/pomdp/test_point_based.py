@@ -27,7 +27,9 @@ def _simplex(rng: np.random.Generator, n: int, k: int, sparsity: float) -> np.nd
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.integers(0, 10_000), st.integers(1, 9), st.integers(0, 40), st.sampled_from([0.0, 0.3, 0.7]))
+@given(
+    st.integers(0, 10_000), st.integers(1, 9), st.integers(0, 40), st.sampled_from([0.0, 0.3, 0.7])
+)
 def test_sawtooth_kernel_agrees_with_reference(seed: int, n: int, m: int, sparsity: float) -> None:
     rng = np.random.default_rng(seed)
     corner = rng.normal(0, 10, n)
@@ -44,8 +46,16 @@ def test_sawtooth_kernel_agrees_with_reference(seed: int, n: int, m: int, sparsi
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 10_000), st.integers(1, 8), st.integers(1, 8), st.integers(1, 6), st.integers(1, 30))
-def test_step_bounds_kernel_agrees_with_reference(seed: int, nx: int, ny: int, pairs: int, n_alpha: int) -> None:
+@given(
+    st.integers(0, 10_000),
+    st.integers(1, 8),
+    st.integers(1, 8),
+    st.integers(1, 6),
+    st.integers(1, 30),
+)
+def test_step_bounds_kernel_agrees_with_reference(
+    seed: int, nx: int, ny: int, pairs: int, n_alpha: int
+) -> None:
     rng = np.random.default_rng(seed)
     belief = _simplex(rng, nx, 1, 0.3)[0]
     step = rng.random((pairs, nx, ny)) * (rng.random((pairs, nx, ny)) > 0.4)
@@ -95,7 +105,9 @@ def test_classic_problems_converge_and_monte_carlo_agrees(name: str) -> None:
     lower, upper = policy.metadata["lower_bound"], policy.metadata["upper_bound"]
     assert lower <= upper <= lower + 1e-4 + 1e-9
     assert policy.value(model.b0) == pytest.approx(lower, abs=1e-9)
-    mean, se = discounted_return(model, policy, np.random.default_rng(0), n_episodes=3000, max_steps=200)
+    mean, se = discounted_return(
+        model, policy, np.random.default_rng(0), n_episodes=3000, max_steps=200
+    )
     assert lower - 4 * se - 1e-3 <= mean <= upper + 4 * se + 1e-3
 
 
@@ -118,7 +130,9 @@ def test_atpomdp_bounds_hold_and_improve_over_time() -> None:
     meta = policy.metadata
     assert meta["lower_bound"] <= meta["upper_bound"]
     assert meta["upper_bound"] - meta["lower_bound"] < 0.5
-    mean, se = discounted_return(model, policy, np.random.default_rng(1), n_episodes=4000, max_steps=80)
+    mean, se = discounted_return(
+        model, policy, np.random.default_rng(1), n_episodes=4000, max_steps=80
+    )
     assert meta["lower_bound"] - 4 * se - 0.05 <= mean <= meta["upper_bound"] + 4 * se + 0.05
 
 
@@ -153,8 +167,15 @@ def test_compiled_search_agrees_with_reference(seed: int) -> None:
     from atpomdp.pomdp.solvers.point_based import build_search
     from atpomdp.pomdp.sparse import as_sparse
 
-    model = random_pomdp(np.random.default_rng(seed), 5, 3, 3, discount=0.9, sparsity=0.4) if seed else build_model(load_params("paper"))
-    reference, compiled = build_search(as_sparse(model), "reference"), build_search(as_sparse(model))
+    model = (
+        random_pomdp(np.random.default_rng(seed), 5, 3, 3, discount=0.9, sparsity=0.4)
+        if seed
+        else build_model(load_params("paper"))
+    )
+    reference, compiled = (
+        build_search(as_sparse(model), "reference"),
+        build_search(as_sparse(model)),
+    )
     ref, comp = _run(reference, model, 40), _run(compiled, model, 40)
     np.testing.assert_allclose(np.array(comp), np.array(ref), rtol=0, atol=1e-9)
     assert compiled.n_vectors == reference.n_vectors and compiled.n_points == reference.n_points
@@ -166,7 +187,9 @@ def test_compiled_search_agrees_with_reference(seed: int) -> None:
 
 @settings(max_examples=12, deadline=None)
 @given(st.integers(0, 100_000), st.integers(2, 3), st.integers(2, 3), st.integers(2, 3))
-def test_point_based_bounds_bracket_the_exact_value(seed: int, n_s: int, n_a: int, n_o: int) -> None:
+def test_point_based_bounds_bracket_the_exact_value(
+    seed: int, n_s: int, n_a: int, n_o: int
+) -> None:
     """lower <= V*(b0) <= upper, with V* from our exact value iteration (itself bracketed)."""
     from atpomdp.pomdp.solvers import ExactValueIteration
 

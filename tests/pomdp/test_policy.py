@@ -260,7 +260,9 @@ def test_json_syntax_error_names_file_and_line(tmp_path: Path) -> None:
     text = json.dumps(valid_policy_dict(), indent=1).splitlines()
     text[3] = text[3] + " oops"
     path = write_json(tmp_path, "\n".join(text))
-    with pytest.raises(PolicyFileError, match="^" + re.escape(f"{path}, line 4, column ") + ".*not valid JSON"):
+    with pytest.raises(
+        PolicyFileError, match="^" + re.escape(f"{path}, line 4, column ") + ".*not valid JSON"
+    ):
         AlphaVectorPolicy.load(path)
 
 
@@ -417,7 +419,9 @@ def test_policy_file_error_is_a_value_error() -> None:
 def test_lookahead_policy_acts_greedily_on_its_action_values(seed: int) -> None:
     rng = np.random.default_rng(seed)
     model = random_pomdp(rng, 5, 3, 2, discount=0.8, sparsity=0.3)
-    vectors = AlphaVectorPolicy(rng.normal(size=(4, 5)), rng.integers(3, size=4), actions=model.actions)
+    vectors = AlphaVectorPolicy(
+        rng.normal(size=(4, 5)), rng.integers(3, size=4), actions=model.actions
+    )
     policy: Policy = LookaheadPolicy(model, vectors)
     belief = rng.dirichlet(np.ones(5))
     values = policy.action_values(belief)

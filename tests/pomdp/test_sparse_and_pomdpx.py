@@ -100,9 +100,13 @@ def test_dense_and_sparse_models_give_the_same_bounds(seed: int) -> None:
     explicit = SparsePOMDP(
         T=tuple(_with_explicit_zeros(model.T[a]) for a in range(model.n_actions)),
         O=tuple(_with_explicit_zeros(model.O[a]) for a in range(model.n_actions)),
-        R_as=model.R_as, b0=model.b0, discount=model.discount,
+        R_as=model.R_as,
+        b0=model.b0,
+        discount=model.discount,
     )
-    np.testing.assert_allclose(_bounds_after_trials(explicit), _bounds_after_trials(model), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        _bounds_after_trials(explicit), _bounds_after_trials(model), rtol=0, atol=1e-9
+    )
 
 
 def _with_explicit_zeros(dense: np.ndarray) -> sp.csr_matrix:
@@ -154,13 +158,28 @@ def test_pomdpx_factored_tables_flatten_into_products() -> None:
     "old, new, fragment",
     [
         ("<ProbTable>0.5 0.5</ProbTable>", "<ProbTable>0.5</ProbTable>", "needs 2 numbers"),
-        ("<Instance>listen *</Instance>", "<Instance>listen up</Instance>", "'up' is not a value of tiger_0"),
-        ('<Parameter type="TBL"><Entry><Instance>-</Instance>', '<Parameter type="DD"><Entry><Instance>-</Instance>', "only table parameters"),
-        ("<ValueTable>-1</ValueTable>", "<ValueTable>" + "9" * 5000 + "</ValueTable>", "too large for a float"),
+        (
+            "<Instance>listen *</Instance>",
+            "<Instance>listen up</Instance>",
+            "'up' is not a value of tiger_0",
+        ),
+        (
+            '<Parameter type="TBL"><Entry><Instance>-</Instance>',
+            '<Parameter type="DD"><Entry><Instance>-</Instance>',
+            "only table parameters",
+        ),
+        (
+            "<ValueTable>-1</ValueTable>",
+            "<ValueTable>" + "9" * 5000 + "</ValueTable>",
+            "too large for a float",
+        ),
         ("<ValueTable>-1</ValueTable>", "<ValueTable>one</ValueTable>", "bad number 'one'"),
         ("</RewardFunction>", "</RewardFunctio>", "not well-formed XML"),
-        ("<Parent>act tiger_0</Parent>\n    <Parameter type=\"TBL\">\n      <Entry><Instance>listen - -",
-         "<Parent>act tiger_9</Parent>\n    <Parameter type=\"TBL\">\n      <Entry><Instance>listen - -", "unknown or misplaced variable 'tiger_9'"),
+        (
+            '<Parent>act tiger_0</Parent>\n    <Parameter type="TBL">\n      <Entry><Instance>listen - -',
+            '<Parent>act tiger_9</Parent>\n    <Parameter type="TBL">\n      <Entry><Instance>listen - -',
+            "unknown or misplaced variable 'tiger_9'",
+        ),
     ],
 )
 def test_pomdpx_errors_name_file_line_and_element(old: str, new: str, fragment: str) -> None:
@@ -174,17 +193,23 @@ def test_pomdpx_errors_name_file_line_and_element(old: str, new: str, fragment: 
 
 
 def test_pomdpx_sizes_are_checked_before_allocating() -> None:
-    text = FACTORED_POMDPX.replace("<NumValues>3</NumValues></StateVar>", "<NumValues>" + "9" * 30 + "</NumValues></StateVar>")
+    text = FACTORED_POMDPX.replace(
+        "<NumValues>3</NumValues></StateVar>", "<NumValues>" + "9" * 30 + "</NumValues></StateVar>"
+    )
     with pytest.raises(PomdpxFormatError, match="positive integer"):
         parse_pomdpx(text)
-    text = FACTORED_POMDPX.replace("<NumValues>3</NumValues></StateVar>", "<NumValues>100000</NumValues></StateVar>")
+    text = FACTORED_POMDPX.replace(
+        "<NumValues>3</NumValues></StateVar>", "<NumValues>100000</NumValues></StateVar>"
+    )
     with pytest.raises(PomdpxFormatError, match="more than the reader's limit of 1,000"):
         parse_pomdpx(text, max_entries=1_000)
 
 
 # -- time limits and the compiled Monte-Carlo check ----------------------------------------
 def test_a_tiny_time_limit_returns_valid_bounds_and_a_policy() -> None:
-    model = as_sparse(random_pomdp(np.random.default_rng(5), 300, 4, 6, discount=0.95, sparsity=0.97))
+    model = as_sparse(
+        random_pomdp(np.random.default_rng(5), 300, 4, 6, discount=0.95, sparsity=0.97)
+    )
     outcome = PointBasedSolver(target_gap=1e-6, time_limit=0.01).run(model)
     meta = outcome.metadata
     assert meta["lower_bound"] <= meta["upper_bound"]

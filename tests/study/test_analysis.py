@@ -68,7 +68,9 @@ def score_data(points: int, with_score: bool = True) -> dict:
     return data
 
 
-def kid_events(kid: Kid, *, help_started: bool = True, decisions: bool = True, with_score: bool = True) -> list[Event]:
+def kid_events(
+    kid: Kid, *, help_started: bool = True, decisions: bool = True, with_score: bool = True
+) -> list[Event]:
     events: list[Event] = []
     clock = [1_000]
 
@@ -83,14 +85,26 @@ def kid_events(kid: Kid, *, help_started: bool = True, decisions: bool = True, w
         attempt = 1
         for step in steps:
             if step[0] in ("R", "W"):
-                add(EventType.ATTEMPT_RIGHT if step[0] == "R" else EventType.ATTEMPT_WRONG, number,
-                    answer="1", seconds=float(step[1]), attempt=attempt, speed="med")
+                add(
+                    EventType.ATTEMPT_RIGHT if step[0] == "R" else EventType.ATTEMPT_WRONG,
+                    number,
+                    answer="1",
+                    seconds=float(step[1]),
+                    attempt=attempt,
+                    speed="med",
+                )
                 add(EventType.OBSERVATION, number, observation=f"{step[0]}-med", action="no-action")
                 attempt = 1 if step[0] == "R" or attempt == 3 else attempt + 1
             else:
                 _, action, alternative = step
                 if decisions:
-                    add(EventType.DECISION, number, action=action, alternative_action=alternative, attempt=attempt)
+                    add(
+                        EventType.DECISION,
+                        number,
+                        action=action,
+                        alternative_action=alternative,
+                        attempt=attempt,
+                    )
                 if help_started:
                     add(EventType.HELP_STARTED, number, action=action, view={})
                     add(EventType.HELP_FINISHED, number, action=action)
@@ -109,48 +123,146 @@ def H(action: str, alternative: str) -> tuple:
 
 
 KIDS = (
-    Kid("F1", "fixed", 4, 8, (
-        (("W", 10), H("think-aloud", "hint"), ("R", 20), ("W", 30), H("think-aloud", "think-aloud"),
-         ("W", 12), H("hint", "worked-example"), ("R", 25)),
-        (("W", 5), H("think-aloud", "break"), ("W", 6), H("break", "break"), ("R", 40)),
-    )),
-    Kid("F2", "fixed", 8, 9, (
-        (("R", 15), ("W", 14), H("think-aloud", "no-action"), ("R", 16)),
-        (("W", 50), H("think-aloud", "interactive-tutorial"), ("W", 52), H("hint", "interactive-tutorial")),
-    )),
-    Kid("F3", "fixed", 2, 10, (
-        (("W", 9), H("think-aloud", "interactive-tutorial"), ("W", 8), H("hint", "interactive-tutorial"),
-         ("W", 7), ("W", 11), H("think-aloud", "worked-example"), ("R", 30)),
-    )),
-    Kid("F4", "fixed", 6, None, (  # no posttest: in the action analyses only
-        (("W", 20), H("think-aloud", "hint"), ("R", 21)),
-    )),
-    Kid("P1", "pomdp", 3, 12, (
-        (("W", 10), H("interactive-tutorial", "think-aloud"), ("R", 60), ("W", 9),
-         H("worked-example", "think-aloud"), ("R", 22)),
-        (("W", 3), H("break", "think-aloud"), ("R", 33), ("W", 35), H("no-action", "think-aloud"), ("W", 30)),
-    )),
-    Kid("P2", "pomdp", 10, 14, (
-        (("R", 12), ("W", 13), H("no-action", "think-aloud"), ("R", 14)),
-        (("R", 10), ("W", 11), H("hint", "think-aloud"), ("W", 12), H("hint", "hint")),
-    )),
-    Kid("P3", "pomdp", 0, 6, (
-        (("W", 40), H("interactive-tutorial", "think-aloud"), ("W", 41), H("interactive-tutorial", "hint"),
-         ("W", 42), ("W", 4), H("break", "think-aloud"), ("R", 50)),
-    )),
-    Kid("P4", "pomdp", 16, 16, (  # perfect pretest: excluded from the analysis
-        (("W", 10), H("no-action", "think-aloud"), ("R", 10)),
-    )),
+    Kid(
+        "F1",
+        "fixed",
+        4,
+        8,
+        (
+            (
+                ("W", 10),
+                H("think-aloud", "hint"),
+                ("R", 20),
+                ("W", 30),
+                H("think-aloud", "think-aloud"),
+                ("W", 12),
+                H("hint", "worked-example"),
+                ("R", 25),
+            ),
+            (("W", 5), H("think-aloud", "break"), ("W", 6), H("break", "break"), ("R", 40)),
+        ),
+    ),
+    Kid(
+        "F2",
+        "fixed",
+        8,
+        9,
+        (
+            (("R", 15), ("W", 14), H("think-aloud", "no-action"), ("R", 16)),
+            (
+                ("W", 50),
+                H("think-aloud", "interactive-tutorial"),
+                ("W", 52),
+                H("hint", "interactive-tutorial"),
+            ),
+        ),
+    ),
+    Kid(
+        "F3",
+        "fixed",
+        2,
+        10,
+        (
+            (
+                ("W", 9),
+                H("think-aloud", "interactive-tutorial"),
+                ("W", 8),
+                H("hint", "interactive-tutorial"),
+                ("W", 7),
+                ("W", 11),
+                H("think-aloud", "worked-example"),
+                ("R", 30),
+            ),
+        ),
+    ),
+    Kid(
+        "F4",
+        "fixed",
+        6,
+        None,
+        (  # no posttest: in the action analyses only
+            (("W", 20), H("think-aloud", "hint"), ("R", 21)),
+        ),
+    ),
+    Kid(
+        "P1",
+        "pomdp",
+        3,
+        12,
+        (
+            (
+                ("W", 10),
+                H("interactive-tutorial", "think-aloud"),
+                ("R", 60),
+                ("W", 9),
+                H("worked-example", "think-aloud"),
+                ("R", 22),
+            ),
+            (
+                ("W", 3),
+                H("break", "think-aloud"),
+                ("R", 33),
+                ("W", 35),
+                H("no-action", "think-aloud"),
+                ("W", 30),
+            ),
+        ),
+    ),
+    Kid(
+        "P2",
+        "pomdp",
+        10,
+        14,
+        (
+            (("R", 12), ("W", 13), H("no-action", "think-aloud"), ("R", 14)),
+            (("R", 10), ("W", 11), H("hint", "think-aloud"), ("W", 12), H("hint", "hint")),
+        ),
+    ),
+    Kid(
+        "P3",
+        "pomdp",
+        0,
+        6,
+        (
+            (
+                ("W", 40),
+                H("interactive-tutorial", "think-aloud"),
+                ("W", 41),
+                H("interactive-tutorial", "hint"),
+                ("W", 42),
+                ("W", 4),
+                H("break", "think-aloud"),
+                ("R", 50),
+            ),
+        ),
+    ),
+    Kid(
+        "P4",
+        "pomdp",
+        16,
+        16,
+        (  # perfect pretest: excluded from the analysis
+            (("W", 10), H("no-action", "think-aloud"), ("R", 10)),
+        ),
+    ),
 )
 SAMPLE = [k for k in KIDS if k.pre_points != 16]
 
 
 def helps(kid: Kid, session: int | None = None) -> list[tuple[str, str]]:
-    return [(s[1], s[2]) for i, steps in enumerate(kid.sessions, 1) if session in (None, i) for s in steps if s[0] == "H"]
+    return [
+        (s[1], s[2])
+        for i, steps in enumerate(kid.sessions, 1)
+        if session in (None, i)
+        for s in steps
+        if s[0] == "H"
+    ]
 
 
 def attempts(kid: Kid) -> list[tuple[bool, float]]:
-    return [(s[0] == "R", float(s[1])) for steps in kid.sessions for s in steps if s[0] in ("R", "W")]
+    return [
+        (s[0] == "R", float(s[1])) for steps in kid.sessions for s in steps if s[0] in ("R", "W")
+    ]
 
 
 def nlg(kid: Kid) -> float:
@@ -201,7 +313,9 @@ def test_perfect_pretest_is_excluded_from_the_whole_analysis(analysis):
     assert analysis.excluded_count() == 1
     assert "P4" not in {s.student_id for s in analysis.sample}
     assert "P4" not in {h.student_id for h in analysis.help_counts}
-    pomdp_total = next(r for r in analysis.action_rates if r.condition == "pomdp" and r.action == ALL_ACTIONS)
+    pomdp_total = next(
+        r for r in analysis.action_rates if r.condition == "pomdp" and r.action == ALL_ACTIONS
+    )
     assert pomdp_total.students == 3
     assert pomdp_total.total == sum(len(helps(k)) for k in SAMPLE if k.condition == "pomdp")
     assert analysis.comparison("nlg", "student").result.n_b == 3
@@ -212,7 +326,11 @@ def test_perfect_pretest_is_excluded_from_the_whole_analysis(analysis):
 
 def test_help_counts_per_student_per_session(analysis):
     counts = {(h.student_id, h.session_number, h.action): h.count for h in analysis.help_counts}
-    assert len(counts) == len(analysis.help_counts) == sum(len(k.sessions) for k in SAMPLE) * len(ACTIONS)
+    assert (
+        len(counts)
+        == len(analysis.help_counts)
+        == sum(len(k.sessions) for k in SAMPLE) * len(ACTIONS)
+    )
     for kid in SAMPLE:
         for number in range(1, len(kid.sessions) + 1):
             given_ = Counter(a for a, _ in helps(kid, number))
@@ -225,7 +343,10 @@ def test_action_rates_are_means_over_students_of_per_session_rates(analysis):
     for arm in ("fixed", "pomdp"):
         kids = [k for k in SAMPLE if k.condition == arm]
         for action in (*ACTIONS, ALL_ACTIONS):
-            per_kid = [sum(1 for a, _ in helps(k) if action in (a, ALL_ACTIONS)) / len(k.sessions) for k in kids]
+            per_kid = [
+                sum(1 for a, _ in helps(k) if action in (a, ALL_ACTIONS)) / len(k.sessions)
+                for k in kids
+            ]
             row = rates[(arm, action)]
             assert row.students == len(kids)
             assert row.mean == pytest.approx(np.mean(per_kid))
@@ -256,7 +377,9 @@ def test_paired_tests_match_scipy(analysis):
     for arm in ("fixed", "pomdp"):
         kids = [k for k in SAMPLE if k.condition == arm and k.post is not None]
         result = analysis.comparison("test score", "paired", within=arm).result
-        ref = scipy.stats.ttest_rel([k.pre for k in kids], [k.post for k in kids])  # scipy.stats.ttest_rel(pre, post)
+        ref = scipy.stats.ttest_rel(
+            [k.pre for k in kids], [k.post for k in kids]
+        )  # scipy.stats.ttest_rel(pre, post)
         assert isinstance(result, TTestResult)
         assert result.statistic == pytest.approx(ref.statistic)
         assert result.p_value == pytest.approx(ref.pvalue)
@@ -268,7 +391,9 @@ def test_nlg_between_arms_matches_scipy(analysis, equal_var):
     fixed = [nlg(k) for k in SAMPLE if k.condition == "fixed" and k.post is not None]
     pomdp = [nlg(k) for k in SAMPLE if k.condition == "pomdp"]
     result = analysis.comparison("nlg", "student" if equal_var else "welch").result
-    ref = scipy.stats.ttest_ind(fixed, pomdp, equal_var=equal_var)  # scipy.stats.ttest_ind(fixed, pomdp, equal_var=...)
+    ref = scipy.stats.ttest_ind(
+        fixed, pomdp, equal_var=equal_var
+    )  # scipy.stats.ttest_ind(fixed, pomdp, equal_var=...)
     assert isinstance(result, TTestResult)
     assert result.statistic == pytest.approx(ref.statistic)
     assert result.p_value == pytest.approx(ref.pvalue)
@@ -280,7 +405,9 @@ def test_pretest_and_help_totals_between_arms_match_scipy(analysis):
     fixed = [k for k in SAMPLE if k.condition == "fixed"]
     pomdp = [k for k in SAMPLE if k.condition == "pomdp"]
     pre = analysis.comparison("pretest", "student").result
-    ref = scipy.stats.ttest_ind([k.pre for k in fixed], [k.pre for k in pomdp])  # F4 counts: it has a pretest
+    ref = scipy.stats.ttest_ind(
+        [k.pre for k in fixed], [k.pre for k in pomdp]
+    )  # F4 counts: it has a pretest
     assert pre.statistic == pytest.approx(ref.statistic) and pre.n_a == 4
     totals = analysis.comparison("help actions", "student").result
     ref = scipy.stats.ttest_ind([len(helps(k)) for k in fixed], [len(helps(k)) for k in pomdp])
@@ -288,9 +415,16 @@ def test_pretest_and_help_totals_between_arms_match_scipy(analysis):
 
 
 def test_action_distribution_chi_square_matches_scipy(analysis):
-    table = [[sum(a == action for k in SAMPLE if k.condition == arm for a, _ in helps(k)) for action in ACTIONS]
-             for arm in ("fixed", "pomdp")]
-    ref = scipy.stats.chi2_contingency(table, correction=False)  # scipy.stats.chi2_contingency(table, correction=False)
+    table = [
+        [
+            sum(a == action for k in SAMPLE if k.condition == arm for a, _ in helps(k))
+            for action in ACTIONS
+        ]
+        for arm in ("fixed", "pomdp")
+    ]
+    ref = scipy.stats.chi2_contingency(
+        table, correction=False
+    )  # scipy.stats.chi2_contingency(table, correction=False)
     chi = analysis.action_distribution
     assert isinstance(chi, ChiSquareResult)
     assert chi.observed == tuple(tuple(row) for row in table)
@@ -310,7 +444,10 @@ def test_policy_agreement_and_the_alternative_chi_square(analysis):
         assert shares[arm].share_differing == pytest.approx(differing / len(decisions))
     assert shares["pomdp"].share_differing == pytest.approx(9 / 10)  # only P2's last hint agreed
     decisions = [d for k in SAMPLE if k.condition == "pomdp" for d in helps(k)]
-    table = [[sum(a == x for a, _ in decisions) for x in ACTIONS], [sum(alt == x for _, alt in decisions) for x in ACTIONS]]
+    table = [
+        [sum(a == x for a, _ in decisions) for x in ACTIONS],
+        [sum(alt == x for _, alt in decisions) for x in ACTIONS],
+    ]
     nonzero = [j for j in range(len(ACTIONS)) if table[0][j] + table[1][j]]
     reduced = [[row[j] for j in nonzero] for row in table]
     ref = scipy.stats.chi2_contingency(reduced, correction=False)
@@ -330,11 +467,18 @@ def test_case_summaries_follow_each_help_to_the_next_attempt(analysis):
     assert cases[("P1", "no-action")].next_accuracy == 0.0
     # P2's last hint ends the session with no attempt after it.
     hint = cases[("P2", "hint")]
-    assert (hint.received, hint.next_attempts, hint.next_right, hint.next_accuracy) == (2, 1, 0, 0.0)
+    assert (hint.received, hint.next_attempts, hint.next_right, hint.next_accuracy) == (
+        2,
+        1,
+        0,
+        0.0,
+    )
     # F2's last hint too; a kind never received has no accuracy.
     assert (cases[("F2", "hint")].received, cases[("F2", "hint")].next_attempts) == (1, 0)
     assert cases[("F2", "hint")].next_accuracy is None
-    assert cases[("F2", "break")].received == 0 and cases[("F2", "break")].mean_seconds_before is None
+    assert (
+        cases[("F2", "break")].received == 0 and cases[("F2", "break")].mean_seconds_before is None
+    )
     # what the other policy would have chosen
     assert cases[("P1", "think-aloud")].alternative == 4
     assert cases[("F3", "interactive-tutorial")].alternative == 2
@@ -383,14 +527,26 @@ def test_an_arm_with_one_student_gives_reasons_not_nan():
     result = analyze_events(study_events(kids))
     nlg_test = result.comparison("nlg", "welch").result
     assert isinstance(nlg_test, NotComputed)
-    assert "fixed n = 1, pomdp n = 2" in nlg_test.reason and "at least 2 values. Got 1" in nlg_test.reason
+    assert (
+        "fixed n = 1, pomdp n = 2" in nlg_test.reason
+        and "at least 2 values. Got 1" in nlg_test.reason
+    )
     paired = result.comparison("test score", "paired", within="fixed").result
     assert isinstance(paired, NotComputed) and "1 student(s) with both tests" in paired.reason
-    assert isinstance(result.power, NotComputed) and "nlg t-test was not computed" in result.power.reason
+    assert (
+        isinstance(result.power, NotComputed)
+        and "nlg t-test was not computed" in result.power.reason
+    )
     # the arm-level tables are still there
     assert isinstance(result.action_distribution, ChiSquareResult)
-    assert {s.measure for s in result.score_summaries if s.condition == "fixed"} == {"pretest", "posttest", "nlg"}
-    fixed_nlg = next(s for s in result.score_summaries if s.condition == "fixed" and s.measure == "nlg")
+    assert {s.measure for s in result.score_summaries if s.condition == "fixed"} == {
+        "pretest",
+        "posttest",
+        "nlg",
+    }
+    fixed_nlg = next(
+        s for s in result.score_summaries if s.condition == "fixed" and s.measure == "nlg"
+    )
     assert fixed_nlg.sd is None and fixed_nlg.n == 1
 
 
@@ -448,7 +604,9 @@ def test_bad_logs_are_refused_with_the_student_named():
     help_index = next(i for i, e in enumerate(events) if e.type is EventType.HELP_STARTED)
     bad = list(events)
     bad[help_index] = replace(events[help_index], data={"action": "nap"})
-    with pytest.raises(AnalysisError, match="help_started event of student 'F1' \\(session 1\\).*Got 'nap'"):
+    with pytest.raises(
+        AnalysisError, match="help_started event of student 'F1' \\(session 1\\).*Got 'nap'"
+    ):
         analyze_events(bad)
     attempt_index = next(i for i, e in enumerate(events) if e.type is EventType.ATTEMPT_WRONG)
     bad = list(events)
@@ -456,7 +614,9 @@ def test_bad_logs_are_refused_with_the_student_named():
     with pytest.raises(AnalysisError, match="number of seconds >= 0 in 'seconds'. Got 'slow'"):
         analyze_events(bad)
     bad = [replace(events[0], data={"score": 1.5}), *events[1:]]
-    with pytest.raises(AnalysisError, match="pretest 'score' of student 'F1' must be in \\[0, 1\\]. Got 1.5"):
+    with pytest.raises(
+        AnalysisError, match="pretest 'score' of student 'F1' must be in \\[0, 1\\]. Got 1.5"
+    ):
         analyze_events(bad)
 
 
@@ -491,8 +651,13 @@ step = st.one_of(
     st.tuples(st.just("H"), st.sampled_from(ACTIONS), st.sampled_from(ACTIONS)),
 )
 random_kid = st.builds(
-    lambda i, arm, pre, gain, sessions: Kid(f"{arm}{i}", arm, pre, min(16, pre + gain), tuple(map(tuple, sessions))),
-    st.integers(0, 10**6), st.sampled_from(["fixed", "pomdp"]), st.integers(0, 16), st.integers(0, 8),
+    lambda i, arm, pre, gain, sessions: Kid(
+        f"{arm}{i}", arm, pre, min(16, pre + gain), tuple(map(tuple, sessions))
+    ),
+    st.integers(0, 10**6),
+    st.sampled_from(["fixed", "pomdp"]),
+    st.integers(0, 16),
+    st.integers(0, 8),
     st.lists(st.lists(step, max_size=8), min_size=1, max_size=3),
 )
 
@@ -506,7 +671,12 @@ def test_random_studies_count_every_help_once(kids):
     assert sum(h.count for h in result.help_counts) == sum(len(helps(k)) for k in sample)
     for rate in result.action_rates:
         if rate.action != ALL_ACTIONS:
-            assert rate.total == sum(a == rate.action for k in sample if k.condition == rate.condition for a, _ in helps(k))
+            assert rate.total == sum(
+                a == rate.action
+                for k in sample
+                if k.condition == rate.condition
+                for a, _ in helps(k)
+            )
     for agreement in result.policy_agreement:
         decisions = [d for k in sample if k.condition == agreement.condition for d in helps(k)]
         assert agreement.differing == sum(a != alt for a, alt in decisions)
@@ -534,12 +704,16 @@ def test_load_events_from_files_and_directories(tmp_path: Path):
     assert load_events(tmp_path / "study.parquet") == events
     (folder / "events.parquet").write_bytes((tmp_path / "study.parquet").read_bytes())
     assert load_log(folder).equals(events_to_table(events))  # the Parquet log is preferred
-    with pytest.raises(AnalysisError, match="holds none of events.parquet, events.jsonl, events.csv"):
+    with pytest.raises(
+        AnalysisError, match="holds none of events.parquet, events.jsonl, events.csv"
+    ):
         load_events(_empty_dir(tmp_path))
     with pytest.raises(AnalysisError, match="does not exist"):
         load_events(tmp_path / "missing.jsonl")
     (tmp_path / "notes.txt").write_text("x")
-    with pytest.raises(AnalysisError, match="must be a .parquet, .csv or .jsonl file, a directory, a SQLite file"):
+    with pytest.raises(
+        AnalysisError, match="must be a .parquet, .csv or .jsonl file, a directory, a SQLite file"
+    ):
         load_events(tmp_path / "notes.txt")
 
 
@@ -591,15 +765,28 @@ def test_the_engine_log_is_read_as_the_engine_meant_it(paper_params, paper_model
 
     store = InMemoryStore()
     clock = ManualClock(0)
-    engine = TutorEngine(params=paper_params, model=paper_model, policy=LookaheadPolicy(paper_model, paper_policy), store=store,
-                         settings=SessionSettings(session_minutes=4.0), clock=clock)
+    engine = TutorEngine(
+        params=paper_params,
+        model=paper_model,
+        policy=LookaheadPolicy(paper_model, paper_policy),
+        store=store,
+        settings=SessionSettings(session_minutes=4.0),
+        clock=clock,
+    )
     pattern = [False, False, True, False, True, False, False, False, True, True]
     given_actions: dict[str, list[tuple[str, str]]] = {}
     outcomes: dict[str, list[bool]] = {}
     tests: list[Event] = []
-    for sid, condition, level in (("f1", "fixed", 1), ("f2", "fixed", 0), ("p1", "pomdp", 1), ("p2", "pomdp", 0)):
+    for sid, condition, level in (
+        ("f1", "fixed", 1),
+        ("f2", "fixed", 0),
+        ("p1", "pomdp", 1),
+        ("p2", "pomdp", 0),
+    ):
         store.add_student(StudentRecord(sid, condition=condition, pretest_level=level))
-        tests.append(Event(sid, condition, 0, 0, EventType.PRETEST, None, score_data(4 + 2 * level)))
+        tests.append(
+            Event(sid, condition, 0, 0, EventType.PRETEST, None, score_data(4 + 2 * level))
+        )
         for _ in range(2):
             session = engine.open_session(sid)
             turn = 0
@@ -609,14 +796,20 @@ def test_the_engine_log_is_read_as_the_engine_meant_it(paper_params, paper_model
                 right = pattern[turn % len(pattern)]
                 seconds = 20.0 + turn
                 clock.advance(seconds)
-                reply = session.submit_answer(session.problem.answer_text if right else "1", seconds)
+                reply = session.submit_answer(
+                    session.problem.answer_text if right else "1", seconds
+                )
                 outcomes.setdefault(sid, []).append(right)
                 if reply.decision is not None:
-                    given_actions.setdefault(sid, []).append((reply.decision.action.label, reply.decision.alternative_action.label))
+                    given_actions.setdefault(sid, []).append(
+                        (reply.decision.action.label, reply.decision.alternative_action.label)
+                    )
                 turn += 1
                 if session.phase == "answer":
                     session.end_if_time_up()
-        tests.append(Event(sid, condition, 3, clock.ms, EventType.POSTTEST, None, score_data(9 + level)))
+        tests.append(
+            Event(sid, condition, 3, clock.ms, EventType.POSTTEST, None, score_data(9 + level))
+        )
 
     result = analyze_events(store.events() + tests)
     students = by_id(result.students)
@@ -627,7 +820,9 @@ def test_the_engine_log_is_read_as_the_engine_meant_it(paper_params, paper_model
         assert row.help_actions == len(given_actions[sid])
         assert row.pretest == (4 + 2 * int(sid[1] == "1")) / 16
     for agreement in result.policy_agreement:
-        decisions = [d for sid, ds in given_actions.items() if sid[0] == agreement.condition[0] for d in ds]
+        decisions = [
+            d for sid, ds in given_actions.items() if sid[0] == agreement.condition[0] for d in ds
+        ]
         assert agreement.decisions == len(decisions)
         assert agreement.differing == sum(a != alt for a, alt in decisions)
     fixed_received = Counter(a for sid in ("f1", "f2") for a, _ in given_actions[sid])
@@ -646,5 +841,8 @@ def test_a_parquet_log_is_analysed_row_group_by_row_group_from_its_columns(tmp_p
             writer.write(events_to_table(e for e in events if e.student_id == kid.student_id))
     pieces = list(log_pieces(tmp_path))
     assert len(pieces) == len(KIDS)
-    assert "seconds" in pieces[0].column("other_info").type.names and "belief" not in pieces[0].column("other_info").type.names
+    assert (
+        "seconds" in pieces[0].column("other_info").type.names
+        and "belief" not in pieces[0].column("other_info").type.names
+    )
     assert analyze_log(tmp_path) == analyze_events(events)

@@ -68,7 +68,9 @@ def test_simulate_writes_the_logs_and_prints_a_summary_per_arm(
         line.split("│")[1].strip(): line for line in done.stdout.splitlines() if line.count("│") > 3
     }
     for arm in ("pomdp", "fixed"):
-        arm_rows = [s for s in students if s["condition"] == arm and float(s["pretest_score"]) < 1.0]
+        arm_rows = [
+            s for s in students if s["condition"] == arm and float(s["pretest_score"]) < 1.0
+        ]
         mean_pre = sum(float(s["pretest_score"]) for s in arm_rows) / len(arm_rows)
         cells = [c.strip() for c in lines[arm].split("│")[1:-1]]
         assert cells[1] == str(len(arm_rows)) and cells[2] == f"{mean_pre:.3f}"
@@ -164,27 +166,52 @@ def test_one_log_in_the_chosen_format_and_the_summary_is_the_reports_sample(
     from atpomdp.study.analysis import analyze_log
     from atpomdp.tutoring.event_table import read_parquet, table_to_events
 
-    common = ("--per-arm", "6", "--sessions", "1", "--minutes", "3", "--seed", "8", "--variation", "0.5",
-              "--policy", str(policy_file), "--workers", "1", "--engine", "vectorized")
+    common = (
+        "--per-arm",
+        "6",
+        "--sessions",
+        "1",
+        "--minutes",
+        "3",
+        "--seed",
+        "8",
+        "--variation",
+        "0.5",
+        "--policy",
+        str(policy_file),
+        "--workers",
+        "1",
+        "--engine",
+        "vectorized",
+    )
     logs = {}
     for log_format in ("parquet", "jsonl"):
         out = tmp_path / log_format
         done = run(*common, "--out", str(out), "--log-format", log_format, "--no-report")
         assert done.returncode == 0, done.stderr
-        assert sorted(p.name for p in out.iterdir()) == sorted([f"events.{log_format}", "students.csv", "study.json"])
+        assert sorted(p.name for p in out.iterdir()) == sorted(
+            [f"events.{log_format}", "students.csv", "study.json"]
+        )
         logs[log_format] = out / f"events.{log_format}"
     # the same events whatever the format; the Parquet log opens in DuckDB by itself
     assert list(table_to_events(read_parquet(logs["parquet"]))) == read_events(logs["jsonl"])
     attempts = duckdb.sql(
         f"SELECT count(*), min(other_info.seconds) FROM '{logs['parquet']}' WHERE type LIKE 'attempt_%'"
     ).fetchall()[0]
-    assert attempts[0] == sum(e.type.value.startswith("attempt_") for e in read_events(logs["jsonl"]))
+    assert attempts[0] == sum(
+        e.type.value.startswith("attempt_") for e in read_events(logs["jsonl"])
+    )
     assert attempts[1] > 0
     # the summary table's n and mean nlg are the report's
-    done = run(*common, "--out", str(tmp_path / "summary"), "--log-format", "parquet", "--no-report")
+    done = run(
+        *common, "--out", str(tmp_path / "summary"), "--log-format", "parquet", "--no-report"
+    )
     analysis = analyze_log(tmp_path / "summary")
-    rows = {line.split("│")[1].strip(): [c.strip() for c in line.split("│")[1:-1]]
-            for line in done.stdout.splitlines() if line.count("│") > 3}
+    rows = {
+        line.split("│")[1].strip(): [c.strip() for c in line.split("│")[1:-1]]
+        for line in done.stdout.splitlines()
+        if line.count("│") > 3
+    }
     for summary in (s for s in analysis.score_summaries if s.measure == "nlg"):
         assert rows[summary.condition][1] == str(summary.n)
         assert rows[summary.condition][4] == f"{summary.mean:.3f}"

@@ -34,7 +34,9 @@ def score_data(points: int) -> dict:
     return Score(tuple(accuracy), tuple(strategy)).to_dict()
 
 
-def student(sid: str, arm: str, pre: int, post: int, script: str, alternative: str = "think-aloud") -> list[Event]:
+def student(
+    sid: str, arm: str, pre: int, post: int, script: str, alternative: str = "think-aloud"
+) -> list[Event]:
     """One student, one session. ``script``: R = right attempt, W = wrong attempt, and a digit
     k = help action ACTIONS[k] (decision + help_started)."""
     events = [Event(sid, arm, 0, 0, EventType.PRETEST, None, score_data(pre))]
@@ -43,10 +45,22 @@ def student(sid: str, arm: str, pre: int, post: int, script: str, alternative: s
         t += 10_000
         if ch in "RW":
             kind = EventType.ATTEMPT_RIGHT if ch == "R" else EventType.ATTEMPT_WRONG
-            events.append(Event(sid, arm, 1, t, kind, "Q", {"seconds": 10.0 + len(events), "attempt": 1}))
+            events.append(
+                Event(sid, arm, 1, t, kind, "Q", {"seconds": 10.0 + len(events), "attempt": 1})
+            )
         else:
             action = ACTIONS[int(ch)]
-            events.append(Event(sid, arm, 1, t, EventType.DECISION, "Q", {"action": action, "alternative_action": alternative}))
+            events.append(
+                Event(
+                    sid,
+                    arm,
+                    1,
+                    t,
+                    EventType.DECISION,
+                    "Q",
+                    {"action": action, "alternative_action": alternative},
+                )
+            )
             events.append(Event(sid, arm, 1, t, EventType.HELP_STARTED, "Q", {"action": action}))
     events.append(Event(sid, arm, 2, t + 1, EventType.POSTTEST, None, score_data(post)))
     return events
@@ -75,8 +89,17 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 
 def test_report_files_exist(written: Path):
     assert written.name == REPORT_NAME and written.is_file()
-    assert set(TABLE_NAMES) == {"students", "help_counts", "action_rates", "scores", "tests", "chi_square",
-                                "policy_agreement", "cases", "power"}
+    assert set(TABLE_NAMES) == {
+        "students",
+        "help_counts",
+        "action_rates",
+        "scores",
+        "tests",
+        "chi_square",
+        "policy_agreement",
+        "cases",
+        "power",
+    }
     for name in TABLE_NAMES:
         assert (written.parent / TABLES_DIR / f"{name}.csv").is_file()
     for name in FIGURES.values():
@@ -98,12 +121,16 @@ def test_report_writes_the_tests_like_the_paper(written: Path):
     pomdp_nlg = [(12 - 3) / (16 - 3), (14 - 10) / (16 - 10), (9 - 0) / 16]
     student = scipy.stats.ttest_ind(fixed_nlg, pomdp_nlg)  # scipy.stats.ttest_ind(fixed, pomdp)
     welch = scipy.stats.ttest_ind(fixed_nlg, pomdp_nlg, equal_var=False)
-    assert f"Student t(4) = {student.statistic:.3f}, p = {f'{student.pvalue:.3f}'.lstrip('0')}" in text
+    assert (
+        f"Student t(4) = {student.statistic:.3f}, p = {f'{student.pvalue:.3f}'.lstrip('0')}" in text
+    )
     assert f"Welch t({welch.df:.2f}) = {welch.statistic:.3f}" in text
     paired = scipy.stats.ttest_rel([4 / 16, 8 / 16, 2 / 16], [6 / 16, 9 / 16, 7 / 16])
     assert f"t(2) = {paired.statistic:.3f}" in text
     table = [[0, 0, 1, 3, 5, 0], [1, 3, 1, 0, 0, 2]]  # fixed, pomdp (P4 excluded)
-    chi = scipy.stats.chi2_contingency(table, correction=False)  # scipy.stats.chi2_contingency(table, correction=False)
+    chi = scipy.stats.chi2_contingency(
+        table, correction=False
+    )  # scipy.stats.chi2_contingency(table, correction=False)
     assert f"χ²(5, N = 6) = {chi.statistic:.2f}" in text
     assert "Cohen's d = " in text and "Hedges' g = " in text and "95% CI [" in text
     assert "children per arm** are needed" in text
@@ -124,8 +151,13 @@ def test_report_gives_the_share_of_differing_pomdp_actions(written: Path):
     # P1: tutorial, worked example vs hint (both differ); P2: no-action, break vs think-aloud;
     # P3: tutorial, tutorial, break vs think-aloud: all 7 differ.
     assert "100.0% of the 7 actions the pomdp arm received differed" in text
-    rows = {r["condition"]: r for r in read_csv(written.parent / TABLES_DIR / "policy_agreement.csv")}
-    assert (rows["fixed"]["decisions"], rows["fixed"]["differing"]) == ("9", "4")  # 5 think-alouds agree
+    rows = {
+        r["condition"]: r for r in read_csv(written.parent / TABLES_DIR / "policy_agreement.csv")
+    }
+    assert (rows["fixed"]["decisions"], rows["fixed"]["differing"]) == (
+        "9",
+        "4",
+    )  # 5 think-alouds agree
     assert float(rows["fixed"]["share_differing"]) == pytest.approx(4 / 9)
 
 
@@ -163,15 +195,24 @@ def test_case_summaries_in_the_report(written: Path):
     assert "### P3 (pomdp; lowest attempt accuracy)" in text
     assert "### P2 (pomdp; highest attempt accuracy)" in text
     assert "Attempt accuracy of the whole sample:" in text
-    assert "Received 3 help actions: 2 interactive-tutorial, 1 break. The fixed policy would have chosen: 3 think-aloud." in text
+    assert (
+        "Received 3 help actions: 2 interactive-tutorial, 1 break. The fixed policy would have chosen: 3 think-aloud."
+        in text
+    )
 
 
 def test_a_report_with_an_arm_of_one_says_what_was_not_computed(tmp_path: Path):
-    events = [*student("F1", "fixed", 4, 6, "W4R"), *student("P1", "pomdp", 3, 12, "W1R"),
-              *student("P2", "pomdp", 5, 11, "W0W5R")]
+    events = [
+        *student("F1", "fixed", 4, 6, "W4R"),
+        *student("P1", "pomdp", 3, 12, "W1R"),
+        *student("P2", "pomdp", 5, 11, "W0W5R"),
+    ]
     path = write_report(events, tmp_path)
     text = path.read_text()
-    assert "not computed: fixed n = 1, pomdp n = 2: The first sample of the Student t-test needs at least 2 values" in text
+    assert (
+        "not computed: fixed n = 1, pomdp n = 2: The first sample of the Student t-test needs at least 2 values"
+        in text
+    )
     assert "Power analysis not computed" in text
     assert "nan" not in text.lower()
     for name in FIGURES.values():
@@ -200,7 +241,10 @@ def test_a_large_study_draws_no_dots_but_still_plots(tmp_path: Path):
     events += student("idle", "fixed", 16 - 1, 16, "RRR")  # a student given no help at all
     path = write_report(events, tmp_path)
     assert matplotlib.image.imread(tmp_path / FIGURES["3c"]).ndim == 3
-    assert "Received 0 help actions: none.\n\n## " in path.read_text() or "Received 0 help actions: none.\n\n### " in path.read_text()
+    assert (
+        "Received 0 help actions: none.\n\n## " in path.read_text()
+        or "Received 0 help actions: none.\n\n### " in path.read_text()
+    )
     analysis = analyze_events(events)
     assert math.isfinite(analysis.comparison("nlg", "student").result.statistic)  # type: ignore[union-attr]
     assert render_markdown(analysis) == path.read_text()
@@ -232,7 +276,9 @@ def test_analyze_command_writes_the_report_from_a_log(tmp_path: Path):
 
 
 def test_analyze_command_explains_a_bad_source(tmp_path: Path):
-    result = CliRunner().invoke(cli_app(), ["analyze", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "r")])
+    result = CliRunner().invoke(
+        cli_app(), ["analyze", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "r")]
+    )
     assert result.exit_code == 2
     assert "does not exist" in " ".join(result.output.split())
     assert not (tmp_path / "r").exists()

@@ -31,12 +31,18 @@ POST = [0.5, 0.5625, 0.375, 0.125, 0.375, 0.875, 0.6875]
 FIXED_NLG = [0.1, -0.2, 0.35, 0.0, 0.4, -0.05]
 POMDP_NLG = [0.5, 0.3, 0.65, 0.2, 0.45, 0.8, 0.25, 0.6]
 
-samples = st.lists(st.floats(min_value=-5, max_value=5, allow_nan=False, allow_infinity=False), min_size=2, max_size=25)
+samples = st.lists(
+    st.floats(min_value=-5, max_value=5, allow_nan=False, allow_infinity=False),
+    min_size=2,
+    max_size=25,
+)
 
 
 def pooled_sd(a, b) -> float:
     a, b = np.asarray(a), np.asarray(b)
-    return math.sqrt(((a.size - 1) * a.var(ddof=1) + (b.size - 1) * b.var(ddof=1)) / (a.size + b.size - 2))
+    return math.sqrt(
+        ((a.size - 1) * a.var(ddof=1) + (b.size - 1) * b.var(ddof=1)) / (a.size + b.size - 2)
+    )
 
 
 def spread_enough(x) -> bool:
@@ -58,8 +64,14 @@ def test_paired_ttest_matches_scipy():
     diff = np.subtract(PRE, POST)
     assert result.mean_difference == pytest.approx(diff.mean())
     assert result.cohen_d == pytest.approx(diff.mean() / diff.std(ddof=1))  # d_z
-    assert (result.mean_a, result.sd_a) == (pytest.approx(np.mean(PRE)), pytest.approx(np.std(PRE, ddof=1)))
-    assert (result.mean_b, result.sd_b) == (pytest.approx(np.mean(POST)), pytest.approx(np.std(POST, ddof=1)))
+    assert (result.mean_a, result.sd_a) == (
+        pytest.approx(np.mean(PRE)),
+        pytest.approx(np.std(PRE, ddof=1)),
+    )
+    assert (result.mean_b, result.sd_b) == (
+        pytest.approx(np.mean(POST)),
+        pytest.approx(np.std(POST, ddof=1)),
+    )
     assert result.n_a == result.n_b == len(PRE)
 
 
@@ -151,7 +163,9 @@ def test_paper_nlg_comparison_from_its_summary_statistics():
 
 def test_hedges_correction_is_the_exact_gamma_ratio_and_near_the_usual_approximation():
     for df in (2, 5, 26, 200):
-        exact = scipy.special.gamma(df / 2) / (math.sqrt(df / 2) * scipy.special.gamma((df - 1) / 2))
+        exact = scipy.special.gamma(df / 2) / (
+            math.sqrt(df / 2) * scipy.special.gamma((df - 1) / 2)
+        )
         assert hedges_correction(df) == pytest.approx(exact, rel=1e-12)
     for df in (5, 26, 200):
         assert hedges_correction(df) == pytest.approx(1 - 3 / (4 * df - 1), rel=2e-3)
@@ -190,17 +204,25 @@ def test_cohen_d_interval_is_close_to_the_normal_approximation_for_large_samples
 def test_paired_d_interval_inverts_the_noncentral_t():
     result = paired_ttest(PRE, POST)
     n = len(PRE)
-    assert scipy.stats.nct.cdf(result.statistic, n - 1, result.d_ci_low * math.sqrt(n)) == pytest.approx(0.975, abs=1e-7)
-    assert scipy.stats.nct.cdf(result.statistic, n - 1, result.d_ci_high * math.sqrt(n)) == pytest.approx(0.025, abs=1e-7)
+    assert scipy.stats.nct.cdf(
+        result.statistic, n - 1, result.d_ci_low * math.sqrt(n)
+    ) == pytest.approx(0.975, abs=1e-7)
+    assert scipy.stats.nct.cdf(
+        result.statistic, n - 1, result.d_ci_high * math.sqrt(n)
+    ) == pytest.approx(0.025, abs=1e-7)
 
 
 # --------------------------------------------------------------------------- edge cases
 
 
 def test_a_sample_of_one_is_refused_with_a_clear_message():
-    with pytest.raises(StatsError, match="first sample of the Student t-test needs at least 2 values. Got 1"):
+    with pytest.raises(
+        StatsError, match="first sample of the Student t-test needs at least 2 values. Got 1"
+    ):
         independent_ttest([0.3], [0.1, 0.2], equal_var=True)
-    with pytest.raises(StatsError, match="second sample of the Welch t-test needs at least 2 values. Got 1"):
+    with pytest.raises(
+        StatsError, match="second sample of the Welch t-test needs at least 2 values. Got 1"
+    ):
         independent_ttest([0.3, 0.5], [0.1], equal_var=False)
     with pytest.raises(StatsError, match="at least 2 values. Got 1"):
         paired_ttest([0.3], [0.4])
@@ -220,7 +242,9 @@ def test_constant_samples_are_refused():
 def test_welch_with_one_constant_arm_still_matches_scipy():
     a, b = [0.5, 0.5, 0.5], [0.1, 0.4, 0.2, 0.3]
     result = independent_ttest(a, b, equal_var=False)
-    ref = scipy.stats.ttest_ind(a, b, equal_var=False)  # scipy.stats.ttest_ind(a, b, equal_var=False)
+    ref = scipy.stats.ttest_ind(
+        a, b, equal_var=False
+    )  # scipy.stats.ttest_ind(a, b, equal_var=False)
     assert result.statistic == pytest.approx(ref.statistic)
     assert result.dof == pytest.approx(ref.df) == pytest.approx(len(b) - 1)
 
@@ -237,7 +261,9 @@ def test_bad_inputs_are_named():
 def test_two_pairs_have_no_hedges_g():
     result = paired_ttest([0.1, 0.4], [0.3, 0.5])
     assert result.dof == 1 and result.hedges_g is None
-    assert result.statistic == pytest.approx(scipy.stats.ttest_rel([0.1, 0.4], [0.3, 0.5]).statistic)
+    assert result.statistic == pytest.approx(
+        scipy.stats.ttest_rel([0.1, 0.4], [0.3, 0.5]).statistic
+    )
 
 
 def test_describe():
@@ -258,8 +284,12 @@ LABELS = ("no-action", "interactive-tutorial", "worked-example", "hint", "think-
 
 
 def test_chi_square_matches_scipy():
-    result = chi_square_independence(TABLE, row_labels=("fixed", "pomdp"), column_labels=LABELS, n_reported=28)
-    ref = scipy.stats.chi2_contingency(TABLE, correction=False)  # scipy.stats.chi2_contingency(table, correction=False)
+    result = chi_square_independence(
+        TABLE, row_labels=("fixed", "pomdp"), column_labels=LABELS, n_reported=28
+    )
+    ref = scipy.stats.chi2_contingency(
+        TABLE, correction=False
+    )  # scipy.stats.chi2_contingency(table, correction=False)
     assert result.statistic == pytest.approx(ref.statistic, rel=1e-12)
     assert result.p_value == pytest.approx(ref.pvalue, rel=1e-9, abs=1e-300)
     assert result.dof == ref.dof == 5
@@ -267,13 +297,17 @@ def test_chi_square_matches_scipy():
     assert result.n_observations == sum(map(sum, TABLE))
     assert result.n_reported == 28
     # scipy.stats.contingency.association(table, method="cramer")
-    assert result.cramers_v == pytest.approx(scipy.stats.contingency.association(TABLE, method="cramer"))
+    assert result.cramers_v == pytest.approx(
+        scipy.stats.contingency.association(TABLE, method="cramer")
+    )
     assert result.apa() == f"χ²(5, N = 28) = {ref.statistic:.2f}, p < .001"
 
 
 def test_chi_square_drops_actions_never_given_and_reduces_dof():
     table = [[5, 0, 7, 3], [2, 0, 9, 8]]
-    result = chi_square_independence(table, row_labels=("a", "b"), column_labels=("w", "x", "y", "z"))
+    result = chi_square_independence(
+        table, row_labels=("a", "b"), column_labels=("w", "x", "y", "z")
+    )
     reduced = [[5, 7, 3], [2, 9, 8]]
     ref = scipy.stats.chi2_contingency(reduced, correction=False)
     assert result.dropped_columns == ("x",)
@@ -286,7 +320,9 @@ def test_chi_square_drops_actions_never_given_and_reduces_dof():
 def test_chi_square_two_by_two_has_no_continuity_correction():
     table = [[12, 5], [4, 11]]
     result = chi_square_independence(table, row_labels=("a", "b"), column_labels=("x", "y"))
-    assert result.statistic == pytest.approx(scipy.stats.chi2_contingency(table, correction=False).statistic)
+    assert result.statistic == pytest.approx(
+        scipy.stats.chi2_contingency(table, correction=False).statistic
+    )
     assert result.statistic != pytest.approx(scipy.stats.chi2_contingency(table).statistic)
 
 
@@ -296,7 +332,9 @@ def test_chi_square_refuses_tables_it_cannot_test():
     with pytest.raises(StatsError, match="at least 2 rows and 2 non-empty columns"):
         chi_square_independence([[3, 0], [4, 0]], row_labels=("a", "b"), column_labels=("x", "y"))
     with pytest.raises(StatsError, match="must have shape \\(2, 3\\)"):
-        chi_square_independence([[1, 2], [3, 4]], row_labels=("a", "b"), column_labels=("x", "y", "z"))
+        chi_square_independence(
+            [[1, 2], [3, 4]], row_labels=("a", "b"), column_labels=("x", "y", "z")
+        )
     with pytest.raises(StatsError, match="counts"):
         chi_square_independence([[1, -2], [3, 4]], row_labels=("a", "b"), column_labels=("x", "y"))
 
@@ -319,7 +357,9 @@ def test_power_is_the_noncentral_t_tail_mass():
     df, critical = 2 * n - 2, scipy.stats.t.ppf(0.975, 2 * n - 2)
     nc = d * math.sqrt(n / 2)
     # scipy.stats.nct.sf(c, df, nc) + scipy.stats.nct.cdf(-c, df, nc)
-    assert two_sample_power(d, n) == pytest.approx(scipy.stats.nct.sf(critical, df, nc) + scipy.stats.nct.cdf(-critical, df, nc))
+    assert two_sample_power(d, n) == pytest.approx(
+        scipy.stats.nct.sf(critical, df, nc) + scipy.stats.nct.cdf(-critical, df, nc)
+    )
 
 
 @settings(max_examples=25, deadline=None)

@@ -54,11 +54,17 @@ def test_the_grid_is_validated_with_file_line_and_field() -> None:
     assert len(grid.cells) == 2 and grid.factors == ("learning_rate",) and grid.seeds == (1, 2, 3)
     assert [c["learning_rate"] for c in grid.cells] == [1.0, 0.5] and grid.cells[0]["per_arm"] == 12
     assert len({t.key for t in tasks_of(grid)}) == 6
-    with pytest.raises(GridError, match=r"grid.yaml, line 3, field 'axes': unknown setting 'speed'"):
+    with pytest.raises(
+        GridError, match=r"grid.yaml, line 3, field 'axes': unknown setting 'speed'"
+    ):
         parse_grid("seeds: 2\nbase: {}\naxes: {speed: [1]}\n", "grid.yaml")
-    with pytest.raises(GridError, match=r"line 2, field 'base': 'per_arm' must be a int. Got 'many'"):
+    with pytest.raises(
+        GridError, match=r"line 2, field 'base': 'per_arm' must be a int. Got 'many'"
+    ):
         parse_grid("seeds: 2\nbase: {per_arm: many}\n", "grid.yaml")
-    with pytest.raises(GridError, match=r"field 'seeds': must be a count or a list of distinct integers"):
+    with pytest.raises(
+        GridError, match=r"field 'seeds': must be a count or a list of distinct integers"
+    ):
         parse_grid("seeds: [1, 1]\n", "grid.yaml")
     with pytest.raises(GridError, match=r"'students'.*nosuch: no such parameter file"):
         parse_grid("axes: {students: [paper, nosuch]}\n", "grid.yaml")
@@ -68,11 +74,19 @@ def test_the_grid_is_validated_with_file_line_and_field() -> None:
     ("text", "error"),
     [
         ("a: &x [1, 1]\nb: &y [*x, *x]\nseeds: 1\n", r"grid.yaml, line 2: YAML aliases"),
-        ("axes: {per_arm: " + "[" * 40 + "]" * 40 + "}\n", r"grid.yaml, line 1: nested more than 16"),
+        (
+            "axes: {per_arm: " + "[" * 40 + "]" * 40 + "}\n",
+            r"grid.yaml, line 1: nested more than 16",
+        ),
         ("seeds: " + "9" * 5000 + "\n", r"grid.yaml: not a usable YAML value"),
-        (f"axes: {{per_arm: {list(range(2, 202))}, sessions: {list(range(1, 101))}}}\n",
-         r"field 'axes': the axes make more than 10000 cells"),
-        ("solver_time_limit: " + "9" * 50 + "\n", r"field 'solver_time_limit': must be a positive number"),
+        (
+            f"axes: {{per_arm: {list(range(2, 202))}, sessions: {list(range(1, 101))}}}\n",
+            r"field 'axes': the axes make more than 10000 cells",
+        ),
+        (
+            "solver_time_limit: " + "9" * 50 + "\n",
+            r"field 'solver_time_limit': must be a positive number",
+        ),
     ],
 )
 def test_hostile_grids_are_a_grid_error(text: str, error: str) -> None:
@@ -83,7 +97,9 @@ def test_hostile_grids_are_a_grid_error(text: str, error: str) -> None:
 def test_a_cell_records_nlg_effect_size_and_power(local_results) -> None:
     assert len(local_results) == 6 and len({r["task"] for r in local_results}) == 6
     for row in local_results:
-        assert row["n_pomdp"] + row["n_fixed"] <= 24 and row["d_ci_low"] < row["d"] < row["d_ci_high"]
+        assert (
+            row["n_pomdp"] + row["n_fixed"] <= 24 and row["d_ci_low"] < row["d"] < row["d_ci_high"]
+        )
         assert 0.0 < row["power_at_14"] < 1.0
     cells = summarize_cells(parse_grid(GRID), local_results)
     assert [c["seeds"] for c in cells] == [3, 3]
@@ -118,9 +134,17 @@ def test_a_dask_cluster_gives_the_local_results_even_when_a_worker_is_killed(
 
     out = tmp_path / "dask"
     _prepare(out, paper_model, paper_policy)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      scheduler_port=0, dashboard_address=None) as cluster, \
-            Client(cluster.scheduler_address, set_as_default=False) as client:  # the sweep's own client only
+    with (
+        LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            scheduler_port=0,
+            dashboard_address=None,
+        ) as cluster,
+        Client(cluster.scheduler_address, set_as_default=False) as client,
+    ):  # the sweep's own client only
         pids = list(client.run(os.getpid).values())
         killed: list[int] = []
 
@@ -136,17 +160,34 @@ def test_a_dask_cluster_gives_the_local_results_even_when_a_worker_is_killed(
             executor.close()
         assert killed and _gone(pids[0])
     assert results == local_results
-    assert sorted(p.stem for p in (out / "results").glob("*.json")) == sorted(r["task"] for r in local_results)
+    assert sorted(p.stem for p in (out / "results").glob("*.json")) == sorted(
+        r["task"] for r in local_results
+    )
 
 
 def _run_sweep_process(grid: Path, out: Path) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, "-m", "atpomdp.cli.main", "study", "sweep", "--grid", str(grid), "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, COLUMNS="200"),
+        [
+            sys.executable,
+            "-m",
+            "atpomdp.cli.main",
+            "study",
+            "sweep",
+            "--grid",
+            str(grid),
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, COLUMNS="200"),
     )
 
 
-def _wait_for_results(out: Path, n: int, process: subprocess.Popen[str], timeout: float = 240.0) -> None:
+def _wait_for_results(
+    out: Path, n: int, process: subprocess.Popen[str], timeout: float = 240.0
+) -> None:
     deadline = time.monotonic() + timeout
     while len(list((out / "results").glob("*.json"))) < n:
         assert process.poll() is None, process.communicate()
@@ -181,8 +222,12 @@ def test_a_sweep_stopped_with_ctrl_c_or_killed_resumes_without_recomputing(
     for name, (mtime, text) in kept.items():  # finished cells are not computed again
         path = out / "results" / name
         assert (path.stat().st_mtime_ns, path.read_text()) == (mtime, text)
-    assert sorted(finished_results(out).values(), key=lambda r: r["task"]) == sorted(local_results, key=lambda r: r["task"])
-    assert "report:" in stdout and json.loads((out / "results" / next(iter(kept))).read_text())["seed"] in (1, 2, 3)
+    assert sorted(finished_results(out).values(), key=lambda r: r["task"]) == sorted(
+        local_results, key=lambda r: r["task"]
+    )
+    assert "report:" in stdout and json.loads((out / "results" / next(iter(kept))).read_text())[
+        "seed"
+    ] in (1, 2, 3)
 
 
 def test_interrupting_between_results_leaves_only_whole_files(tmp_path: Path) -> None:

@@ -225,10 +225,14 @@ def test_vectorised_runs_are_deterministic_and_independent_of_workers(context) -
     again = run_vectorized(ctx, plan_study(config), workers=1, block_size=5)
     assert one[0] == two[0] == again[0]
     assert [t.num_rows for t in one[1]] == [t.num_rows for t in two[1]]  # one table per block
-    assert all(a.equals(b) and a.equals(c) for a, b, c in zip(one[1], two[1], again[1], strict=True))
+    assert all(
+        a.equals(b) and a.equals(c) for a, b, c in zip(one[1], two[1], again[1], strict=True)
+    )
     streamed: list = []
     assert run_vectorized(ctx, plan, workers=2, block_size=5, on_events=streamed.append)[1] == []
-    assert all(a.equals(b) for a, b in zip(one[1], streamed, strict=True))  # handed on in block order
+    assert all(
+        a.equals(b) for a, b in zip(one[1], streamed, strict=True)
+    )  # handed on in block order
     other = run_vectorized(
         ctx,
         plan_study(

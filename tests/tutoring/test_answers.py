@@ -133,7 +133,9 @@ def test_check_answer_examples() -> None:
         ("8", (42, 6), True),
     ],
 )
-def test_a_wrong_answer_is_close_when_only_the_remainder_or_one_digit_is_off(typed, right, close) -> None:
+def test_a_wrong_answer_is_close_when_only_the_remainder_or_one_digit_is_off(
+    typed, right, close
+) -> None:
     problem = DivisionProblem("p", *right, 3)
     assert is_close(parse_answer(typed), problem) is close
 

@@ -327,21 +327,31 @@ def test_worked_examples_and_tutorials_never_use_a_test_question() -> None:
             p
             for p in (DEFAULT.problem_for(g, i) for g in DIFFICULTY_GROUPS for i in range(90))
             if p.level == question.level and step_shape(p.dividend, p.divisor) == shape
-        ] or [DivisionProblem("near", question.dividend + question.divisor, question.divisor, question.level)]
+        ] or [
+            DivisionProblem(
+                "near", question.dividend + question.divisor, question.divisor, question.level
+            )
+        ]
         for problem in alike[:3]:
             for index in range(25):
-                example = DEFAULT.comparable_problem(problem, avoid_ids=(problem.problem_id,), rng_or_index=index)
+                example = DEFAULT.comparable_problem(
+                    problem, avoid_ids=(problem.problem_id,), rng_or_index=index
+                )
                 assert example.numbers not in TEST_NUMBERS, (problem, index, example)
 
 
 @settings(max_examples=40, deadline=None)
 @given(st.sampled_from(TEST_QUESTIONS), st.integers(0, 10_000))
-def test_a_comparable_problem_is_never_a_test_question(question: DivisionProblem, index: int) -> None:
+def test_a_comparable_problem_is_never_a_test_question(
+    question: DivisionProblem, index: int
+) -> None:
     problem = DivisionProblem("p", question.dividend, question.divisor, question.level)
     assert comparable_problem(problem, rng_or_index=index).numbers not in TEST_NUMBERS
 
 
-def test_a_teachers_file_with_test_questions_warns_naming_the_rows_and_leaves_them_out(tmp_path: Path) -> None:
+def test_a_teachers_file_with_test_questions_warns_naming_the_rows_and_leaves_them_out(
+    tmp_path: Path,
+) -> None:
     path = tmp_path / "class.csv"
     path.write_text(
         "id,dividend,divisor,level\n"
@@ -355,7 +365,11 @@ def test_a_teachers_file_with_test_questions_warns_naming_the_rows_and_leaves_th
         bank = ProblemBank.from_file(path)
     (warning,) = caught
     message = str(warning.message)
-    assert str(path) in message and "'same-as-pretest' (84 ÷ 4)" in message and "'story' (96 ÷ 6)" in message
+    assert (
+        str(path) in message
+        and "'same-as-pretest' (84 ÷ 4)" in message
+        and "'story' (96 ÷ 6)" in message
+    )
     assert "warm-up" not in message and "fine" not in message and "tens" not in message
     served = {bank.problem_for("easy", i).numbers for i in range(12)}
     assert served == {(63, 7), (68, 2), (72, 3)}
@@ -366,25 +380,52 @@ def test_a_teachers_file_with_test_questions_warns_naming_the_rows_and_leaves_th
 def test_a_teachers_file_with_only_test_questions_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "copy.json"
     path.write_text(json.dumps([{"id": "a", "dividend": 56, "divisor": 7, "level": 1}]))
-    with pytest.warns(TestOverlapWarning), pytest.raises(ValueError, match="not a pretest/posttest question"):
+    with (
+        pytest.warns(TestOverlapWarning),
+        pytest.raises(ValueError, match="not a pretest/posttest question"),
+    ):
         ProblemBank.from_file(path)
 
 
 @pytest.mark.parametrize(
     ("name", "content", "fragment"),
     [
-        ("big.json", b'[{"id": "a", "dividend": ' + b"9" * 4301 + b', "divisor": 3, "level": 5}]',
-         "line 1: a number with 4301 digits"),
+        (
+            "big.json",
+            b'[{"id": "a", "dividend": ' + b"9" * 4301 + b', "divisor": 3, "level": 5}]',
+            "line 1: a number with 4301 digits",
+        ),
         ("deep.json", b"[" * 100_000, "JSON nested too deeply"),
-        ("latin1.json", b'[{"id": "\xe9l\xe8ve", "dividend": 84, "divisor": 4, "level": 2}]', "line 1: the problem file is not UTF-8"),
-        ("latin1.csv", b"id,dividend,divisor,level\n\xe9,84,4,2\n", "line 2: the problem file is not UTF-8"),
-        ("wide.csv", b"id,dividend,divisor,level,word_text\na,84,4,2," + b"x" * 140_000 + b"\n", "line 2: not valid CSV"),
-        ("twenty.csv", b"id,dividend,divisor,level\na,12345678901234567890,7,5\n", "line 2: the field 'dividend'"),
-        ("twenty.json", b'[{"id": "a", "dividend": 12345678901234567890, "divisor": 7, "level": 5}]',
-         "problem 1: the field 'dividend'"),
+        (
+            "latin1.json",
+            b'[{"id": "\xe9l\xe8ve", "dividend": 84, "divisor": 4, "level": 2}]',
+            "line 1: the problem file is not UTF-8",
+        ),
+        (
+            "latin1.csv",
+            b"id,dividend,divisor,level\n\xe9,84,4,2\n",
+            "line 2: the problem file is not UTF-8",
+        ),
+        (
+            "wide.csv",
+            b"id,dividend,divisor,level,word_text\na,84,4,2," + b"x" * 140_000 + b"\n",
+            "line 2: not valid CSV",
+        ),
+        (
+            "twenty.csv",
+            b"id,dividend,divisor,level\na,12345678901234567890,7,5\n",
+            "line 2: the field 'dividend'",
+        ),
+        (
+            "twenty.json",
+            b'[{"id": "a", "dividend": 12345678901234567890, "divisor": 7, "level": 5}]',
+            "problem 1: the field 'dividend'",
+        ),
     ],
 )
-def test_hostile_files_are_the_banks_own_error(tmp_path: Path, name: str, content: bytes, fragment: str) -> None:
+def test_hostile_files_are_the_banks_own_error(
+    tmp_path: Path, name: str, content: bytes, fragment: str
+) -> None:
     path = tmp_path / name
     path.write_bytes(content)
     with pytest.raises(ProblemFileError) as info:

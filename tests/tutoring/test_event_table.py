@@ -28,9 +28,14 @@ from atpomdp.tutoring.event_table import (
 from atpomdp.tutoring.events import CSV_COLUMNS, Event, EventType, read_events
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-2**63, 2**63 - 1) | st.floats(allow_nan=False, allow_infinity=False)
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**63 - 1)
+    | st.floats(allow_nan=False, allow_infinity=False)
     | st.text(max_size=10),
-    lambda children: st.lists(children, max_size=3) | st.dictionaries(st.text(max_size=6), children, max_size=3),
+    lambda children: (
+        st.lists(children, max_size=3) | st.dictionaries(st.text(max_size=6), children, max_size=3)
+    ),
     max_leaves=8,
 )
 events = st.builds(
@@ -51,10 +56,17 @@ typed_data = st.dictionaries(
 )
 mixed_events = st.builds(
     lambda event, typed, other: Event(
-        event.student_id, event.condition, event.session_number, event.timestamp_ms, event.type,
-        event.problem_id, {**other, **typed},
+        event.student_id,
+        event.condition,
+        event.session_number,
+        event.timestamp_ms,
+        event.type,
+        event.problem_id,
+        {**other, **typed},
     ),
-    events, typed_data, st.dictionaries(st.text(max_size=8), json_values, max_size=3),
+    events,
+    typed_data,
+    st.dictionaries(st.text(max_size=8), json_values, max_size=3),
 )
 
 
@@ -67,8 +79,15 @@ def test_events_to_a_table_and_back_are_the_same_events(log: list[Event]) -> Non
 
 
 def test_typed_keys_are_columns_and_the_rest_is_json() -> None:
-    event = Event("p1", "pomdp", 1, 5, EventType.ATTEMPT_WRONG, "L1-0001",
-                  {"seconds": 3, "speed": "med", "answer": 7, "view": {"boxes": [1, 2]}, "reason": None})
+    event = Event(
+        "p1",
+        "pomdp",
+        1,
+        5,
+        EventType.ATTEMPT_WRONG,
+        "L1-0001",
+        {"seconds": 3, "speed": "med", "answer": 7, "view": {"boxes": [1, 2]}, "reason": None},
+    )
     info = events_to_table([event]).column("other_info").combine_chunks()
     assert info.field("seconds").to_pylist() == [3.0] and info.field("speed").to_pylist() == ["med"]
     # an int answer (the field holds text), a nested view and a null all go to the JSON text
@@ -78,22 +97,36 @@ def test_typed_keys_are_columns_and_the_rest_is_json() -> None:
 
 
 def test_a_parquet_log_is_written_in_pieces_and_opens_in_duckdb(tmp_path: Path) -> None:
-    log = [Event(f"S{i % 3}", "pomdp" if i % 2 else "fixed", 1, i, EventType.ATTEMPT_RIGHT, "L1-0001",
-                 {"seconds": float(i), "attempt": 1, "speed": "med"}) for i in range(30)]
+    log = [
+        Event(
+            f"S{i % 3}",
+            "pomdp" if i % 2 else "fixed",
+            1,
+            i,
+            EventType.ATTEMPT_RIGHT,
+            "L1-0001",
+            {"seconds": float(i), "attempt": 1, "speed": "med"},
+        )
+        for i in range(30)
+    ]
     path = tmp_path / "events.parquet"
     with ParquetEventWriter(path) as writer:
         writer.write(events_to_table(log[:10]))
         writer.write(events_to_table(log[10:]))  # another dictionary of ids: fine
     assert pq.ParquetFile(path).metadata.num_row_groups == 2
     assert list(table_to_events(read_parquet(path))) == log
-    rows = duckdb.sql(f"SELECT participant_id, sum(other_info.seconds) FROM '{path}' GROUP BY 1 ORDER BY 1").fetchall()
+    rows = duckdb.sql(
+        f"SELECT participant_id, sum(other_info.seconds) FROM '{path}' GROUP BY 1 ORDER BY 1"
+    ).fetchall()
     assert rows == [(f"S{k}", float(sum(i for i in range(30) if i % 3 == k))) for k in range(3)]
     # a log another tool wrote (plain strings, 64-bit session, some fields only) reads the same
     other = tmp_path / "other.parquet"
-    duckdb.sql(f"COPY (SELECT participant_id::VARCHAR AS participant_id, condition::VARCHAR AS condition, "
-               f"session::BIGINT AS session, timestamp, question_id::VARCHAR AS question_id, type::VARCHAR AS type, "
-               f"{{'seconds': other_info.seconds, 'attempt': other_info.attempt, 'speed': other_info.speed}} AS other_info "
-               f"FROM '{path}') TO '{other}' (FORMAT parquet)")
+    duckdb.sql(
+        f"COPY (SELECT participant_id::VARCHAR AS participant_id, condition::VARCHAR AS condition, "
+        f"session::BIGINT AS session, timestamp, question_id::VARCHAR AS question_id, type::VARCHAR AS type, "
+        f"{{'seconds': other_info.seconds, 'attempt': other_info.attempt, 'speed': other_info.speed}} AS other_info "
+        f"FROM '{path}') TO '{other}' (FORMAT parquet)"
+    )
     assert list(table_to_events(read_parquet(other))) == log
 
 
@@ -111,7 +144,12 @@ def test_bad_tables_are_refused_with_the_column_named(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("log_format", ["parquet", "csv", "jsonl"])
 def test_one_writer_for_every_format(tmp_path: Path, log_format: str) -> None:
-    log = [Event("p1", "pomdp", 1, i, EventType.DECISION, "Q", {"action": "hint", "belief": [0.5, 0.5]}) for i in range(4)]
+    log = [
+        Event(
+            "p1", "pomdp", 1, i, EventType.DECISION, "Q", {"action": "hint", "belief": [0.5, 0.5]}
+        )
+        for i in range(4)
+    ]
     path = tmp_path / f"events.{log_format}"
     with EventLogWriter(path, log_format) as writer:
         writer.write(log[:1])
@@ -120,7 +158,9 @@ def test_one_writer_for_every_format(tmp_path: Path, log_format: str) -> None:
     assert list(table_to_events(read_log(path))) == log
     if log_format != "parquet":
         assert read_events(path) == log
-    with pytest.raises(ValueError, match="'log_format' of an event log must be one of parquet, csv, jsonl"):
+    with pytest.raises(
+        ValueError, match="'log_format' of an event log must be one of parquet, csv, jsonl"
+    ):
         EventLogWriter(tmp_path / "x", "xml")
 
 

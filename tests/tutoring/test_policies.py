@@ -21,6 +21,7 @@ def carry_over_belief(b: np.ndarray) -> np.ndarray:
 def attempt_kind(b: np.ndarray) -> int:
     return int(attempt_kinds(b[None, :], LAYOUT)[0])
 
+
 SESSION = 15 * 60_000
 
 
@@ -35,8 +36,12 @@ def test_fixed_progression_then_last_repeats() -> None:
     policy = FixedPolicy()
     got = [wrong(policy) for _ in range(6)]
     assert got == [
-        HelpAction.THINK_ALOUD, HelpAction.HINT, HelpAction.WORKED_EXAMPLE,
-        HelpAction.INTERACTIVE_TUTORIAL, HelpAction.INTERACTIVE_TUTORIAL, HelpAction.INTERACTIVE_TUTORIAL,
+        HelpAction.THINK_ALOUD,
+        HelpAction.HINT,
+        HelpAction.WORKED_EXAMPLE,
+        HelpAction.INTERACTIVE_TUTORIAL,
+        HelpAction.INTERACTIVE_TUTORIAL,
+        HelpAction.INTERACTIVE_TUTORIAL,
     ]
 
 
@@ -68,7 +73,11 @@ def test_fixed_state_round_trip() -> None:
     assert FixedPolicy.from_state(policy.to_state()) == policy
 
 
-@given(st.lists(st.floats(0, 1, allow_nan=False), min_size=32, max_size=32).filter(lambda x: sum(x) > 0))
+@given(
+    st.lists(st.floats(0, 1, allow_nan=False), min_size=32, max_size=32).filter(
+        lambda x: sum(x) > 0
+    )
+)
 def test_carry_over_moves_unfinished_attempts_to_a0w(weights: list[float]) -> None:
     b = np.array(weights) / sum(weights)
     out = carry_over_belief(b).reshape(-1, 4)
@@ -109,4 +118,9 @@ def test_pomdp_policy_takes_the_best_lookahead_action(paper_model, paper_policy)
 
 
 def test_fixed_progression_matches_reference_order() -> None:
-    assert [a.label for a in FIXED_PROGRESSION] == ["think-aloud", "hint", "worked-example", "interactive-tutorial"]
+    assert [a.label for a in FIXED_PROGRESSION] == [
+        "think-aloud",
+        "hint",
+        "worked-example",
+        "interactive-tutorial",
+    ]

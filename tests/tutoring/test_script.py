@@ -21,8 +21,14 @@ LINE_MAKERS = {
     "wrong 1": (lambda v: script.wrong_answer(1, v), len(script.WRONG_FIRST_LINES)),
     "wrong 2": (lambda v: script.wrong_answer(2, v), len(script.WRONG_SECOND_LINES)),
     "close": (lambda v: script.wrong_answer(1, v, close=True), len(script.CLOSE_LINES)),
-    "first question": (lambda v: script.introduce_question(84, 4, None, v, first=True), len(script.FIRST_QUESTION_LINES)),
-    "out of tries": (lambda v: script.out_of_tries(DivisionProblem("p", 75, 4, 4), v), len(script.WRONG_THIRD_LINES)),
+    "first question": (
+        lambda v: script.introduce_question(84, 4, None, v, first=True),
+        len(script.FIRST_QUESTION_LINES),
+    ),
+    "out of tries": (
+        lambda v: script.out_of_tries(DivisionProblem("p", 75, 4, 4), v),
+        len(script.WRONG_THIRD_LINES),
+    ),
     "goodbye": (lambda v: script.goodbye(2, v), len(script.GOODBYE_LINES)),
     "back from break": (script.back_from_break, len(script.BACK_FROM_BREAK_LINES)),
 }
@@ -91,7 +97,9 @@ def test_only_the_third_wrong_answer_shows_the_answer_and_moves_on():
             "The answer is 18 remainder 3.",
             "4 goes into 75 18 times: 18 times 4 is 72, and 75 minus 72 leaves 3.",
         )
-        assert move_on not in texts(script.out_of_tries(exact, v, moving_on=False))  # the session ends instead
+        assert move_on not in texts(
+            script.out_of_tries(exact, v, moving_on=False)
+        )  # the session ends instead
     # The two attempts with tries left say different things.
     assert len({texts(script.wrong_answer(a)) for a in (1, 2)}) == 2
 
@@ -99,11 +107,17 @@ def test_only_the_third_wrong_answer_shows_the_answer_and_moves_on():
 def test_close_but_not_quite_only_when_close():
     said = [u.text for a in (1, 2) for v in range(6) for u in script.wrong_answer(a, v)]
     assert not any("close" in line.lower() for line in said)
-    assert all("close" in script.wrong_answer(a, v, close=True)[0].text.lower() for a in (1, 2) for v in range(4))
+    assert all(
+        "close" in script.wrong_answer(a, v, close=True)[0].text.lower()
+        for a in (1, 2)
+        for v in range(4)
+    )
 
 
 def test_the_first_problem_is_never_the_next_one():
-    firsts = [u.text for v in range(6) for u in script.introduce_question(84, 4, None, v, first=True)]
+    firsts = [
+        u.text for v in range(6) for u in script.introduce_question(84, 4, None, v, first=True)
+    ]
     assert not any("next" in line.lower() or "new" in line.lower() for line in firsts)
 
 

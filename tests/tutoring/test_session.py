@@ -51,8 +51,12 @@ def make_engine_for(paper_params, paper_model, policy, store, minutes: float = 1
     if isinstance(policy, AlphaVectorPolicy):
         policy = LookaheadPolicy(paper_model, policy)
     return TutorEngine(
-        params=paper_params, model=paper_model, policy=policy, store=store,
-        settings=SessionSettings(session_minutes=minutes), clock=clock or ManualClock(1_000_000),
+        params=paper_params,
+        model=paper_model,
+        policy=policy,
+        store=store,
+        settings=SessionSettings(session_minutes=minutes),
+        clock=clock or ManualClock(1_000_000),
     )
 
 
@@ -113,7 +117,10 @@ def _finish_help(s) -> None:
         example = view["view"]["example"]
         from atpomdp.tutoring.content.division import long_division_layout
 
-        boxes = {b.box_id: b.value for b in long_division_layout(example["dividend"], example["divisor"]).boxes}
+        boxes = {
+            b.box_id: b.value
+            for b in long_division_layout(example["dividend"], example["divisor"]).boxes
+        }
         s.submit_help_input(str(boxes[view["view"]["current_box"]]))
         assert layout is not None
 
@@ -133,16 +140,26 @@ def test_first_ten_attempts_are_medium_then_z_score(engine) -> None:
         s.submit_answer(s.problem.answer_text, 30 + _)
     reply = s.submit_answer(s.problem.answer_text, 500)  # far slower than the child's own times
     assert reply.observation == "R-slow"
-    speeds = [e.data["speed"] for e in engine.store.events("kid") if e.type is EventType.ATTEMPT_RIGHT]
+    speeds = [
+        e.data["speed"] for e in engine.store.events("kid") if e.type is EventType.ATTEMPT_RIGHT
+    ]
     assert speeds[:10] == ["med"] * 10
 
 
 def test_each_help_action_runs(paper_params, paper_model, paper_policy) -> None:
-    forced = [HelpAction.THINK_ALOUD, HelpAction.HINT, HelpAction.WORKED_EXAMPLE, HelpAction.INTERACTIVE_TUTORIAL,
-              HelpAction.BREAK, HelpAction.NO_ACTION]
+    forced = [
+        HelpAction.THINK_ALOUD,
+        HelpAction.HINT,
+        HelpAction.WORKED_EXAMPLE,
+        HelpAction.INTERACTIVE_TUTORIAL,
+        HelpAction.BREAK,
+        HelpAction.NO_ACTION,
+    ]
     store = InMemoryStore()
     store.add_student(StudentRecord("kid", condition="pomdp", pretest_level=0))
-    eng = make_engine_for(paper_params, paper_model, ForcedPolicy(paper_model, paper_policy, forced), store)
+    eng = make_engine_for(
+        paper_params, paper_model, ForcedPolicy(paper_model, paper_policy, forced), store
+    )
     s = eng.open_session("kid")
     seen = []
     while len(seen) < len(forced):
@@ -183,7 +200,9 @@ def test_decisions_record_the_other_condition(paper_params, paper_model, paper_p
         assert d.alternative_action == HelpAction(int(np.argmax(d.action_values)))
 
 
-def test_time_limit_ends_session_and_next_session_carries_belief(paper_params, paper_model, paper_policy) -> None:
+def test_time_limit_ends_session_and_next_session_carries_belief(
+    paper_params, paper_model, paper_policy
+) -> None:
     store = InMemoryStore()
     store.add_student(StudentRecord("t", pretest_level=1))
     clock = ManualClock(0)
@@ -217,10 +236,17 @@ def test_reopening_resumes_bit_for_bit(engine) -> None:
     assert np.array_equal(again.belief, s.belief)
 
 
-def test_wrong_phase_input_is_refused_and_changes_nothing(paper_params, paper_model, paper_policy) -> None:
+def test_wrong_phase_input_is_refused_and_changes_nothing(
+    paper_params, paper_model, paper_policy
+) -> None:
     store = InMemoryStore()
     store.add_student(StudentRecord("k"))
-    eng = make_engine_for(paper_params, paper_model, ForcedPolicy(paper_model, paper_policy, [HelpAction.BREAK]), store)
+    eng = make_engine_for(
+        paper_params,
+        paper_model,
+        ForcedPolicy(paper_model, paper_policy, [HelpAction.BREAK]),
+        store,
+    )
     s = eng.open_session("k")
     s.submit_answer(wrong_answer(s), 20)
     assert s.phase == "help"
@@ -260,7 +286,9 @@ CHILD = textwrap.dedent(
 )
 
 
-def test_crash_between_attempts_loses_nothing(tmp_path: Path, paper_params, paper_model, paper_policy) -> None:
+def test_crash_between_attempts_loses_nothing(
+    tmp_path: Path, paper_params, paper_model, paper_policy
+) -> None:
     """Kill the tutor process between two attempts; reopening gives exactly the state it had."""
     policy_path = tmp_path / "policy.json"
     paper_policy.save(policy_path)
@@ -268,7 +296,9 @@ def test_crash_between_attempts_loses_nothing(tmp_path: Path, paper_params, pape
     answers = [["1", 20.0], ["2", 31.5], ["7", 12.25], ["9 R 1", 44.0]]
     proc = subprocess.Popen(
         [sys.executable, "-c", CHILD, url, str(policy_path), json.dumps(answers)],
-        stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE,
+        stdin=subprocess.PIPE,
+        text=True,
     )
     lines = []
     for line in proc.stdout:
@@ -284,7 +314,9 @@ def test_crash_between_attempts_loses_nothing(tmp_path: Path, paper_params, pape
     reference_store = InMemoryStore()
     reference_store.add_student(StudentRecord("crash", pretest_level=1))
     clock = ManualClock(5_000)
-    reference = make_engine_for(paper_params, paper_model, paper_policy, reference_store, clock=clock)
+    reference = make_engine_for(
+        paper_params, paper_model, paper_policy, reference_store, clock=clock
+    )
     ref = reference.open_session("crash")
     for text, seconds in answers:
         clock.advance(seconds)
@@ -296,7 +328,9 @@ def test_crash_between_attempts_loses_nothing(tmp_path: Path, paper_params, pape
     sql = make_engine(url)
     upgrade(sql)
     store = SqlStore(sql)
-    recovered = make_engine_for(paper_params, paper_model, paper_policy, store, clock=ManualClock(last["clock"]))
+    recovered = make_engine_for(
+        paper_params, paper_model, paper_policy, store, clock=ManualClock(last["clock"])
+    )
     again = recovered.open_session("crash")
     assert again.to_state() == ref.to_state()
     assert np.array_equal(again.belief, ref.belief)
@@ -305,12 +339,20 @@ def test_crash_between_attempts_loses_nothing(tmp_path: Path, paper_params, pape
     assert ours == theirs
 
 
-def test_time_up_after_a_finished_problem_skips_nothing(paper_params, paper_model, paper_policy) -> None:
+def test_time_up_after_a_finished_problem_skips_nothing(
+    paper_params, paper_model, paper_policy
+) -> None:
     store = InMemoryStore()
     store.add_student(StudentRecord("t2", pretest_level=1))
     clock = ManualClock(0)
-    eng = make_engine_for(paper_params, paper_model, ForcedPolicy(paper_model, paper_policy, [HelpAction.HINT]), store,
-                          minutes=1.0, clock=clock)
+    eng = make_engine_for(
+        paper_params,
+        paper_model,
+        ForcedPolicy(paper_model, paper_policy, [HelpAction.HINT]),
+        store,
+        minutes=1.0,
+        clock=clock,
+    )
     s = eng.open_session("t2")
     first = s.problem
     clock.advance(20)
@@ -336,10 +378,19 @@ def _forced_engine(paper_params, paper_model, paper_policy, actions, minutes=15.
     store = InMemoryStore()
     store.add_student(StudentRecord("kid", condition="pomdp", pretest_level=2))
     clock = ManualClock(1_000_000)
-    return make_engine_for(paper_params, paper_model, ForcedPolicy(paper_model, paper_policy, actions), store, minutes, clock), clock
+    return make_engine_for(
+        paper_params,
+        paper_model,
+        ForcedPolicy(paper_model, paper_policy, actions),
+        store,
+        minutes,
+        clock,
+    ), clock
 
 
-def test_the_first_problem_is_not_the_next_one_and_help_goes_back_to_the_same_problem(paper_params, paper_model, paper_policy) -> None:
+def test_the_first_problem_is_not_the_next_one_and_help_goes_back_to_the_same_problem(
+    paper_params, paper_model, paper_policy
+) -> None:
     from atpomdp.tutoring import script
 
     eng, _ = _forced_engine(paper_params, paper_model, paper_policy, [HelpAction.BREAK])
@@ -359,7 +410,9 @@ def test_the_first_problem_is_not_the_next_one_and_help_goes_back_to_the_same_pr
     assert not any(line in script.QUESTION_LINES for line in said)
 
 
-def test_after_the_last_wrong_try_the_answer_is_shown_and_told_before_the_next_problem(engine) -> None:
+def test_after_the_last_wrong_try_the_answer_is_shown_and_told_before_the_next_problem(
+    engine,
+) -> None:
     s = engine.open_session("kid")
     problem = s.problem
     for _ in range(3):
@@ -367,7 +420,9 @@ def test_after_the_last_wrong_try_the_answer_is_shown_and_told_before_the_next_p
             _finish_help(s)
         reply = s.submit_answer(wrong_answer(s), 30)
     said = _texts(reply)
-    answer = f"The answer is {problem.quotient}" + (f" remainder {problem.remainder}." if problem.remainder else ".")
+    answer = f"The answer is {problem.quotient}" + (
+        f" remainder {problem.remainder}." if problem.remainder else "."
+    )
     assert answer in said
     assert said.index(answer) < said.index("Let's move on to the next one.")
     assert reply.solution is not None and reply.solution["dividend"] == problem.dividend
@@ -383,13 +438,20 @@ def test_close_but_not_quite_only_for_a_close_answer(engine) -> None:
     while s.phase == "help":
         _finish_help(s)
     close = f"{problem.quotient} R {problem.remainder + 1}"
-    assert any("Close, but not quite" in line or "So close" in line for line in _texts(s.submit_answer(close, 30)))
+    assert any(
+        "Close, but not quite" in line or "So close" in line
+        for line in _texts(s.submit_answer(close, 30))
+    )
 
 
-def test_time_up_during_a_game_ends_after_the_game_with_its_last_board_and_line(paper_params, paper_model, paper_policy) -> None:
+def test_time_up_during_a_game_ends_after_the_game_with_its_last_board_and_line(
+    paper_params, paper_model, paper_policy
+) -> None:
     from atpomdp.tutoring.help.tictactoe import RESULT_LINES
 
-    eng, clock = _forced_engine(paper_params, paper_model, paper_policy, [HelpAction.BREAK], minutes=1.0)
+    eng, clock = _forced_engine(
+        paper_params, paper_model, paper_policy, [HelpAction.BREAK], minutes=1.0
+    )
     s = eng.open_session("kid")
     first = s.submit_answer(wrong_answer(s), 30)
     assert s.view()["help"]["action"] == "break", (first.kind, _texts(first))
@@ -404,12 +466,20 @@ def test_time_up_during_a_game_ends_after_the_game_with_its_last_board_and_line(
     results = {u.text for lines in RESULT_LINES.values() for u in lines}
     last_result = max(i for i, line in enumerate(said) if line in results)
     assert reply.feedback is not None and reply.feedback.data["result"] is not None
-    assert "Goodbye" in " ".join(said[last_result + 1 :]) or "Bye" in " ".join(said[last_result + 1 :]) or "See you" in " ".join(said[last_result + 1 :])
+    assert (
+        "Goodbye" in " ".join(said[last_result + 1 :])
+        or "Bye" in " ".join(said[last_result + 1 :])
+        or "See you" in " ".join(said[last_result + 1 :])
+    )
     assert not any("problem" in line for line in said[last_result + 1 :])
 
 
-def test_a_session_left_alone_ends_at_its_time_limit_recorded_then(paper_params, paper_model, paper_policy) -> None:
-    eng, clock = _forced_engine(paper_params, paper_model, paper_policy, [HelpAction.INTERACTIVE_TUTORIAL], minutes=2.0)
+def test_a_session_left_alone_ends_at_its_time_limit_recorded_then(
+    paper_params, paper_model, paper_policy
+) -> None:
+    eng, clock = _forced_engine(
+        paper_params, paper_model, paper_policy, [HelpAction.INTERACTIVE_TUTORIAL], minutes=2.0
+    )
     s = eng.open_session("kid")
     started = s.active["started_ms"]
     s.submit_answer(wrong_answer(s), 30)
@@ -422,8 +492,12 @@ def test_a_session_left_alone_ends_at_its_time_limit_recorded_then(paper_params,
     assert end.timestamp_ms == started + 120_000 and end.data["reason"] == "time limit"
 
 
-def test_a_help_activity_with_no_input_ends_a_minute_after_the_time_limit(paper_params, paper_model, paper_policy) -> None:
-    eng, clock = _forced_engine(paper_params, paper_model, paper_policy, [HelpAction.INTERACTIVE_TUTORIAL], minutes=1.0)
+def test_a_help_activity_with_no_input_ends_a_minute_after_the_time_limit(
+    paper_params, paper_model, paper_policy
+) -> None:
+    eng, clock = _forced_engine(
+        paper_params, paper_model, paper_policy, [HelpAction.INTERACTIVE_TUTORIAL], minutes=1.0
+    )
     s = eng.open_session("kid")
     s.submit_answer(wrong_answer(s), 30)
     clock.advance(61)

@@ -22,11 +22,11 @@ times_strategy = st.lists(
 )
 
 
-
 def kept_times(earlier: np.ndarray) -> np.ndarray:
     """The times the rule's mean and std are over, by scipy: trimmed 10% a side past ten."""
     earlier = np.asarray(earlier, dtype=float)
     return np.sort(scipy.stats.trimboth(earlier, 0.1) if earlier.shape[0] > 10 else earlier)
+
 
 def reference_z(earlier: list[float], t: float) -> float:
     """Independent computation of the deployed rule's z (no warm-up handling)."""

@@ -48,7 +48,10 @@ def test_narration_of_612_by_6() -> None:
     assert texts[0] == "Let's look at a problem like yours: 612 divided by 6."
     assert texts[1] == "How many times does 6 go into 6? 1 time, so I write 1 on top."
     assert texts[5] == "6 doesn't go into 1, so I write 0 on top."
-    assert texts[-1] == "So 612 divided by 6 is 102. Now use the same steps for your problem, and type your answer!"
+    assert (
+        texts[-1]
+        == "So 612 divided by 6 is 102. Now use the same steps for your problem, and type your answer!"
+    )
     # The closing line says what the child does next: answer their own problem.
     mine = DivisionProblem("mine", 834, 6, 3)
     closing = narrate(example, variant=1, problem=mine)[-1].utterance.text

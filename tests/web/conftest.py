@@ -144,15 +144,21 @@ def make_rig(
     """Builds apps on a database URL; ``clock`` and ``session_minutes`` shape the engine."""
     engines: list[Engine] = []
 
-    def build(db_url: str, *, clock: Clock | None = None, session_minutes: float = 15.0, **settings: Any) -> Rig:
+    def build(
+        db_url: str, *, clock: Clock | None = None, session_minutes: float = 15.0, **settings: Any
+    ) -> Rig:
         sql = make_engine(database_url(db_url))
         engines.append(sql)
         upgrade(sql)
         store = SqlStore(sql)
         policy = ScriptedPolicy(LookaheadPolicy(paper_model, paper_policy))
         engine = TutorEngine(
-            params=paper_params, model=paper_model, policy=policy, store=store,
-            settings=SessionSettings(session_minutes=session_minutes), clock=clock or SystemClock(),
+            params=paper_params,
+            model=paper_model,
+            policy=policy,
+            store=store,
+            settings=SessionSettings(session_minutes=session_minutes),
+            clock=clock or SystemClock(),
         )
         runtime = Runtime(paper_params, paper_model, paper_policy, store, engine)
         chosen = make_settings(db_url, session_minutes=session_minutes, **settings)
@@ -176,7 +182,9 @@ class ThreadServer:
         self.port = self.socket.getsockname()[1]
         config = uvicorn.Config(app, log_level="warning", ws_max_size=1 << 16, lifespan="on")
         self.server = uvicorn.Server(config)
-        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.socket]}, daemon=True)
+        self.thread = threading.Thread(
+            target=self.server.run, kwargs={"sockets": [self.socket]}, daemon=True
+        )
 
     @property
     def url(self) -> str:
@@ -238,8 +246,18 @@ class ServeProcess:
 
     def start(self, timeout_s: float = 60.0) -> ServeProcess:
         command = [
-            sys.executable, "-m", "atpomdp.cli.main", "serve", "--host", "127.0.0.1",
-            "--port", str(self.port), "--db", self.db_url, "--time-limit", str(SOLVER_TIME_LIMIT),
+            sys.executable,
+            "-m",
+            "atpomdp.cli.main",
+            "serve",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(self.port),
+            "--db",
+            self.db_url,
+            "--time-limit",
+            str(SOLVER_TIME_LIMIT),
         ]
         log = self.log_path.open("ab")
         self.process = subprocess.Popen(command, env=self.env, stdout=log, stderr=subprocess.STDOUT)
@@ -247,7 +265,9 @@ class ServeProcess:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
-                raise RuntimeError(f"atpomdp serve exited with {self.process.returncode}:\n{self.log_path.read_text()}")
+                raise RuntimeError(
+                    f"atpomdp serve exited with {self.process.returncode}:\n{self.log_path.read_text()}"
+                )
             try:
                 if httpx.get(self.url + "/healthz", timeout=1.0).status_code == 200:
                     return self
@@ -255,7 +275,9 @@ class ServeProcess:
                 pass
             time.sleep(0.1)
         self.kill()
-        raise RuntimeError(f"atpomdp serve did not answer within {timeout_s} s:\n{self.log_path.read_text()}")
+        raise RuntimeError(
+            f"atpomdp serve did not answer within {timeout_s} s:\n{self.log_path.read_text()}"
+        )
 
     def kill(self) -> None:
         """SIGKILL: no shutdown code runs, as in a crash or a power cut."""
@@ -273,7 +295,9 @@ class ServeProcess:
 
 
 @pytest.fixture
-def serve_process(tmp_path: Path, paper_policy: AlphaVectorPolicy) -> Iterator[Callable[..., ServeProcess]]:
+def serve_process(
+    tmp_path: Path, paper_policy: AlphaVectorPolicy
+) -> Iterator[Callable[..., ServeProcess]]:
     """Makes ``atpomdp serve`` processes (the run's policy is in the cache, so they start fast)."""
     made: list[ServeProcess] = []
 

@@ -44,7 +44,9 @@ def client(rig: Rig):
 # --- building the app -------------------------------------------------------------------------
 
 
-def test_create_app_migrates_the_database_and_keeps_a_secret_key_beside_it(tmp_path: Path, paper_policy) -> None:
+def test_create_app_migrates_the_database_and_keeps_a_secret_key_beside_it(
+    tmp_path: Path, paper_policy
+) -> None:
     db = tmp_path / "school.db"
     settings = Settings(db=str(db), solver_time_limit=3.0)
     app = create_app(settings)
@@ -68,14 +70,25 @@ def test_a_given_secret_key_is_used_and_no_file_is_written(tmp_path: Path, make_
     assert not (tmp_path / "given.db.secret").exists()
 
 
-@given(st.text(alphabet=st.characters(codec="utf-8", exclude_characters="\x00"), min_size=1, max_size=20), st.text(min_size=1, max_size=20))
-def test_capability_tokens_are_distinct_per_student_and_purpose(student_a: str, student_b: str) -> None:
+@given(
+    st.text(
+        alphabet=st.characters(codec="utf-8", exclude_characters="\x00"), min_size=1, max_size=20
+    ),
+    st.text(min_size=1, max_size=20),
+)
+def test_capability_tokens_are_distinct_per_student_and_purpose(
+    student_a: str, student_b: str
+) -> None:
     secret = "property-secret-0123456789"
-    tokens = {capability_token(secret, p, s) for p in ("tablet", "robot") for s in {student_a, student_b}}
+    tokens = {
+        capability_token(secret, p, s) for p in ("tablet", "robot") for s in {student_a, student_b}
+    }
     assert len(tokens) == 2 * len({student_a, student_b})
     for token in tokens:
         assert len(token) == 32 and re.fullmatch(r"[A-Za-z0-9_-]+", token)
-    assert capability_token("another-secret-0123456789", "tablet", student_a) != capability_token(secret, "tablet", student_a)
+    assert capability_token("another-secret-0123456789", "tablet", student_a) != capability_token(
+        secret, "tablet", student_a
+    )
 
 
 def test_the_secret_file_is_created_once_and_a_bad_one_is_refused(tmp_path: Path) -> None:
@@ -88,13 +101,19 @@ def test_the_secret_file_is_created_once_and_a_bad_one_is_refused(tmp_path: Path
         read_or_create_secret(short)
 
 
-def test_settings_come_from_atpomdp_environment_variables(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_settings_come_from_atpomdp_environment_variables(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     monkeypatch.setenv("ATPOMDP_PORT", "9123")
     monkeypatch.setenv("ATPOMDP_DB", "postgresql+psycopg://tutor@db/tutor")
     monkeypatch.setenv("ATPOMDP_SESSION_MINUTES", "12.5")
     monkeypatch.setenv("ATPOMDP_SECRET_KEY", "k" * 20)
     settings = Settings()
-    assert (settings.port, settings.db, settings.session_minutes) == (9123, "postgresql+psycopg://tutor@db/tutor", 12.5)
+    assert (settings.port, settings.db, settings.session_minutes) == (
+        9123,
+        "postgresql+psycopg://tutor@db/tutor",
+        12.5,
+    )
     assert settings.with_secret_key().secret() == "k" * 20
     assert settings.session_settings().session_minutes == 12.5
     assert settings.default_secret_key_file().name == "atpomdp.secret"
@@ -112,7 +131,9 @@ def test_settings_come_from_atpomdp_environment_variables(monkeypatch: pytest.Mo
         ("join_failures_per_minute", "0", "join_failures_per_minute"),
     ],
 )
-def test_bad_settings_are_refused_naming_the_setting(monkeypatch: pytest.MonkeyPatch, field: str, value: str, message: str) -> None:
+def test_bad_settings_are_refused_naming_the_setting(
+    monkeypatch: pytest.MonkeyPatch, field: str, value: str, message: str
+) -> None:
     monkeypatch.setenv(f"ATPOMDP_{field.upper()}", value)
     with pytest.raises(ValidationError, match=message):
         Settings()
@@ -135,7 +156,9 @@ def test_the_start_page_offers_a_demo_and_a_join_code(client: TestClient) -> Non
     assert page.headers["referrer-policy"] == "no-referrer"
 
 
-def test_a_demo_creates_a_throw_away_student_and_opens_their_tablet(rig: Rig, client: TestClient) -> None:
+def test_a_demo_creates_a_throw_away_student_and_opens_their_tablet(
+    rig: Rig, client: TestClient
+) -> None:
     before = rig.store.list_students()
     response = client.post("/demo", follow_redirects=False)
     assert response.status_code == 303
@@ -170,7 +193,9 @@ def from_address(address: str, **headers: str) -> dict[str, str]:
     return {"x-forwarded-for": address, **headers}
 
 
-def test_wrong_join_codes_slow_their_address_but_never_refuse_a_correct_code(rig: Rig, client: TestClient) -> None:
+def test_wrong_join_codes_slow_their_address_but_never_refuse_a_correct_code(
+    rig: Rig, client: TestClient
+) -> None:
     token = rig.add_student("s7", join_code="KQ4M7P")
     school = from_address("203.0.113.9")
     empty = client.post("/join", data={"code": "  "}, headers=school)
@@ -204,7 +229,10 @@ def test_a_slowed_address_is_checked_one_try_at_a_time(rig: Rig) -> None:
                 await http.post("/join", data={"code": "NOPE00"}, headers=school)
             started = time.monotonic()
             replies = await asyncio.gather(
-                *(http.post("/join", data={"code": code}, headers=school) for code in ("NOPE01", "NOPE02", "KQ4M7P"))
+                *(
+                    http.post("/join", data={"code": code}, headers=school)
+                    for code in ("NOPE01", "NOPE02", "KQ4M7P")
+                )
             )
             return [r.status_code for r in replies], time.monotonic() - started
 
@@ -216,11 +244,21 @@ def test_a_slowed_address_is_checked_one_try_at_a_time(rig: Rig) -> None:
 
 def test_demos_are_limited_per_address(rig: Rig, client: TestClient) -> None:
     for _ in range(3):
-        assert client.post("/demo", headers=from_address("203.0.113.9"), follow_redirects=False).status_code == 303
+        assert (
+            client.post(
+                "/demo", headers=from_address("203.0.113.9"), follow_redirects=False
+            ).status_code
+            == 303
+        )
     refused = client.post("/demo", headers=from_address("203.0.113.9"))
     assert refused.status_code == 429 and int(refused.headers["retry-after"]) > 0
     assert len(rig.store.list_students()) == 3
-    assert client.post("/demo", headers=from_address("198.51.100.4"), follow_redirects=False).status_code == 303
+    assert (
+        client.post(
+            "/demo", headers=from_address("198.51.100.4"), follow_redirects=False
+        ).status_code
+        == 303
+    )
 
 
 def test_demos_are_off_unless_asked_for() -> None:
@@ -233,7 +271,9 @@ def login_cookie(client: TestClient, **headers: str) -> str:
     return client.get("/dashboard/login", headers=headers).headers["set-cookie"]
 
 
-def test_cookies_are_secure_over_tls_including_behind_a_trusted_proxy(make_rig, sqlite_db_url: str) -> None:
+def test_cookies_are_secure_over_tls_including_behind_a_trusted_proxy(
+    make_rig, sqlite_db_url: str
+) -> None:
     trusted = make_rig(sqlite_db_url, forwarded_allow_ips="testclient")
     with TestClient(trusted.app) as client:
         assert "secure" not in login_cookie(client).lower()
@@ -255,26 +295,47 @@ def test_an_unknown_tablet_link_gets_a_404_page(client: TestClient) -> None:
 
 def test_an_oversized_request_gets_413_and_changes_nothing(rig: Rig, client: TestClient) -> None:
     limit = rig.settings.max_request_bytes
-    declared = client.post("/join", content=b"code=" + b"A" * limit, headers={"content-type": "application/x-www-form-urlencoded"})
+    declared = client.post(
+        "/join",
+        content=b"code=" + b"A" * limit,
+        headers={"content-type": "application/x-www-form-urlencoded"},
+    )
     assert declared.status_code == 413
-    assert declared.json()["detail"] == f"The request body may have at most {limit} bytes. Got {limit + 5} instead."
+    assert (
+        declared.json()["detail"]
+        == f"The request body may have at most {limit} bytes. Got {limit + 5} instead."
+    )
 
     def chunks():
         yield b"code="
         for _ in range(limit // 1024 + 2):
             yield b"A" * 1024
 
-    streamed = client.post("/join", content=chunks(), headers={"content-type": "application/x-www-form-urlencoded"})
+    streamed = client.post(
+        "/join", content=chunks(), headers={"content-type": "application/x-www-form-urlencoded"}
+    )
     assert streamed.status_code == 413
     assert client.post("/demo", content=b"x" * (limit + 1)).status_code == 413
     assert rig.store.list_students() == []
 
 
 def test_static_files_are_served_and_nothing_is_loaded_from_elsewhere(client: TestClient) -> None:
-    for name, kind in (("tablet.js", "javascript"), ("robot.js", "javascript"), ("tablet.css", "css"), ("robot.css", "css")):
+    for name, kind in (
+        ("tablet.js", "javascript"),
+        ("robot.js", "javascript"),
+        ("tablet.css", "css"),
+        ("robot.css", "css"),
+    ):
         response = client.get(f"/static/{name}")
         assert response.status_code == 200 and kind in response.headers["content-type"]
-    own = [*STATIC_DIR.glob("tablet.*"), *STATIC_DIR.glob("robot.*"), *(TEMPLATE_DIR / n for n in ("base.html", "index.html", "join.html", "tablet.html", "robot.html"))]
+    own = [
+        *STATIC_DIR.glob("tablet.*"),
+        *STATIC_DIR.glob("robot.*"),
+        *(
+            TEMPLATE_DIR / n
+            for n in ("base.html", "index.html", "join.html", "tablet.html", "robot.html")
+        ),
+    ]
     for path in own:
         text = path.read_text()
         assert not re.search(r"(src|href)=\"(https?:)?//", text), path.name

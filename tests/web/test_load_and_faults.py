@@ -28,9 +28,16 @@ OUTAGE_AT_S, OUTAGE_S = 4.0, 10.0
 
 
 def _drive(tablets: int, db_url: str, tmp_path: Path, seconds: float, during=None) -> RunResult:
-    return run(tablets, session_seconds=600.0, db_url=db_url, workdir=tmp_path, console=Console(quiet=True),
-               pacing=Pacing(stop_after_s=seconds).scaled(THINK_SCALE), during=during,
-               solver_time_limit=TEST_SOLVER_TIME_LIMIT)
+    return run(
+        tablets,
+        session_seconds=600.0,
+        db_url=db_url,
+        workdir=tmp_path,
+        console=Console(quiet=True),
+        pacing=Pacing(stop_after_s=seconds).scaled(THINK_SCALE),
+        during=during,
+        solver_time_limit=TEST_SOLVER_TIME_LIMIT,
+    )
 
 
 def _assert_nothing_lost(result: RunResult) -> None:
@@ -70,6 +77,12 @@ def test_sqlite_disk_full_for_10_s_tablets_wait_then_resume(tmp_path: Path, pape
         await asyncio.sleep(OUTAGE_S)
         resource.prlimit(server.pid, resource.RLIMIT_FSIZE, (hard, hard))
 
-    result = _drive(8, database_url(str(tmp_path / "full.db")), tmp_path, seconds=OUTAGE_AT_S + OUTAGE_S + 4.0, during=disk_full)
+    result = _drive(
+        8,
+        database_url(str(tmp_path / "full.db")),
+        tmp_path,
+        seconds=OUTAGE_AT_S + OUTAGE_S + 4.0,
+        during=disk_full,
+    )
     _assert_nothing_lost(result)
     assert sum(r.waits > 0 for r in result.results) >= 4

@@ -62,7 +62,11 @@ class Driver:
         self.inputs: list[tuple[str, str, float]] = []  # (kind, text or value, seconds)
 
     def answer(self, ws: Any, update: dict[str, Any], text: str, seconds: float) -> dict[str, Any]:
-        ws.send(json.dumps({"type": "answer", "text": text, "seconds": seconds, "position": update["position"]}))
+        ws.send(
+            json.dumps(
+                {"type": "answer", "text": text, "seconds": seconds, "position": update["position"]}
+            )
+        )
         self.inputs.append(("answer", text, seconds))
         return next_update(ws)
 
@@ -74,7 +78,10 @@ class Driver:
                 value = str(help_view["legal_moves"][0])
             else:
                 example = help_view["example"]
-                boxes = {b.box_id: b.value for b in long_division_layout(example["dividend"], example["divisor"]).boxes}
+                boxes = {
+                    b.box_id: b.value
+                    for b in long_division_layout(example["dividend"], example["divisor"]).boxes
+                }
                 value = str(boxes[help_view["current_box"]])
             ws.send(json.dumps({"type": "help", "value": value, "position": update["position"]}))
             self.inputs.append(("help", value, 0.0))
@@ -120,7 +127,11 @@ def test_a_killed_server_restarts_and_the_child_continues_with_nothing_lost(
 
     printed = first.log_path.read_text()
     assert f"Tutor running at http://127.0.0.1:{first.port}/" in printed
-    assert re.search(rf"create the first one .*: http://127\.0\.0\.1:{first.port}/dashboard/setup/\S+", printed, re.IGNORECASE)
+    assert re.search(
+        rf"create the first one .*: http://127\.0\.0\.1:{first.port}/dashboard/setup/\S+",
+        printed,
+        re.IGNORECASE,
+    )
 
     second = serve_process(db_url, port=first.port).start()  # the address the tablet knows
     with connect(second.ws_url + url) as ws:
@@ -142,7 +153,13 @@ def test_a_killed_server_restarts_and_the_child_continues_with_nothing_lost(
     # The reference: an engine that never stopped, fed the same inputs.
     reference_store = InMemoryStore()
     reference_store.add_student(student)
-    reference = TutorEngine(params=paper_params, model=paper_model, policy=LookaheadPolicy(paper_model, paper_policy), store=reference_store, clock=ManualClock(0))
+    reference = TutorEngine(
+        params=paper_params,
+        model=paper_model,
+        policy=LookaheadPolicy(paper_model, paper_policy),
+        store=reference_store,
+        clock=ManualClock(0),
+    )
     uninterrupted = driver.replay(reference, "kid")
     final = store.load_state("kid")
     assert final["belief"] == [float(x) for x in uninterrupted.belief]  # exact, float for float
@@ -181,7 +198,9 @@ def _two_tabs(server_ws_url: str, token: str, rounds: int) -> list[tuple[int, in
             for round_ in range(rounds):
                 problem = latest["view"]["problem"]
                 text = correct_answer(problem) if round_ % 3 == 2 else wrong_answer(problem)
-                message = json.dumps({"type": "answer", "text": text, "seconds": 0.1, "position": latest["position"]})
+                message = json.dumps(
+                    {"type": "answer", "text": text, "seconds": 0.1, "position": latest["position"]}
+                )
                 await asyncio.gather(tab_a.send(message), tab_b.send(message))
                 got_a, got_b = await asyncio.gather(_until_pong(tab_a), _until_pong(tab_b))
                 got = got_a + got_b
@@ -195,7 +214,9 @@ def _two_tabs(server_ws_url: str, token: str, rounds: int) -> list[tuple[int, in
 
 
 @pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
-def test_two_tabs_for_one_child_share_one_session_and_never_double_count(make_rig, request, backend: str, thread_server) -> None:
+def test_two_tabs_for_one_child_share_one_session_and_never_double_count(
+    make_rig, request, backend: str, thread_server
+) -> None:
     rig = make_rig(request.getfixturevalue(f"{backend}_db_url"))
     token = rig.add_student("twin")
     rounds = 6
@@ -210,7 +231,9 @@ def test_two_tabs_for_one_child_share_one_session_and_never_double_count(make_ri
     assert len(sessions) == 1
 
 
-def test_a_failed_commit_is_reported_changes_nothing_and_the_next_try_works(make_rig, sqlite_db_url: str) -> None:
+def test_a_failed_commit_is_reported_changes_nothing_and_the_next_try_works(
+    make_rig, sqlite_db_url: str
+) -> None:
     rig = make_rig(sqlite_db_url)
     token = rig.add_student("s1")
     store = rig.store
@@ -229,7 +252,12 @@ def test_a_failed_commit_is_reported_changes_nothing_and_the_next_try_works(make
         started = ws.receive_json()
         state, events = store.load_state("s1"), len(store.events("s1"))
         store.commit = flaky_commit  # type: ignore[method-assign]
-        message = {"type": "answer", "text": correct_answer(started["view"]["problem"]), "seconds": 0.3, "position": started["position"]}
+        message = {
+            "type": "answer",
+            "text": correct_answer(started["view"]["problem"]),
+            "seconds": 0.3,
+            "position": started["position"],
+        }
         ws.send_json(message)
         error = ws.receive_json()
         assert (error["type"], error["code"]) == ("error", "waiting") and error["retry_after_s"] > 0
@@ -240,7 +268,9 @@ def test_a_failed_commit_is_reported_changes_nothing_and_the_next_try_works(make
     assert [e.type for e in store.events("s1") if e.type in ATTEMPTS] == [EventType.ATTEMPT_RIGHT]
 
 
-def test_stopping_the_server_tells_tablets_to_reconnect(make_rig, sqlite_db_url: str, thread_server) -> None:
+def test_stopping_the_server_tells_tablets_to_reconnect(
+    make_rig, sqlite_db_url: str, thread_server
+) -> None:
     rig = make_rig(sqlite_db_url)
     token = rig.add_student("s1")
     server = thread_server(rig.app).__enter__()
@@ -262,13 +292,18 @@ def test_a_tablet_socket_that_stops_reading_is_closed_by_the_server(
     rig = make_rig(sqlite_db_url)
     token = rig.add_student("s1")
     closed: ConnectionClosed | None = None
-    with thread_server(rig.app) as server, caplog.at_level(logging.WARNING, logger="atpomdp.web.hub"):
+    with (
+        thread_server(rig.app) as server,
+        caplog.at_level(logging.WARNING, logger="atpomdp.web.hub"),
+    ):
         raw = socket.create_connection(("127.0.0.1", server.port))
         raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)  # a small window fills quickly
         with connect(f"{server.ws_url}/ws/tablet/{token}", sock=raw, max_queue=1) as ws:
             deadline = time.monotonic() + 120
             try:
-                while time.monotonic() < deadline:  # every ping is answered with a pong nobody reads
+                while (
+                    time.monotonic() < deadline
+                ):  # every ping is answered with a pong nobody reads
                     for _ in range(200):
                         ws.send('{"type":"ping"}')
                     time.sleep(0.001)

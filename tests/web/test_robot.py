@@ -67,9 +67,14 @@ def received(ws: Any) -> dict[str, Any]:
     return message
 
 
-def test_a_subscriber_hears_every_utterance_the_tablet_gets_in_order(rig: Rig, client: TestClient) -> None:
+def test_a_subscriber_hears_every_utterance_the_tablet_gets_in_order(
+    rig: Rig, client: TestClient
+) -> None:
     rig.add_student("s1", difficulty_group="hard")
-    with client.websocket_connect(f"/robot/{robot_key(rig, 's1')}") as robot, client.websocket_connect(f"/ws/tablet/{tablet_token(rig, 's1')}") as tablet:
+    with (
+        client.websocket_connect(f"/robot/{robot_key(rig, 's1')}") as robot,
+        client.websocket_connect(f"/ws/tablet/{tablet_token(rig, 's1')}") as tablet,
+    ):
         hello = received(robot)
         assert hello["type"] == "hello" and hello["session_active"] is False
         assert set(hello["gestures"]) == set(GESTURES)
@@ -79,20 +84,39 @@ def test_a_subscriber_hears_every_utterance_the_tablet_gets_in_order(rig: Rig, c
         started = tablet.receive_json()
         say, state = received(robot), received(robot)
         assert say["type"] == "say" and say["event"] == "started" and say["seq"] == 1
-        assert [(u["text"], u["gesture"]) for u in say["utterances"]] == [(u["text"], u["gesture"]) for u in started["utterances"]]
+        assert [(u["text"], u["gesture"]) for u in say["utterances"]] == [
+            (u["text"], u["gesture"]) for u in started["utterances"]
+        ]
         assert state == {
-            "type": "state", "seq": 1, "phase": "answer", "session_number": 1, "attempt": 1,
-            "help_action": None, "time_left_s": state["time_left_s"],
+            "type": "state",
+            "seq": 1,
+            "phase": "answer",
+            "session_number": 1,
+            "attempt": 1,
+            "help_action": None,
+            "time_left_s": state["time_left_s"],
         }
 
         rig.policy.force(HelpAction.WORKED_EXAMPLE)
         problem = started["view"]["problem"]
-        tablet.send_json({"type": "answer", "text": str(problem["dividend"] // problem["divisor"] + 1), "seconds": 0.2, "position": started["position"]})
+        tablet.send_json(
+            {
+                "type": "answer",
+                "text": str(problem["dividend"] // problem["divisor"] + 1),
+                "seconds": 0.2,
+                "position": started["position"],
+            }
+        )
         reply = tablet.receive_json()
         decision, say, state = received(robot), received(robot), received(robot)
     assert decision["type"] == "decision" and decision["seq"] == 2
-    assert decision["action"] == "worked-example" and decision["value"] == max(decision["action_values"].values())
-    assert abs(sum(decision["belief"]["knowledge"]) - 1.0) < 1e-9 and 0 <= decision["belief"]["engaged"] <= 1
+    assert decision["action"] == "worked-example" and decision["value"] == max(
+        decision["action_values"].values()
+    )
+    assert (
+        abs(sum(decision["belief"]["knowledge"]) - 1.0) < 1e-9
+        and 0 <= decision["belief"]["engaged"] <= 1
+    )
     assert say["seq"] == state["seq"] == 2
     assert (say["event"], say["kind"], say["help_action"]) == ("reply", "wrong", "worked-example")
     assert [u["text"] for u in say["utterances"]] == [u["text"] for u in reply["utterances"]]
@@ -128,7 +152,9 @@ def test_the_robot_key_cannot_act_for_the_child(rig: Rig, client: TestClient) ->
 
 
 @pytest.mark.parametrize("key", ["bogus", "A" * 32])
-def test_an_unknown_key_gets_an_error_and_close_4404(rig: Rig, client: TestClient, key: str) -> None:
+def test_an_unknown_key_gets_an_error_and_close_4404(
+    rig: Rig, client: TestClient, key: str
+) -> None:
     with client.websocket_connect(f"/robot/{key}") as robot:
         assert received(robot)["code"] == "unknown_session"
         with pytest.raises(WebSocketDisconnect) as closed:
@@ -142,7 +168,9 @@ def test_a_tablet_token_is_not_a_robot_key(rig: Rig, client: TestClient) -> None
         assert received(robot)["code"] == "unknown_session"
 
 
-def test_the_robot_page_asks_for_a_join_code_and_opens_the_robot_for_it(rig: Rig, client: TestClient) -> None:
+def test_the_robot_page_asks_for_a_join_code_and_opens_the_robot_for_it(
+    rig: Rig, client: TestClient
+) -> None:
     rig.add_student("s1", join_code="ROBOT7")
     form = client.get("/robot")
     assert form.status_code == 200 and 'action="/robot"' in form.text
@@ -151,19 +179,39 @@ def test_the_robot_page_asks_for_a_join_code_and_opens_the_robot_for_it(rig: Rig
     assert redirect.headers["location"] == f"/robot?session={robot_key(rig, 's1')}"
     page = client.get(redirect.headers["location"])
     assert page.status_code == 200
-    assert f'data-robot-key="{robot_key(rig, "s1")}"' in page.text and "/static/robot.js" in page.text
+    assert (
+        f'data-robot-key="{robot_key(rig, "s1")}"' in page.text and "/static/robot.js" in page.text
+    )
     assert client.post("/robot", data={"code": "NOPE"}).status_code == 404
     assert client.get("/robot", params={"session": "A" * 32}).status_code == 404
 
 
 def test_the_protocol_document_describes_every_message_and_field() -> None:
     text = PROTOCOL_DOC.read_text()
-    for model in (HelloMessage, SayMessage, StateMessage, DecisionMessage, AttachedMessage, ErrorMessage, PongMessage, RobotAttach, SpeechStarted, SpeechDone, GestureDone):
+    for model in (
+        HelloMessage,
+        SayMessage,
+        StateMessage,
+        DecisionMessage,
+        AttachedMessage,
+        ErrorMessage,
+        PongMessage,
+        RobotAttach,
+        SpeechStarted,
+        SpeechDone,
+        GestureDone,
+    ):
         type_field = model.model_fields["type"]
-        kind = type_field.default if isinstance(type_field.default, str) else type_field.annotation.__args__[0]
+        kind = (
+            type_field.default
+            if isinstance(type_field.default, str)
+            else type_field.annotation.__args__[0]
+        )
         assert f"`{kind}`" in text or f'"type": "{kind}"' in text, kind
         for name in model.model_fields:
-            assert re.search(rf"`({name}|utterances\[\]\.{name})`", text) or f'"{name}"' in text, f"{kind}.{name}"
+            assert re.search(rf"`({name}|utterances\[\]\.{name})`", text) or f'"{name}"' in text, (
+                f"{kind}.{name}"
+            )
     for name in RobotUtterance.model_fields:
         assert f"`utterances[].{name}`" in text, name
     for gesture in GESTURES:
@@ -173,7 +221,14 @@ def test_the_protocol_document_describes_every_message_and_field() -> None:
     assert str(CLOSE_UNKNOWN_KEY) in text
     for reason in ("spoken", "timeout", "detached", "superseded"):
         assert f'"{reason}"' in text, reason
-    for code in ("unknown_session", "read_only", "bad_message", "too_large", "not_attached", "unknown_utterance"):
+    for code in (
+        "unknown_session",
+        "read_only",
+        "bad_message",
+        "too_large",
+        "not_attached",
+        "unknown_utterance",
+    ):
         assert f'"{code}"' in text, code
 
 
@@ -195,12 +250,18 @@ def robot_next(ws: Any, type_: str) -> dict[str, Any]:
             return message
 
 
-def robot_events(rig: Rig, student_id: str, count: int = 0) -> list[tuple[EventType, dict[str, Any]]]:
+def robot_events(
+    rig: Rig, student_id: str, count: int = 0
+) -> list[tuple[EventType, dict[str, Any]]]:
     """The robot events logged for the student, waiting (up to 5 s) until there are ``count``:
     a detach is logged by the server after the socket has closed."""
     deadline = time.monotonic() + 5.0
     while True:
-        events = [(e.type, e.data) for e in rig.store.events(student_id) if e.type.name.startswith("ROBOT_")]
+        events = [
+            (e.type, e.data)
+            for e in rig.store.events(student_id)
+            if e.type.name.startswith("ROBOT_")
+        ]
         if len(events) >= count or time.monotonic() > deadline:
             return events
         time.sleep(0.02)
@@ -211,22 +272,38 @@ def wrong_answer(update: dict[str, Any]) -> str:
     return str(problem["dividend"] // problem["divisor"] + 1)
 
 
-def test_the_tablet_waits_for_an_attached_robot_to_say_everything(rig: Rig, client: TestClient) -> None:
+def test_the_tablet_waits_for_an_attached_robot_to_say_everything(
+    rig: Rig, client: TestClient
+) -> None:
     rig.add_student("s1")
-    with client.websocket_connect(f"/robot/{robot_key(rig, 's1')}") as robot, client.websocket_connect(f"/ws/tablet/{tablet_token(rig, 's1')}") as tablet:
+    with (
+        client.websocket_connect(f"/robot/{robot_key(rig, 's1')}") as robot,
+        client.websocket_connect(f"/ws/tablet/{tablet_token(rig, 's1')}") as tablet,
+    ):
         received(robot)
         tablet_next(tablet, "update")
         robot.send_json({"type": "attach", "robot": "nao-1"})
-        assert robot_next(robot, "attached") == {"type": "attached", "robot": "nao-1", "timeout_s": rig.settings.robot_speech_timeout_s}
+        assert robot_next(robot, "attached") == {
+            "type": "attached",
+            "robot": "nao-1",
+            "timeout_s": rig.settings.robot_speech_timeout_s,
+        }
 
         tablet.send_json({"type": "start"})
         started = tablet_next(tablet, "update")
         say = robot_next(robot, "say")
         ids = [u["id"] for u in say["utterances"]]
         assert started["robot_speaks"] is True and say["awaited"] is True
-        assert ids == [u["id"] for u in started["utterances"]] == [f"1.{i}" for i in range(len(ids))]
+        assert (
+            ids == [u["id"] for u in started["utterances"]] == [f"1.{i}" for i in range(len(ids))]
+        )
 
-        answer = {"type": "answer", "text": wrong_answer(started), "seconds": 0.1, "position": started["position"]}
+        answer = {
+            "type": "answer",
+            "text": wrong_answer(started),
+            "seconds": 0.1,
+            "position": started["position"],
+        }
         tablet.send_json(answer)
         assert tablet_next(tablet, "error")["code"] == "robot_speaking"
         robot.send_json({"type": "speech_done", "utterance_id": "99.0"})
@@ -237,8 +314,14 @@ def test_the_tablet_waits_for_an_attached_robot_to_say_everything(rig: Rig, clie
         tablet.send_json(answer)  # the last utterance is not said yet
         assert tablet_next(tablet, "error")["code"] == "robot_speaking"
         robot.send_json({"type": "speech_done", "utterance_id": ids[-1]})
-        assert tablet_next(tablet, "robot_done") == {"type": "robot_done", "seq": 1, "reason": "spoken"}
-        robot.send_json({"type": "gesture_done", "utterance_id": ids[-1]})  # late reports change nothing
+        assert tablet_next(tablet, "robot_done") == {
+            "type": "robot_done",
+            "seq": 1,
+            "reason": "spoken",
+        }
+        robot.send_json(
+            {"type": "gesture_done", "utterance_id": ids[-1]}
+        )  # late reports change nothing
         tablet.send_json(answer)
         reply = tablet_next(tablet, "update")
     assert reply["kind"] == "wrong" and reply["robot_speaks"] is True
@@ -248,11 +331,17 @@ def test_the_tablet_waits_for_an_attached_robot_to_say_everything(rig: Rig, clie
     ]
 
 
-def test_a_silent_robot_times_out_and_the_session_goes_on_until_it_speaks_again(make_rig, sqlite_db_url: str) -> None:
+def test_a_silent_robot_times_out_and_the_session_goes_on_until_it_speaks_again(
+    make_rig, sqlite_db_url: str
+) -> None:
     rig = make_rig(sqlite_db_url, robot_speech_timeout_s=0.3)
     rig.add_student("s1")
     rig.policy.force(HelpAction.HINT, HelpAction.HINT)  # help that keeps the child answering
-    with TestClient(rig.app) as client, client.websocket_connect(f"/robot/{robot_key(rig, 's1')}") as robot, client.websocket_connect(f"/ws/tablet/{tablet_token(rig, 's1')}") as tablet:
+    with (
+        TestClient(rig.app) as client,
+        client.websocket_connect(f"/robot/{robot_key(rig, 's1')}") as robot,
+        client.websocket_connect(f"/ws/tablet/{tablet_token(rig, 's1')}") as tablet,
+    ):
         received(robot)
         tablet_next(tablet, "update")
         robot.send_json({"type": "attach", "robot": "nao-1"})
@@ -260,29 +349,53 @@ def test_a_silent_robot_times_out_and_the_session_goes_on_until_it_speaks_again(
         tablet.send_json({"type": "start"})
         started = tablet_next(tablet, "update")
         assert started["robot_speaks"] is True
-        assert tablet_next(tablet, "robot_done") == {"type": "robot_done", "seq": 1, "reason": "timeout"}
+        assert tablet_next(tablet, "robot_done") == {
+            "type": "robot_done",
+            "seq": 1,
+            "reason": "timeout",
+        }
         hub = rig.app.state.hub
         assert [info.robot for info in hub.live_sessions()] == ["silent"]
 
-        tablet.send_json({"type": "answer", "text": wrong_answer(started), "seconds": 0.1, "position": started["position"]})
+        tablet.send_json(
+            {
+                "type": "answer",
+                "text": wrong_answer(started),
+                "seconds": 0.1,
+                "position": started["position"],
+            }
+        )
         reply = tablet_next(tablet, "update")
-        assert reply["robot_speaks"] is False  # the on-screen robot speaks while the robot is silent
+        assert (
+            reply["robot_speaks"] is False
+        )  # the on-screen robot speaks while the robot is silent
         late = robot_next(robot, "say")
         while late["seq"] != reply["seq"]:
             late = robot_next(robot, "say")
         assert late["awaited"] is False
-        robot.send_json({"type": "speech_done", "utterance_id": late["utterances"][-1]["id"]})  # it is back
+        robot.send_json(
+            {"type": "speech_done", "utterance_id": late["utterances"][-1]["id"]}
+        )  # it is back
         robot.send_json({"type": "ping"})
         robot_next(robot, "pong")
         assert [info.robot for info in hub.live_sessions()] == ["attached"]
-        tablet.send_json({"type": "answer", "text": wrong_answer(reply), "seconds": 0.1, "position": reply["position"]})
+        tablet.send_json(
+            {
+                "type": "answer",
+                "text": wrong_answer(reply),
+                "seconds": 0.1,
+                "position": reply["position"],
+            }
+        )
         assert tablet_next(tablet, "update")["robot_speaks"] is True
     events = robot_events(rig, "s1")
     assert [kind for kind, _ in events][:2] == [EventType.ROBOT_ATTACHED, EventType.ROBOT_TIMEOUT]
     assert events[1][1] == {"robot": "nao-1", "utterance_id": "1.0", "timeout_s": 0.3}
 
 
-def test_a_robot_that_disconnects_mid_sentence_releases_the_tablet_and_can_attach_again(rig: Rig, client: TestClient) -> None:
+def test_a_robot_that_disconnects_mid_sentence_releases_the_tablet_and_can_attach_again(
+    rig: Rig, client: TestClient
+) -> None:
     rig.add_student("s1")
     rig.policy.force(HelpAction.HINT, HelpAction.HINT)
     with client.websocket_connect(f"/ws/tablet/{tablet_token(rig, 's1')}") as tablet:
@@ -294,21 +407,46 @@ def test_a_robot_that_disconnects_mid_sentence_releases_the_tablet_and_can_attac
             tablet.send_json({"type": "start"})
             started = tablet_next(tablet, "update")
             robot_next(robot, "say")
-        assert tablet_next(tablet, "robot_done") == {"type": "robot_done", "seq": 1, "reason": "detached"}
+        assert tablet_next(tablet, "robot_done") == {
+            "type": "robot_done",
+            "seq": 1,
+            "reason": "detached",
+        }
         assert [info.robot for info in rig.app.state.hub.live_sessions()] == ["none"]
-        tablet.send_json({"type": "answer", "text": wrong_answer(started), "seconds": 0.1, "position": started["position"]})
+        tablet.send_json(
+            {
+                "type": "answer",
+                "text": wrong_answer(started),
+                "seconds": 0.1,
+                "position": started["position"],
+            }
+        )
         reply = tablet_next(tablet, "update")
         assert reply["robot_speaks"] is False
         with client.websocket_connect(f"/robot/{robot_key(rig, 's1')}") as robot:
             received(robot)
             robot.send_json({"type": "attach", "robot": "nao-1"})
             robot_next(robot, "attached")
-            tablet.send_json({"type": "answer", "text": wrong_answer(reply), "seconds": 0.1, "position": reply["position"]})
+            tablet.send_json(
+                {
+                    "type": "answer",
+                    "text": wrong_answer(reply),
+                    "seconds": 0.1,
+                    "position": reply["position"],
+                }
+            )
             again = tablet_next(tablet, "update")
             say = robot_next(robot, "say")
-            assert again["robot_speaks"] is True and say["awaited"] is True and say["seq"] == again["seq"]
+            assert (
+                again["robot_speaks"] is True
+                and say["awaited"] is True
+                and say["seq"] == again["seq"]
+            )
     assert [kind for kind, _ in robot_events(rig, "s1", count=4)] == [
-        EventType.ROBOT_ATTACHED, EventType.ROBOT_DETACHED, EventType.ROBOT_ATTACHED, EventType.ROBOT_DETACHED,
+        EventType.ROBOT_ATTACHED,
+        EventType.ROBOT_DETACHED,
+        EventType.ROBOT_ATTACHED,
+        EventType.ROBOT_DETACHED,
     ]
 
 
@@ -317,10 +455,27 @@ _robot_frames = st.one_of(
     st.builds(
         json.dumps,
         st.fixed_dictionaries(
-            {"type": st.sampled_from(["ping", "attach", "speech_started", "speech_done", "gesture_done", "answer", "say", ""])},
+            {
+                "type": st.sampled_from(
+                    [
+                        "ping",
+                        "attach",
+                        "speech_started",
+                        "speech_done",
+                        "gesture_done",
+                        "answer",
+                        "say",
+                        "",
+                    ]
+                )
+            },
             optional={
                 "robot": st.one_of(st.text(max_size=70), st.integers()),
-                "utterance_id": st.one_of(st.from_regex(r"[0-9]{1,3}\.[0-9]{1,2}", fullmatch=True), st.text(max_size=12), st.none()),
+                "utterance_id": st.one_of(
+                    st.from_regex(r"[0-9]{1,3}\.[0-9]{1,2}", fullmatch=True),
+                    st.text(max_size=12),
+                    st.none(),
+                ),
                 "extra": st.integers(),
             },
         ),

@@ -64,12 +64,17 @@ def log_in(client: TestClient, rig: Rig) -> str:
 
 def set_test(client: TestClient, csrf: str, student_id: str, test: str, **extra: str) -> Any:
     data = {"csrf_token": csrf, "test": test, **extra}
-    return client.post(f"/dashboard/students/{student_id}/tablet-test", data=data, follow_redirects=False)
+    return client.post(
+        f"/dashboard/students/{student_id}/tablet-test", data=data, follow_redirects=False
+    )
 
 
 def box_values(question: dict[str, Any]) -> dict[str, int]:
     """The right number of every box of the question, from the long-division layout."""
-    return {b.box_id: b.value for b in long_division_layout(question["dividend"], question["divisor"]).boxes}
+    return {
+        b.box_id: b.value
+        for b in long_division_layout(question["dividend"], question["divisor"]).boxes
+    }
 
 
 def right_answer(question: dict[str, Any]) -> str:
@@ -79,7 +84,12 @@ def right_answer(question: dict[str, Any]) -> str:
 
 def send(ws: Any, update: dict[str, Any], kind: str, **fields: Any) -> dict[str, Any]:
     """Send a test input made on ``update``'s question; the next message back."""
-    message = {"type": kind, "question": update["test"]["question_number"], "position": update["position"], **fields}
+    message = {
+        "type": kind,
+        "question": update["test"]["question_number"],
+        "position": update["position"],
+        **fields,
+    }
     ws.send_json(message)
     return ws.receive_json()
 
@@ -120,7 +130,9 @@ def test_a_pretest_set_on_the_dashboard_is_taken_on_the_tablet_and_the_first_ses
     with TestClient(rig.app) as client:
         csrf = log_in(client, rig)
         page = client.get("/dashboard/students/p1")
-        assert "Take the pretest on the tablet" in page.text and "Take the posttest" not in page.text
+        assert (
+            "Take the pretest on the tablet" in page.text and "Take the posttest" not in page.text
+        )
         assert set_test(client, csrf, "p1", "pretest").status_code == 303
         assert "The pretest is waiting on the child" in client.get("/dashboard/students/p1").text
 
@@ -136,7 +148,10 @@ def test_a_pretest_set_on_the_dashboard_is_taken_on_the_tablet_and_the_first_ses
             assert texts[-1] == "Question 1 of 8: what is 56 divided by 7?"
             for number, question in enumerate(TEST_QUESTIONS, start=1):
                 shown = update["test"]
-                assert shown["question_number"] == number and shown["question"]["id"] == question.problem_id
+                assert (
+                    shown["question_number"] == number
+                    and shown["question"]["id"] == question.problem_id
+                )
                 assert no_values(shown) and shown["entries"] == {}
                 values = box_values(shown["question"])
                 if number == 3:
@@ -149,12 +164,19 @@ def test_a_pretest_set_on_the_dashboard_is_taken_on_the_tablet_and_the_first_ses
                 assert update["test"]["entries"] == {k: str(v) for k, v in boxes.items()}
                 saved = rig.store.get_pending_test("p1")  # committed before the reply
                 assert saved is not None and saved.state["boxes"] == update["test"]["entries"]
-                answer = {2: str(question.quotient + 1), 6: "132"}.get(number, right_answer(shown["question"]))
+                answer = {2: str(question.quotient + 1), 6: "132"}.get(
+                    number, right_answer(shown["question"])
+                )
                 update = send(ws, update, "test_answer", text=answer)
                 if number < 8:
-                    assert update["kind"] == "test_input" and update["test"]["question_number"] == number + 1
+                    assert (
+                        update["kind"] == "test_input"
+                        and update["test"]["question_number"] == number + 1
+                    )
                     said = [u["text"] for u in update["utterances"]]
-                    assert said == [f"Question {number + 1} of 8: what is {TEST_QUESTIONS[number].dividend} divided by {TEST_QUESTIONS[number].divisor}?"]
+                    assert said == [
+                        f"Question {number + 1} of 8: what is {TEST_QUESTIONS[number].dividend} divided by {TEST_QUESTIONS[number].divisor}?"
+                    ]
             # The last answer ends the test; the first session starts at once.
             assert update["event"] == "started" and update["session_active"] is True
             texts = [u["text"] for u in update["utterances"]]
@@ -168,23 +190,36 @@ def test_a_pretest_set_on_the_dashboard_is_taken_on_the_tablet_and_the_first_ses
         assert pretest.data == {"accuracy": accuracy, "strategy": strategy, "score": expected_score}
         student = rig.store.get_student("p1")
         # Bands (assessment): K2 from 0.5 up to 0.75.
-        assert student is not None and student.pretest_score == expected_score and student.pretest_level == 2
+        assert (
+            student is not None
+            and student.pretest_score == expected_score
+            and student.pretest_level == 2
+        )
         assert rig.store.get_pending_test("p1") is None
         start = next(e for e in rig.store.events("p1") if e.type is EventType.SESSION_START)
         knowledge = [sum(start.data["belief"][k * 8 : (k + 1) * 8]) for k in range(4)]
-        assert knowledge[2] == pytest.approx(0.7)  # the deployed initial belief on the pretest level
+        assert knowledge[2] == pytest.approx(
+            0.7
+        )  # the deployed initial belief on the pretest level
         page = client.get("/dashboard/students/p1").text
         assert "Take the pretest on the tablet" not in page and "69%, starting level K2" in page
 
 
-def test_no_reply_during_the_test_says_whether_an_entry_is_right(rig: Rig, client: TestClient) -> None:
+def test_no_reply_during_the_test_says_whether_an_entry_is_right(
+    rig: Rig, client: TestClient
+) -> None:
     token = rig.add_student("p1")
     rig.app.state.study.set_tablet_test("p1", "pretest")
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
         update = start_test(ws)
         right = send(ws, update, "test_box", box="q0", value="8")
         wrong = send(ws, right, "test_box", box="q0", value="9")
-        assert {**right, "seq": 0, "position": "", "test": None} == {**wrong, "seq": 0, "position": "", "test": None}
+        assert {**right, "seq": 0, "position": "", "test": None} == {
+            **wrong,
+            "seq": 0,
+            "position": "",
+            "test": None,
+        }
         assert right["utterances"] == [] and right["feedback"] is None
         assert {**right["test"], "entries": {}} == {**wrong["test"], "entries": {}}
         after_right = send(ws, wrong, "test_answer", text="8")
@@ -199,7 +234,9 @@ def test_no_reply_during_the_test_says_whether_an_entry_is_right(rig: Rig, clien
 # --- resuming ---------------------------------------------------------------------------------
 
 
-def test_a_reload_or_a_restarted_server_resumes_the_test_at_the_same_question(rig: Rig, client: TestClient) -> None:
+def test_a_reload_or_a_restarted_server_resumes_the_test_at_the_same_question(
+    rig: Rig, client: TestClient
+) -> None:
     token = rig.add_student("p1")
     rig.app.state.study.set_tablet_test("p1", "pretest")
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
@@ -210,7 +247,10 @@ def test_a_reload_or_a_restarted_server_resumes_the_test_at_the_same_question(ri
         resumed = ws.receive_json()
     assert (resumed["event"], resumed["kind"]) == ("test", "test_resumed")
     assert resumed["position"] == update["position"] and resumed["test"] == update["test"]
-    assert resumed["test"]["question_number"] == 2 and resumed["test"]["entries"] == {"q0": "2", "p0": "8"}
+    assert resumed["test"]["question_number"] == 2 and resumed["test"]["entries"] == {
+        "q0": "2",
+        "p0": "8",
+    }
     assert resumed["utterances"][0]["text"].startswith("Welcome back")
     assert resumed["utterances"][-1]["text"] == "Question 2 of 8: what is 84 divided by 4?"
 
@@ -223,7 +263,9 @@ def test_a_reload_or_a_restarted_server_resumes_the_test_at_the_same_question(ri
     assert carried_on["test"]["entries"] == {"q0": "2", "p0": "8", "d0": "0"}
 
 
-def test_a_test_saved_finished_but_not_recorded_is_recorded_once_when_the_tablet_connects(rig: Rig, client: TestClient) -> None:
+def test_a_test_saved_finished_but_not_recorded_is_recorded_once_when_the_tablet_connects(
+    rig: Rig, client: TestClient
+) -> None:
     # As after a crash between saving the last answer and recording the result.
     token = rig.add_student("p1")
     rig.app.state.study.set_tablet_test("p1", "pretest")
@@ -261,17 +303,47 @@ def test_bad_test_inputs_get_a_clear_error_and_change_nothing(rig: Rig, client: 
             return reply
 
         at = {"question": 1, "position": update["position"]}
-        assert "one of this question's boxes (q0, p0, d0)" in refused({"type": "test_box", "box": "b0", "value": "1", **at})["message"]
-        assert refused({"type": "test_box", "box": "p0", "value": "5x", **at})["code"] == "invalid_test_input"
+        assert (
+            "one of this question's boxes (q0, p0, d0)"
+            in refused({"type": "test_box", "box": "b0", "value": "1", **at})["message"]
+        )
+        assert (
+            refused({"type": "test_box", "box": "p0", "value": "5x", **at})["code"]
+            == "invalid_test_input"
+        )
         assert "16 R 1" in refused({"type": "test_answer", "text": "eight", **at})["message"]
         assert refused({"type": "test_answer", "text": "", **at})["code"] == "invalid_test_input"
-        assert refused({"type": "test_box", "box": "p0", "value": "5", "question": 2, "position": update["position"]})["code"] == "stale"
-        assert refused({"type": "test_skip", "question": 1, "position": "somewhere-else"})["code"] == "stale"
+        assert (
+            refused(
+                {
+                    "type": "test_box",
+                    "box": "p0",
+                    "value": "5",
+                    "question": 2,
+                    "position": update["position"],
+                }
+            )["code"]
+            == "stale"
+        )
+        assert (
+            refused({"type": "test_skip", "question": 1, "position": "somewhere-else"})["code"]
+            == "stale"
+        )
         too_long = refused({"type": "test_box", "box": "p0", "value": "1" * 17, **at})
-        assert too_long["code"] == "bad_message" and "'value' of a 'test_box' message" in too_long["message"]
-        assert refused({"type": "test_skip", "question": 0, "position": "p"})["code"] == "bad_message"
+        assert (
+            too_long["code"] == "bad_message"
+            and "'value' of a 'test_box' message" in too_long["message"]
+        )
+        assert (
+            refused({"type": "test_skip", "question": 0, "position": "p"})["code"] == "bad_message"
+        )
         assert refused({"type": "test_skip", **at, "box": "q0"})["code"] == "bad_message"
-        assert refused({"type": "answer", "text": "8", "seconds": 1.0, "position": update["position"]})["code"] == "no_session"
+        assert (
+            refused(
+                {"type": "answer", "text": "8", "seconds": 1.0, "position": update["position"]}
+            )["code"]
+            == "no_session"
+        )
         still = send(ws, update, "test_box", box="p0", value="56")  # a good input still works
         assert still["test"]["entries"] == {"q0": "8", "p0": "56"}
     assert saved is not None and saved.version + 1 == rig.store.get_pending_test("p1").version  # type: ignore[union-attr]
@@ -314,7 +386,9 @@ def drive_one_session(rig: Rig, student_id: str) -> TutorSession:
     return session
 
 
-def test_a_posttest_is_taken_after_the_sessions_and_ends_with_a_goodbye(rig: Rig, client: TestClient) -> None:
+def test_a_posttest_is_taken_after_the_sessions_and_ends_with_a_goodbye(
+    rig: Rig, client: TestClient
+) -> None:
     token = rig.add_student("p1")
     csrf = log_in(client, rig)
     assert set_test(client, csrf, "p1", "posttest").status_code == 409  # no session yet
@@ -325,7 +399,10 @@ def test_a_posttest_is_taken_after_the_sessions_and_ends_with_a_goodbye(rig: Rig
     assert "Take the posttest on the tablet" in client.get("/dashboard/students/p1").text
     assert set_test(client, csrf, "p1", "posttest").status_code == 303
     robot_key = rig.app.state.hub.tokens.robot_key("p1")
-    with client.websocket_connect(f"/robot/{robot_key}") as robot_ws, client.websocket_connect(f"/ws/tablet/{token}") as ws:
+    with (
+        client.websocket_connect(f"/robot/{robot_key}") as robot_ws,
+        client.websocket_connect(f"/ws/tablet/{token}") as ws,
+    ):
         robot_message_adapter.validate_python(robot_ws.receive_json())  # hello
         update = start_test(ws)
         intro = robot_message_adapter.validate_python(robot_ws.receive_json())
@@ -344,7 +421,9 @@ def test_a_posttest_is_taken_after_the_sessions_and_ends_with_a_goodbye(rig: Rig
         assert ws.receive_json()["event"] == "connected"  # nothing pending any more
 
 
-def test_the_dashboard_sets_one_test_at_a_time_by_the_entry_rules(rig: Rig, client: TestClient) -> None:
+def test_the_dashboard_sets_one_test_at_a_time_by_the_entry_rules(
+    rig: Rig, client: TestClient
+) -> None:
     rig.add_student("p1")
     rig.add_student("p2")
     csrf = log_in(client, rig)
@@ -362,23 +441,43 @@ def test_the_dashboard_sets_one_test_at_a_time_by_the_entry_rules(rig: Rig, clie
     late = set_test(client, csrf, "p2", "pretest")
     assert late.status_code == 409 and "before the first session" in late.text
     assert rig.store.get_pending_test("p2") is None
-    assert client.post("/dashboard/students/nobody/tablet-test", data={"csrf_token": csrf, "test": "pretest"}).status_code == 404
+    assert (
+        client.post(
+            "/dashboard/students/nobody/tablet-test", data={"csrf_token": csrf, "test": "pretest"}
+        ).status_code
+        == 404
+    )
 
 
 def test_setting_a_test_needs_a_login_and_the_csrf_token(rig: Rig, client: TestClient) -> None:
     rig.add_student("p1")
-    anonymous = client.post("/dashboard/students/p1/tablet-test", data={"test": "pretest"}, follow_redirects=False)
-    assert anonymous.status_code == 303 and anonymous.headers["location"].startswith("/dashboard/login")
+    anonymous = client.post(
+        "/dashboard/students/p1/tablet-test", data={"test": "pretest"}, follow_redirects=False
+    )
+    assert anonymous.status_code == 303 and anonymous.headers["location"].startswith(
+        "/dashboard/login"
+    )
     csrf = log_in(client, rig)
-    forged = client.post("/dashboard/students/p1/tablet-test", data={"test": "pretest", "csrf_token": "x" * 20})
+    forged = client.post(
+        "/dashboard/students/p1/tablet-test", data={"test": "pretest", "csrf_token": "x" * 20}
+    )
     assert forged.status_code == 403
-    withdraw = client.post("/dashboard/students/p1/tablet-test/withdraw", data={"csrf_token": "wrong"})
+    withdraw = client.post(
+        "/dashboard/students/p1/tablet-test/withdraw", data={"csrf_token": "wrong"}
+    )
     assert withdraw.status_code == 403
     assert rig.store.get_pending_test("p1") is None
-    assert client.post("/dashboard/students/p1/tablet-test/withdraw", data={"csrf_token": csrf}).status_code == 409
+    assert (
+        client.post(
+            "/dashboard/students/p1/tablet-test/withdraw", data={"csrf_token": csrf}
+        ).status_code
+        == 409
+    )
 
 
-def test_a_connected_tablet_is_offered_the_test_when_it_is_set_and_drops_it_when_withdrawn(rig: Rig, client: TestClient) -> None:
+def test_a_connected_tablet_is_offered_the_test_when_it_is_set_and_drops_it_when_withdrawn(
+    rig: Rig, client: TestClient
+) -> None:
     token = rig.add_student("p1")
     csrf = log_in(client, rig)
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
@@ -390,7 +489,11 @@ def test_a_connected_tablet_is_offered_the_test_when_it_is_set_and_drops_it_when
         update = fill(ws, ws.receive_json(), {"q0": 8})
         page = client.get("/dashboard/students/p1").text
         assert "at question 1 of 8" in page
-        withdrawn = client.post("/dashboard/students/p1/tablet-test/withdraw", data={"csrf_token": csrf}, follow_redirects=False)
+        withdrawn = client.post(
+            "/dashboard/students/p1/tablet-test/withdraw",
+            data={"csrf_token": csrf},
+            follow_redirects=False,
+        )
         assert withdrawn.status_code == 303
         back = ws.receive_json()
         assert back["event"] == "connected" and back.get("test") is None

@@ -42,7 +42,10 @@ def wrong_answer(problem: dict[str, Any]) -> str:
 def tutorial_values(view: dict[str, Any]) -> dict[str, int]:
     """The right number for each box of the tutorial's example, by box id."""
     example = view["example"]
-    return {box.box_id: box.value for box in long_division_layout(example["dividend"], example["divisor"]).boxes}
+    return {
+        box.box_id: box.value
+        for box in long_division_layout(example["dividend"], example["divisor"]).boxes
+    }
 
 
 @pytest.fixture
@@ -72,7 +75,9 @@ def start(ws: Any) -> dict[str, Any]:
 
 
 def answer(ws: Any, update: dict[str, Any], text: str, seconds: float = 0.5) -> dict[str, Any]:
-    ws.send_json({"type": "answer", "text": text, "seconds": seconds, "position": update["position"]})
+    ws.send_json(
+        {"type": "answer", "text": text, "seconds": seconds, "position": update["position"]}
+    )
     return ws.receive_json()
 
 
@@ -90,7 +95,9 @@ def attempts(rig: Rig, student_id: str) -> list[Any]:
 
 
 @pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
-def test_a_session_starts_takes_right_and_wrong_answers_and_logs_them(make_rig, request, backend: str) -> None:
+def test_a_session_starts_takes_right_and_wrong_answers_and_logs_them(
+    make_rig, request, backend: str
+) -> None:
     rig = make_rig(request.getfixturevalue(f"{backend}_db_url"))
     token = rig.add_student("s1", difficulty_group="easy")
     first = ProblemBank.default().problem_for("easy", 0)
@@ -103,7 +110,9 @@ def test_a_session_starts_takes_right_and_wrong_answers_and_logs_them(make_rig, 
         started = ws.receive_json()
         assert started["event"] == "started" and started["session_active"] is True
         texts = [u["text"] for u in started["utterances"]]
-        assert texts[: len(script.greeting(1, variant=1))] == [u.text for u in script.greeting(1, variant=1)]
+        assert texts[: len(script.greeting(1, variant=1))] == [
+            u.text for u in script.greeting(1, variant=1)
+        ]
         assert f"What is {first.dividend} divided by {first.divisor}?" in texts
         problem = started["view"]["problem"]
         assert (problem["dividend"], problem["divisor"]) == (first.dividend, first.divisor)
@@ -126,9 +135,12 @@ def test_a_session_starts_takes_right_and_wrong_answers_and_logs_them(make_rig, 
 
 
 @pytest.mark.parametrize(
-    "action", [HelpAction.NO_ACTION, HelpAction.THINK_ALOUD, HelpAction.HINT, HelpAction.WORKED_EXAMPLE]
+    "action",
+    [HelpAction.NO_ACTION, HelpAction.THINK_ALOUD, HelpAction.HINT, HelpAction.WORKED_EXAMPLE],
 )
-def test_each_passive_help_reaches_the_help_panel(rig: Rig, client: TestClient, action: HelpAction) -> None:
+def test_each_passive_help_reaches_the_help_panel(
+    rig: Rig, client: TestClient, action: HelpAction
+) -> None:
     token = rig.add_student("s1", difficulty_group="hard")
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
         started = start(ws)
@@ -140,7 +152,9 @@ def test_each_passive_help_reaches_the_help_panel(rig: Rig, client: TestClient, 
     assert decisions[-1].data["action"] == action.label
 
 
-def test_a_worked_example_fills_each_box_once_in_order_as_it_is_narrated(rig: Rig, client: TestClient) -> None:
+def test_a_worked_example_fills_each_box_once_in_order_as_it_is_narrated(
+    rig: Rig, client: TestClient
+) -> None:
     token = rig.add_student("s1", difficulty_group="hard")
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
         started = start(ws)
@@ -182,7 +196,9 @@ def test_an_interactive_tutorial_is_finished_box_by_box(rig: Rig, client: TestCl
     assert finished[-1].data["finished"] is True and finished[-1].data["robot_filled"] == []
 
 
-def test_tic_tac_toe_is_played_to_the_end_and_the_robot_move_is_revealed_when_said(rig: Rig, client: TestClient) -> None:
+def test_tic_tac_toe_is_played_to_the_end_and_the_robot_move_is_revealed_when_said(
+    rig: Rig, client: TestClient
+) -> None:
     token = rig.add_student("s1")
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
         started = start(ws)
@@ -196,7 +212,11 @@ def test_tic_tac_toe_is_played_to_the_end_and_the_robot_move_is_revealed_when_sa
             update = help_input(ws, update, str(board["legal_moves"][0]))
             moves += 1
             robot_move = update["feedback"]["data"]["robot_move"]
-            revealed = [u.get("reveal_cell") for u in update["utterances"] if u["text"] == ROBOT_TURN_LINE.text]
+            revealed = [
+                u.get("reveal_cell")
+                for u in update["utterances"]
+                if u["text"] == ROBOT_TURN_LINE.text
+            ]
             assert revealed == ([] if robot_move is None else [robot_move])
         assert update["feedback"]["data"]["result"] in ("child", "robot", "draw")
         # After the break the child returns to the same problem, still on attempt 2.
@@ -208,7 +228,9 @@ def test_tic_tac_toe_is_played_to_the_end_and_the_robot_move_is_revealed_when_sa
 # --- time, resuming --------------------------------------------------------------------------
 
 
-def test_a_closed_tab_still_ends_at_its_time_limit_recorded_then_and_reopening_says_goodbye(make_rig, sqlite_db_url: str) -> None:
+def test_a_closed_tab_still_ends_at_its_time_limit_recorded_then_and_reopening_says_goodbye(
+    make_rig, sqlite_db_url: str
+) -> None:
     clock = ManualClock(START_MS)
     rig = make_rig(sqlite_db_url, clock=clock, session_minutes=1.0)
     token = rig.add_student("s1")
@@ -245,7 +267,9 @@ def test_reopening_soon_after_the_end_shows_the_goodbye(make_rig, sqlite_db_url:
             assert connected["utterances"] == []
 
 
-def test_the_session_ends_at_its_time_limit_with_a_goodbye_and_the_next_one_can_start(make_rig, sqlite_db_url: str) -> None:
+def test_the_session_ends_at_its_time_limit_with_a_goodbye_and_the_next_one_can_start(
+    make_rig, sqlite_db_url: str
+) -> None:
     clock = ManualClock(START_MS)
     rig = make_rig(sqlite_db_url, clock=clock, session_minutes=1.0)
     token = rig.add_student("s1")
@@ -255,7 +279,9 @@ def test_the_session_ends_at_its_time_limit_with_a_goodbye_and_the_next_one_can_
             clock.advance(61)
             ended = ws.receive_json()  # sent by the server's periodic check, not asked for
             assert ended["event"] == "ended" and ended["session_active"] is False
-            assert [u["text"] for u in ended["utterances"]] == [u.text for u in script.goodbye(1, variant=1)]
+            assert [u["text"] for u in ended["utterances"]] == [
+                u.text for u in script.goodbye(1, variant=1)
+            ]
         ends = [e for e in rig.store.events("s1") if e.type is EventType.SESSION_END]
         assert [e.data["reason"] for e in ends] == ["time limit"]
 
@@ -290,10 +316,19 @@ def test_a_new_connection_resumes_at_the_same_point(rig: Rig, client: TestClient
 def test_an_unknown_token_or_a_robot_key_cannot_open_a_tablet(rig: Rig, client: TestClient) -> None:
     rig.add_student("s1")
     secret = rig.settings.secret()
-    for token in ("x" * 32, "not-a-token", capability_token(secret, "robot", "s1"), capability_token("other-secret-0123456789", "tablet", "s1")):
+    for token in (
+        "x" * 32,
+        "not-a-token",
+        capability_token(secret, "robot", "s1"),
+        capability_token("other-secret-0123456789", "tablet", "s1"),
+    ):
         with client.websocket_connect(f"/ws/tablet/{token}") as ws:
             message = ws.receive_json()
-            assert message == {"type": "error", "code": "unknown_token", "message": "This tablet link is not valid."}
+            assert message == {
+                "type": "error",
+                "code": "unknown_token",
+                "message": "This tablet link is not valid.",
+            }
             with pytest.raises(WebSocketDisconnect) as closed:
                 ws.receive_json()
             assert closed.value.code == CLOSE_UNKNOWN_TOKEN
@@ -320,7 +355,9 @@ def test_a_stale_position_is_refused_and_changes_nothing(rig: Rig, client: TestC
         rig.policy.force(HelpAction.HINT)
         moved = answer(ws, started, wrong_answer(started["view"]["problem"]))
         state = rig.store.load_state("s1")
-        ws.send_json({"type": "answer", "text": "1", "seconds": 0.1, "position": started["position"]})
+        ws.send_json(
+            {"type": "answer", "text": "1", "seconds": 0.1, "position": started["position"]}
+        )
         resent = ws.receive_json()
         error = ws.receive_json()
     assert resent["type"] == "update" and resent["position"] == moved["position"]
@@ -330,7 +367,9 @@ def test_a_stale_position_is_refused_and_changes_nothing(rig: Rig, client: TestC
 
 
 @pytest.mark.parametrize("seconds", [-0.5, 3601.0, 500.0])
-def test_implausible_seconds_are_refused_and_change_nothing(rig: Rig, client: TestClient, seconds: float) -> None:
+def test_implausible_seconds_are_refused_and_change_nothing(
+    rig: Rig, client: TestClient, seconds: float
+) -> None:
     token = rig.add_student("s1")
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
         started = start(ws)
@@ -355,13 +394,29 @@ def test_an_invalid_answer_is_explained_and_counts_no_attempt(rig: Rig, client: 
 # bad. Hypothesis draws both JSON that breaks the schema and text that is not JSON at all.
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=8),
-    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+    lambda inner: (
+        st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3)
+    ),
     max_leaves=6,
 )
 bad_objects = st.one_of(
-    st.dictionaries(st.sampled_from(["type", "text", "seconds", "position", "value", "extra"]), json_values, max_size=5),
-    st.fixed_dictionaries({"type": st.sampled_from(["answer", "help"]), "text": json_values, "seconds": json_values}),
-    st.fixed_dictionaries({"type": st.just("answer"), "text": st.just("3"), "seconds": st.just(1), "position": st.just("p"), "more": json_values}),
+    st.dictionaries(
+        st.sampled_from(["type", "text", "seconds", "position", "value", "extra"]),
+        json_values,
+        max_size=5,
+    ),
+    st.fixed_dictionaries(
+        {"type": st.sampled_from(["answer", "help"]), "text": json_values, "seconds": json_values}
+    ),
+    st.fixed_dictionaries(
+        {
+            "type": st.just("answer"),
+            "text": st.just("3"),
+            "seconds": st.just(1),
+            "position": st.just("p"),
+            "more": json_values,
+        }
+    ),
 )
 bad_frames = st.one_of(
     bad_objects.map(json.dumps).filter(lambda text: len(text) < 4000),
@@ -386,7 +441,11 @@ def test_bad_messages_get_a_clear_error_and_change_nothing(rig: Rig, client: Tes
         start(ws)
         state, events = rig.store.load_state("s1"), len(rig.store.events("s1"))
 
-        @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+        @settings(
+            max_examples=60,
+            deadline=None,
+            suppress_health_check=[HealthCheck.function_scoped_fixture],
+        )
         @given(frame=bad_frames)
         def check(frame: str) -> None:
             if _is_valid_message(frame):
@@ -419,10 +478,20 @@ def test_error_messages_name_the_field_and_the_value(rig: Rig, client: TestClien
         missing = ws.receive_json()
         ws.send_text("x" * 5000)
         too_large = ws.receive_json()
-    assert wrong_type["message"] == "The 'seconds' of an 'answer' message is not valid: Input should be a valid number. Got 'soon' instead."
-    assert unknown["message"].startswith("The 'type' of a message must be one of") and "'dance'" in unknown["message"]
+    assert (
+        wrong_type["message"]
+        == "The 'seconds' of an 'answer' message is not valid: Input should be a valid number. Got 'soon' instead."
+    )
+    assert (
+        unknown["message"].startswith("The 'type' of a message must be one of")
+        and "'dance'" in unknown["message"]
+    )
     assert missing["message"] == "The 'value' of a 'help' message is missing."
-    assert too_large["code"] == "too_large" and "4096" in too_large["message"] and "5000" in too_large["message"]
+    assert (
+        too_large["code"] == "too_large"
+        and "4096" in too_large["message"]
+        and "5000" in too_large["message"]
+    )
 
 
 def test_ping_is_answered(rig: Rig, client: TestClient) -> None:
@@ -433,7 +502,9 @@ def test_ping_is_answered(rig: Rig, client: TestClient) -> None:
         assert ws.receive_json() == {"type": "pong"}
 
 
-def test_live_sessions_list_connected_children_for_the_dashboard(rig: Rig, client: TestClient) -> None:
+def test_live_sessions_list_connected_children_for_the_dashboard(
+    rig: Rig, client: TestClient
+) -> None:
     token = rig.add_student("s1")
     hub = rig.app.state.hub
     with client.websocket_connect(f"/ws/tablet/{token}") as ws:
@@ -442,7 +513,12 @@ def test_live_sessions_list_connected_children_for_the_dashboard(rig: Rig, clien
         while not hub.live_sessions() and time.monotonic() < deadline:
             time.sleep(0.01)
         (info,) = hub.live_sessions()
-        assert (info.student_id, info.tablets, info.session_active, info.phase) == ("s1", 1, True, "answer")
+        assert (info.student_id, info.tablets, info.session_active, info.phase) == (
+            "s1",
+            1,
+            True,
+            "answer",
+        )
         assert hub.active_student_ids() == ["s1"]
     deadline = time.monotonic() + 5
     while hub.live_sessions() and time.monotonic() < deadline:

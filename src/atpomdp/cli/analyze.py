@@ -15,11 +15,16 @@ from atpomdp.study.stats import ChiSquareResult, TTestResult, format_unit
 
 
 def analyze(
-    source: Annotated[str, typer.Argument(
-        metavar="LOGS_OR_DB",
-        help="events.parquet / events.csv / events.jsonl, a folder holding one, a SQLite file (.db, .sqlite) or a database URL.",
-    )],
-    out: Annotated[Path, typer.Option("--out", help="Folder for report.md, the figures and the tables as CSV.")],
+    source: Annotated[
+        str,
+        typer.Argument(
+            metavar="LOGS_OR_DB",
+            help="events.parquet / events.csv / events.jsonl, a folder holding one, a SQLite file (.db, .sqlite) or a database URL.",
+        ),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", help="Folder for report.md, the figures and the tables as CSV.")
+    ],
 ) -> None:
     """Analyse a study (simulated or real) and write the report: Markdown, PNG figures, CSV tables.
 
@@ -38,7 +43,13 @@ def analyze(
 def summary_table(analysis: StudyAnalysis) -> Table:
     """The headline numbers of an analysis, one row per arm."""
     table = Table(title="study")
-    for column in ("condition", "students", "nlg M (SD)", "help actions", "differ from other policy"):
+    for column in (
+        "condition",
+        "students",
+        "nlg M (SD)",
+        "help actions",
+        "differ from other policy",
+    ):
         table.add_column(column, justify="right")
     nlg = {s.condition: s for s in analysis.score_summaries if s.measure == "nlg"}
     totals = {r.condition: r.total for r in analysis.action_rates if r.action == "all"}
@@ -49,14 +60,20 @@ def summary_table(analysis: StudyAnalysis) -> Table:
         table.add_row(
             arm,
             str(sum(s.condition == arm for s in analysis.sample)),
-            "—" if summary is None else f"{format_unit(summary.mean)} ({'—' if summary.sd is None else format_unit(summary.sd)})",
+            "—"
+            if summary is None
+            else f"{format_unit(summary.mean)} ({'—' if summary.sd is None else format_unit(summary.sd)})",
             str(totals.get(arm, 0)),
             "—" if share is None else f"{100 * share:.1f}%",
         )
     caption = []
     if analysis.arms is not None:
         student = analysis.comparison("nlg", "student").result
-        caption.append(f"nlg: {student.apa()}" if isinstance(student, TTestResult) else f"nlg: not computed ({student.reason})")
+        caption.append(
+            f"nlg: {student.apa()}"
+            if isinstance(student, TTestResult)
+            else f"nlg: not computed ({student.reason})"
+        )
     chi = analysis.action_distribution
     if isinstance(chi, ChiSquareResult):
         caption.append(f"actions: {chi.apa()}")

@@ -24,7 +24,9 @@ from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
 from atpomdp.tutoring import rules
 
 
-def belief_table(belief: np.ndarray, layout: StateLayout, knowledge: list[str], engagement: list[str]) -> Table:
+def belief_table(
+    belief: np.ndarray, layout: StateLayout, knowledge: list[str], engagement: list[str]
+) -> Table:
     """Belief summed over the attempt component, as a knowledge x engagement table."""
     grid = layout.grid(belief).sum(axis=-1)
     table = Table(title="belief", show_edge=False)
@@ -38,9 +40,18 @@ def belief_table(belief: np.ndarray, layout: StateLayout, knowledge: list[str], 
 
 
 def demo(
-    params: str = typer.Option("paper", "--params", help="Parameter preset (paper, variant) or JSON file."),
-    policy_file: Path = typer.Option(None, "--policy", help="A saved policy (.json or .alpha); solved if omitted."),
-    time_limit: float = typer.Option(DEFAULT_TIME_LIMIT, "--time-limit", help="Solver time limit when solving.", callback=positive(MAX_TIME_LIMIT_S)),
+    params: str = typer.Option(
+        "paper", "--params", help="Parameter preset (paper, variant) or JSON file."
+    ),
+    policy_file: Path = typer.Option(
+        None, "--policy", help="A saved policy (.json or .alpha); solved if omitted."
+    ),
+    time_limit: float = typer.Option(
+        DEFAULT_TIME_LIMIT,
+        "--time-limit",
+        help="Solver time limit when solving.",
+        callback=positive(MAX_TIME_LIMIT_S),
+    ),
 ) -> None:
     """Interactive demo: type observations, see the belief and the tutor's next action.
 
@@ -75,7 +86,9 @@ def demo(
         attempt = int(rules.ATTEMPT_NUMBER_OF_KIND[rules.attempt_kinds(belief[None, :], layout)[0]])
         action = policy.action(belief)
         console.print(belief_table(belief, layout, p.knowledge_states, p.engagement_states))
-        console.print(f"problem {problem}, attempt {attempt}: tutor action [bold]{model.actions[action]}[/]")
+        console.print(
+            f"problem {problem}, attempt {attempt}: tutor action [bold]{model.actions[action]}[/]"
+        )
         console.print("observation> ", end="")
         line = sys.stdin.readline()
         if not line:
@@ -85,11 +98,15 @@ def demo(
         if text.lower() in ("done", "quit", "exit"):
             break
         if text not in model.observations:
-            console.print(f"[yellow]'{text}' is not an observation; type one of {', '.join(model.observations)} or done[/]")
+            console.print(
+                f"[yellow]'{text}' is not an observation; type one of {', '.join(model.observations)} or done[/]"
+            )
             continue
         try:
             o = model.index("observation", text)
-            belief = rules.update_beliefs(model, belief[None, :], np.array([action]), np.array([o]))[0]
+            belief = rules.update_beliefs(
+                model, belief[None, :], np.array([action]), np.array([o])
+            )[0]
         except ImpossibleObservationError as exc:
             console.print(f"[yellow]{exc}[/]")
             continue

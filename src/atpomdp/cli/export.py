@@ -25,10 +25,14 @@ def export(
     out: Path = typer.Option(..., "--out", help="File to write."),
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLite file or database URL."),
     log_file: Path = typer.Option(
-        None, "--log", help="Convert this event log file (.parquet, .csv, .jsonl) instead of reading a database."
+        None,
+        "--log",
+        help="Convert this event log file (.parquet, .csv, .jsonl) instead of reading a database.",
     ),
     fmt: LogFormat = typer.Option(
-        LogFormat.csv, "--format", help="csv (the deployed tutor's columns), jsonl, or parquet (the same columns, typed)."
+        LogFormat.csv,
+        "--format",
+        help="csv (the deployed tutor's columns), jsonl, or parquet (the same columns, typed).",
     ),
     student: str = typer.Option(None, "--student", help="Only this student's events."),
 ) -> None:
@@ -40,7 +44,9 @@ def export(
         except (EventTableError, ValueError, OSError) as exc:
             raise fail(f"--log: {exc}") from None
         if student is not None:
-            table = table.filter(pc.equal(table.column("participant_id").cast(pa.string()), student))
+            table = table.filter(
+                pc.equal(table.column("participant_id").cast(pa.string()), student)
+            )
             if table.num_rows == 0:
                 raise fail(f"{log_file}: no student {student!r}")
         with EventLogWriter(out, fmt.value) as log:

@@ -25,17 +25,44 @@ class IntervalKind(StrEnum):
 
 
 def fit(
-    events: str = typer.Argument(..., help="Event log: .csv/.jsonl, a directory with events.jsonl/csv, a SQLite file or a database URL (as `study analyze` reads)."),
-    out: Path = typer.Option(..., "--out", help="Parameter JSON to write (the original format; --params accepts it)."),
-    from_preset: str = typer.Option(None, "--from-preset", help="Start from a preset (paper, variant)."),
+    events: str = typer.Argument(
+        ...,
+        help="Event log: .csv/.jsonl, a directory with events.jsonl/csv, a SQLite file or a database URL (as `study analyze` reads).",
+    ),
+    out: Path = typer.Option(
+        ..., "--out", help="Parameter JSON to write (the original format; --params accepts it)."
+    ),
+    from_preset: str = typer.Option(
+        None, "--from-preset", help="Start from a preset (paper, variant)."
+    ),
     init: Path = typer.Option(None, "--init", help="Start from a parameter JSON file."),
-    free: str = typer.Option(None, "--free", help="Comma-separated fields to fit (default: all fittable: " + ", ".join(FITTABLE_FIELDS) + ")."),
-    folds: int = typer.Option(5, "--folds", help="K for the held-out comparison, K-fold over children (0: skip it)."),
+    free: str = typer.Option(
+        None,
+        "--free",
+        help="Comma-separated fields to fit (default: all fittable: "
+        + ", ".join(FITTABLE_FIELDS)
+        + ").",
+    ),
+    folds: int = typer.Option(
+        5, "--folds", help="K for the held-out comparison, K-fold over children (0: skip it)."
+    ),
     seed: int = typer.Option(0, "--seed", help="Seeds the folds, the bootstrap and pyBKT."),
-    method: FitMethod = typer.Option(FitMethod.direct, "--method", help="direct (L-BFGS on the likelihood) or em."),
-    intervals: IntervalKind = typer.Option(IntervalKind.observed_information, "--intervals", help="observed-information, bootstrap or none."),
-    initial: str = typer.Option("fit", "--initial", help="fit (where children start is estimated) or deployed (the tutor's initial belief, held)."),
-    report: Path = typer.Option(None, "--report", help="Directory for fit-report.md/.json (default: beside --out)."),
+    method: FitMethod = typer.Option(
+        FitMethod.direct, "--method", help="direct (L-BFGS on the likelihood) or em."
+    ),
+    intervals: IntervalKind = typer.Option(
+        IntervalKind.observed_information,
+        "--intervals",
+        help="observed-information, bootstrap or none.",
+    ),
+    initial: str = typer.Option(
+        "fit",
+        "--initial",
+        help="fit (where children start is estimated) or deployed (the tutor's initial belief, held).",
+    ),
+    report: Path = typer.Option(
+        None, "--report", help="Directory for fit-report.md/.json (default: beside --out)."
+    ),
 ) -> None:
     """Fit the AT-POMDP's parameters to an event log by maximum likelihood.
 
@@ -62,13 +89,18 @@ def fit(
     if free_fields is not None:
         unknown = [f for f in free_fields if f not in FITTABLE_FIELDS]
         if unknown or not free_fields:
-            raise fail(f"--free: fields must be among {', '.join(FITTABLE_FIELDS)}; got {', '.join(unknown) or 'none'}")
+            raise fail(
+                f"--free: fields must be among {', '.join(FITTABLE_FIELDS)}; got {', '.join(unknown) or 'none'}"
+            )
     if initial not in ("fit", "deployed"):
         raise fail(f"--initial: must be 'fit' or 'deployed'; got {initial!r}")
     if folds != 0 and folds < 2:
         raise fail(f"--folds: must be 0 (no comparison) or at least 2; got {folds}")
     estimator = ATPOMDPEstimator(
-        start, free=free_fields, initial=initial, method=method.value,  # type: ignore[arg-type]
+        start,
+        free=free_fields,
+        initial=initial,  # type: ignore[arg-type]
+        method=method.value,
         intervals=None if intervals is IntervalKind.none else intervals.value,  # type: ignore[arg-type]
         random_state=seed,
     )
@@ -76,20 +108,34 @@ def fit(
         with err_console.status("reading the event log"):
             seqs = estimator.sequences(events)
         if folds > len(seqs):
-            raise fail(f"--folds: {folds} folds need at least {folds} children; the log has {len(seqs)}")
+            raise fail(
+                f"--folds: {folds} folds need at least {folds} children; the log has {len(seqs)}"
+            )
         with err_console.status(f"fitting {len(seqs)} children ({seqs.n_attempts} attempts)"):
             estimator.fit(seqs)
         held_out = []
         if folds:
-            with err_console.status(f"held-out comparison, {folds}-fold over children (pyBKT included)"):
-                held_out = cross_validate(seqs, start, folds=folds, seed=seed, free=free_fields, initial=initial, method=method.value)  # type: ignore[arg-type]
+            with err_console.status(
+                f"held-out comparison, {folds}-fold over children (pyBKT included)"
+            ):
+                held_out = cross_validate(
+                    seqs,
+                    start,
+                    folds=folds,
+                    seed=seed,
+                    free=free_fields,
+                    initial=initial,  # type: ignore[arg-type]
+                    method=method.value,
+                )
     except (FitDataError, AnalysisError) as exc:
         raise fail(str(exc)) from None
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(estimator.params_.to_json() + "\n", encoding="utf-8")
     fit_report = FitReport.from_estimator(estimator, start_name, held_out, folds or None)
     md, js = fit_report.write(report if report is not None else out.parent)
-    table = Table(title=f"fit: log-likelihood {fit_report.start_loglik:.1f} -> {fit_report.loglik:.1f}")
+    table = Table(
+        title=f"fit: log-likelihood {fit_report.start_loglik:.1f} -> {fit_report.loglik:.1f}"
+    )
     for column in ("entry", "start", "fitted", "interval"):
         table.add_column(column)
     for e in fit_report.movers():

@@ -11,7 +11,10 @@ import typer
 from atpomdp.cli.common import console, fail, load_model, writable_file
 from atpomdp.pomdp.model import TabularPOMDP
 
-app = typer.Typer(help="Export the AT-POMDP (or any .pomdp model) to files other tools read.", no_args_is_help=True)
+app = typer.Typer(
+    help="Export the AT-POMDP (or any .pomdp model) to files other tools read.",
+    no_args_is_help=True,
+)
 
 
 class ExportFormat(StrEnum):
@@ -38,9 +41,15 @@ def write_npz(model: TabularPOMDP, path: Path) -> None:
 @app.command("export")
 def export(
     out: Path = typer.Option(..., "--out", help="File to write."),
-    params: str = typer.Option(None, "--params", help="Parameter preset (paper, variant) or JSON file."),
-    pomdp: Path = typer.Option(None, "--pomdp", help="A Cassandra .pomdp file instead of parameters."),
-    fmt: ExportFormat = typer.Option(ExportFormat.pomdp, "--format", help="pomdp (Cassandra) or npz (numpy)."),
+    params: str = typer.Option(
+        None, "--params", help="Parameter preset (paper, variant) or JSON file."
+    ),
+    pomdp: Path = typer.Option(
+        None, "--pomdp", help="A Cassandra .pomdp file instead of parameters."
+    ),
+    fmt: ExportFormat = typer.Option(
+        ExportFormat.pomdp, "--format", help="pomdp (Cassandra) or npz (numpy)."
+    ),
 ) -> None:
     """Write the model as a Cassandra .pomdp file or a numpy .npz archive (the file is --out
     exactly; an .npz name must end in .npz)."""
@@ -54,4 +63,6 @@ def export(
         write_pomdp(model, out)
     else:
         write_npz(model, out)
-    console.print(f"wrote {out} ({model.n_states} states, {model.n_actions} actions, {model.n_observations} observations)")
+    console.print(
+        f"wrote {out} ({model.n_states} states, {model.n_actions} actions, {model.n_observations} observations)"
+    )

@@ -22,16 +22,50 @@ WS_FRAME_HEADROOM = 16
 
 
 def serve(
-    host: str | None = typer.Option(None, "--host", help="Address to listen on (env ATPOMDP_HOST, default 127.0.0.1)."),
+    host: str | None = typer.Option(
+        None, "--host", help="Address to listen on (env ATPOMDP_HOST, default 127.0.0.1)."
+    ),
     port: int | None = typer.Option(None, "--port", help="Port (env ATPOMDP_PORT, default 8000)."),
-    db: str | None = typer.Option(None, "--db", help="Database URL (postgresql+psycopg://...) or SQLite file (env ATPOMDP_DB, default atpomdp.db)."),
-    params: str | None = typer.Option(None, "--params", help="Parameter preset (paper, variant) or JSON file (env ATPOMDP_PARAMS, default paper)."),
-    policy_file: Path | None = typer.Option(None, "--policy", help="A saved policy (.json or .alpha); solved and cached if omitted (env ATPOMDP_POLICY_FILE)."),
-    session_minutes: float | None = typer.Option(None, "--session-minutes", help="Session length (env ATPOMDP_SESSION_MINUTES, default 15).", callback=positive(MAX_SESSION_MINUTES)),
-    time_limit: float | None = typer.Option(None, "--time-limit", help="Solver time limit at start-up (env ATPOMDP_SOLVER_TIME_LIMIT, default 20).", callback=positive(MAX_TIME_LIMIT_S)),
-    ssl_certfile: Path | None = typer.Option(None, "--ssl-certfile", help="TLS certificate (PEM) to serve HTTPS/WSS itself; needs --ssl-keyfile (env ATPOMDP_SSL_CERTFILE)."),
-    ssl_keyfile: Path | None = typer.Option(None, "--ssl-keyfile", help="The certificate's private key (PEM) (env ATPOMDP_SSL_KEYFILE)."),
-    allow_demo: bool | None = typer.Option(None, "--demo/--no-demo", help="Offer demo sessions for throw-away students on the start page (env ATPOMDP_ALLOW_DEMO, default off; `make run` turns it on)."),
+    db: str | None = typer.Option(
+        None,
+        "--db",
+        help="Database URL (postgresql+psycopg://...) or SQLite file (env ATPOMDP_DB, default atpomdp.db).",
+    ),
+    params: str | None = typer.Option(
+        None,
+        "--params",
+        help="Parameter preset (paper, variant) or JSON file (env ATPOMDP_PARAMS, default paper).",
+    ),
+    policy_file: Path | None = typer.Option(
+        None,
+        "--policy",
+        help="A saved policy (.json or .alpha); solved and cached if omitted (env ATPOMDP_POLICY_FILE).",
+    ),
+    session_minutes: float | None = typer.Option(
+        None,
+        "--session-minutes",
+        help="Session length (env ATPOMDP_SESSION_MINUTES, default 15).",
+        callback=positive(MAX_SESSION_MINUTES),
+    ),
+    time_limit: float | None = typer.Option(
+        None,
+        "--time-limit",
+        help="Solver time limit at start-up (env ATPOMDP_SOLVER_TIME_LIMIT, default 20).",
+        callback=positive(MAX_TIME_LIMIT_S),
+    ),
+    ssl_certfile: Path | None = typer.Option(
+        None,
+        "--ssl-certfile",
+        help="TLS certificate (PEM) to serve HTTPS/WSS itself; needs --ssl-keyfile (env ATPOMDP_SSL_CERTFILE).",
+    ),
+    ssl_keyfile: Path | None = typer.Option(
+        None, "--ssl-keyfile", help="The certificate's private key (PEM) (env ATPOMDP_SSL_KEYFILE)."
+    ),
+    allow_demo: bool | None = typer.Option(
+        None,
+        "--demo/--no-demo",
+        help="Offer demo sessions for throw-away students on the start page (env ATPOMDP_ALLOW_DEMO, default off; `make run` turns it on).",
+    ),
 ) -> None:
     """Start the tutor's web server (tablet pages, robot channel, dashboard).
 
@@ -49,9 +83,16 @@ def serve(
     from atpomdp.web.settings import Settings
 
     given: dict[str, Any] = {
-        "host": host, "port": port, "db": db, "params": params, "policy_file": policy_file,
-        "session_minutes": session_minutes, "solver_time_limit": time_limit, "allow_demo": allow_demo,
-        "ssl_certfile": ssl_certfile, "ssl_keyfile": ssl_keyfile,
+        "host": host,
+        "port": port,
+        "db": db,
+        "params": params,
+        "policy_file": policy_file,
+        "session_minutes": session_minutes,
+        "solver_time_limit": time_limit,
+        "allow_demo": allow_demo,
+        "ssl_certfile": ssl_certfile,
+        "ssl_keyfile": ssl_keyfile,
     }
     try:
         settings = Settings(**{name: value for name, value in given.items() if value is not None})
@@ -73,7 +114,9 @@ def serve(
             highlight=False,
             soft_wrap=True,
         )
-    console.print(f"Tutor running at {base_url}/  (Ctrl+C to stop)", highlight=False, soft_wrap=True)
+    console.print(
+        f"Tutor running at {base_url}/  (Ctrl+C to stop)", highlight=False, soft_wrap=True
+    )
     uvicorn.run(
         app,
         host=settings.host,

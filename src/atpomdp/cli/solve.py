@@ -29,13 +29,27 @@ class SolverName(StrEnum):
 
 
 def solve(
-    out: Path = typer.Option(..., "--out", help="Policy file: .json (with labels) or .alpha (pomdp-solve)."),
-    params: str = typer.Option(None, "--params", help="Parameter preset (paper, variant) or JSON file."),
-    pomdp: Path = typer.Option(None, "--pomdp", help="A Cassandra .pomdp file instead of parameters."),
-    gap: float = typer.Option(1e-3, "--gap", help="Stop when upper - lower at b0 is at most this.", callback=positive()),
-    time_limit: float = typer.Option(60.0, "--time-limit", help="Stop after this many seconds.", callback=positive(MAX_TIME_LIMIT_S)),
+    out: Path = typer.Option(
+        ..., "--out", help="Policy file: .json (with labels) or .alpha (pomdp-solve)."
+    ),
+    params: str = typer.Option(
+        None, "--params", help="Parameter preset (paper, variant) or JSON file."
+    ),
+    pomdp: Path = typer.Option(
+        None, "--pomdp", help="A Cassandra .pomdp file instead of parameters."
+    ),
+    gap: float = typer.Option(
+        1e-3, "--gap", help="Stop when upper - lower at b0 is at most this.", callback=positive()
+    ),
+    time_limit: float = typer.Option(
+        60.0,
+        "--time-limit",
+        help="Stop after this many seconds.",
+        callback=positive(MAX_TIME_LIMIT_S),
+    ),
     solver: SolverName = typer.Option(
-        SolverName.point_based, "--solver",
+        SolverName.point_based,
+        "--solver",
         help="point-based (certified bounds), qmdp / fib (upper bounds and their greedy policies), "
         "exact (incremental pruning; tiny problems only).",
     ),
@@ -52,7 +66,9 @@ def solve(
     model = load_model(params, pomdp)
     with SolveProgress(time_limit) as progress:
         if solver is SolverName.point_based:
-            policy = PointBasedSolver(target_gap=gap, time_limit=time_limit, progress=progress).solve(model)
+            policy = PointBasedSolver(
+                target_gap=gap, time_limit=time_limit, progress=progress
+            ).solve(model)
         elif solver is SolverName.exact:
             policy = ExactValueIteration(epsilon=gap, time_limit=time_limit).solve(model)
         else:
@@ -66,8 +82,11 @@ def solve(
     for column in ("lower at b0", "upper at b0", "gap", "alpha vectors", "seconds"):
         table.add_column(column, justify="right")
     table.add_row(
-        _fmt(meta["lower_bound"]), _fmt(meta["upper_bound"]), _fmt(meta["gap"]),
-        str(len(policy.alphas)), f"{meta['seconds']:.2f}",
+        _fmt(meta["lower_bound"]),
+        _fmt(meta["upper_bound"]),
+        _fmt(meta["gap"]),
+        str(len(policy.alphas)),
+        f"{meta['seconds']:.2f}",
     )
     console.print(table)
     proves_gap = solver in (SolverName.point_based, SolverName.exact)

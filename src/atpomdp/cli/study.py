@@ -40,7 +40,11 @@ from atpomdp.tutoring.event_table import (
     log_path,
 )
 
-app = typer.Typer(help="Simulated studies and the analysis of study logs.", no_args_is_help=True, add_completion=False)
+app = typer.Typer(
+    help="Simulated studies and the analysis of study logs.",
+    no_args_is_help=True,
+    add_completion=False,
+)
 
 #: The command-line option of each study setting, for error messages.
 OPTION_OF_FIELD = {
@@ -72,23 +76,62 @@ def _number(value: float) -> str:
 @app.command("simulate")
 def simulate(
     per_arm: int = typer.Option(..., "--per-arm", help="Simulated children per condition."),
-    seed: int = typer.Option(..., "--seed", help="Seed of everything random (same seed, same logs)."),
-    out: Path = typer.Option(..., "--out", help="Directory for the event log, students.csv, study.json and the report."),
+    seed: int = typer.Option(
+        ..., "--seed", help="Seed of everything random (same seed, same logs)."
+    ),
+    out: Path = typer.Option(
+        ..., "--out", help="Directory for the event log, students.csv, study.json and the report."
+    ),
     sessions: int = typer.Option(5, "--sessions", help="Tutoring sessions per child."),
-    minutes: float = typer.Option(15.0, "--minutes", help="Length of a session in minutes.", callback=positive(MAX_SESSION_MINUTES)),
-    conditions: str = typer.Option("pomdp,fixed", "--conditions", help="Comma-separated conditions: pomdp, fixed."),
-    planner_params: str = typer.Option("paper", "--planner-params", help="The tutor's model: preset (paper, variant) or JSON file."),
-    student_params: str = typer.Option("variant", "--student-params", help="The children's model: preset or JSON file."),
-    variation: float = typer.Option(0.15, "--variation", help="Spread of each child's probabilities around the preset, in [0, 1)."),
-    difficulty: str = typer.Option("by-pretest", "--difficulty", help=f"Problem sequence: {', '.join(DIFFICULTIES)}."),
-    engine: str = typer.Option("auto", "--engine", help=f"{', '.join(ENGINES)}: auto runs the reference path up to 200 per arm."),
-    workers: int = typer.Option(None, "--workers", help="Worker processes (default: one per core when it pays)."),
-    db: str = typer.Option(None, "--db", help="Run the reference path against this database (SQLite path or URL)."),
-    policy_file: Path = typer.Option(None, "--policy", help="The planner's saved policy (.json or .alpha); solved if omitted."),
-    time_limit: float = typer.Option(DEFAULT_TIME_LIMIT, "--time-limit", help="Solver time limit when solving the planner's model.", callback=positive(MAX_TIME_LIMIT_S)),
-    report: bool = typer.Option(True, "--report/--no-report", help="Write the analysis report after the logs."),
+    minutes: float = typer.Option(
+        15.0,
+        "--minutes",
+        help="Length of a session in minutes.",
+        callback=positive(MAX_SESSION_MINUTES),
+    ),
+    conditions: str = typer.Option(
+        "pomdp,fixed", "--conditions", help="Comma-separated conditions: pomdp, fixed."
+    ),
+    planner_params: str = typer.Option(
+        "paper", "--planner-params", help="The tutor's model: preset (paper, variant) or JSON file."
+    ),
+    student_params: str = typer.Option(
+        "variant", "--student-params", help="The children's model: preset or JSON file."
+    ),
+    variation: float = typer.Option(
+        0.15,
+        "--variation",
+        help="Spread of each child's probabilities around the preset, in [0, 1).",
+    ),
+    difficulty: str = typer.Option(
+        "by-pretest", "--difficulty", help=f"Problem sequence: {', '.join(DIFFICULTIES)}."
+    ),
+    engine: str = typer.Option(
+        "auto",
+        "--engine",
+        help=f"{', '.join(ENGINES)}: auto runs the reference path up to 200 per arm.",
+    ),
+    workers: int = typer.Option(
+        None, "--workers", help="Worker processes (default: one per core when it pays)."
+    ),
+    db: str = typer.Option(
+        None, "--db", help="Run the reference path against this database (SQLite path or URL)."
+    ),
+    policy_file: Path = typer.Option(
+        None, "--policy", help="The planner's saved policy (.json or .alpha); solved if omitted."
+    ),
+    time_limit: float = typer.Option(
+        DEFAULT_TIME_LIMIT,
+        "--time-limit",
+        help="Solver time limit when solving the planner's model.",
+        callback=positive(MAX_TIME_LIMIT_S),
+    ),
+    report: bool = typer.Option(
+        True, "--report/--no-report", help="Write the analysis report after the logs."
+    ),
     log_format: str = typer.Option(
-        None, "--log-format",
+        None,
+        "--log-format",
         help=f"The event log's format, one of {', '.join(LOG_FORMATS)} (default: csv up to {PARQUET_ABOVE_STUDENTS:,} children, parquet above).",
     ),
 ) -> None:
@@ -101,15 +144,26 @@ def simulate(
     perfect pretest are left out, as in the report).
     """
     if log_format is not None and log_format not in LOG_FORMATS:
-        raise fail(f"--log-format: must be one of {', '.join(LOG_FORMATS)}. Got {log_format!r} instead.")
+        raise fail(
+            f"--log-format: must be one of {', '.join(LOG_FORMATS)}. Got {log_format!r} instead."
+        )
     if out.exists() and not out.is_dir():
         raise fail(f"--out: {out} exists and is not a directory")
     try:
         config = StudyConfig(
-            per_arm=per_arm, sessions=sessions, minutes=minutes,
+            per_arm=per_arm,
+            sessions=sessions,
+            minutes=minutes,
             conditions=tuple(c.strip() for c in conditions.split(",") if c.strip()),
-            planner_params=planner_params, student_params=student_params, seed=seed, variation=variation,
-            difficulty=difficulty, solver_time_limit=time_limit, engine=engine, workers=workers, db=db,
+            planner_params=planner_params,
+            student_params=student_params,
+            seed=seed,
+            variation=variation,
+            difficulty=difficulty,
+            solver_time_limit=time_limit,
+            engine=engine,
+            workers=workers,
+            db=db,
         )
         if policy_file is not None:
             try:
@@ -124,8 +178,12 @@ def simulate(
         raise _option_error(exc) from None
     engine_used = config.resolved_engine()
     bar = Progress(
-        TextColumn(f"[bold]simulating ({engine_used})"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        console=err_console, transient=True,
+        TextColumn(f"[bold]simulating ({engine_used})"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=err_console,
+        transient=True,
     )
     log_format = log_format or default_log_format(config.n_students)
     out.mkdir(parents=True, exist_ok=True)
@@ -133,11 +191,17 @@ def simulate(
         with bar, EventLogWriter(log_path(out, log_format), log_format) as log:
             task = bar.add_task("children", total=config.n_students)
             result = run_study(
-                config, context=context, progress=lambda n: bar.advance(task, n), on_events=log.write
+                config,
+                context=context,
+                progress=lambda n: bar.advance(task, n),
+                on_events=log.write,
             )
     except StudyConfigError as exc:
         raise _option_error(exc) from None
-    paths = {"events": log.path, **write_study_files(result, out, log_seconds=log.seconds, events=log.rows)}
+    paths = {
+        "events": log.path,
+        **write_study_files(result, out, log_seconds=log.seconds, events=log.rows),
+    }
 
     table = Table(
         title=f"{config.n_students} simulated children, {config.sessions} sessions of {config.minutes:g} min "
@@ -148,13 +212,19 @@ def simulate(
     arms = summarize(result.students, config.conditions)
     for arm in arms:
         table.add_row(
-            arm.condition, str(arm.n), _number(arm.mean_pretest), _number(arm.mean_posttest),
-            _number(arm.mean_nlg), _number(arm.actions_per_session),
+            arm.condition,
+            str(arm.n),
+            _number(arm.mean_pretest),
+            _number(arm.mean_posttest),
+            _number(arm.mean_nlg),
+            _number(arm.actions_per_session),
         )
     console.print(table)
     excluded = sum(arm.excluded for arm in arms)
     if excluded:
-        console.print(f"[dim]{excluded} children with a perfect pretest are left out of the sample (nlg is undefined for them), as in the report[/]")
+        console.print(
+            f"[dim]{excluded} children with a perfect pretest are left out of the sample (nlg is undefined for them), as in the report[/]"
+        )
     console.print(f"logs: {paths['events']} ({log.rows:,} events), {paths['students']}")
 
     if not report:

@@ -30,10 +30,18 @@ from atpomdp.study.sweep import (
 
 
 def sweep(
-    grid_file: Path = typer.Option(..., "--grid", help="The grid: YAML with seeds, base settings and the axes to sweep."),
-    out: Path = typer.Option(..., "--out", help="Directory for the results (one file per cell and seed), policies and the report."),
+    grid_file: Path = typer.Option(
+        ..., "--grid", help="The grid: YAML with seeds, base settings and the axes to sweep."
+    ),
+    out: Path = typer.Option(
+        ...,
+        "--out",
+        help="Directory for the results (one file per cell and seed), policies and the report.",
+    ),
     executor_spec: str = typer.Option(
-        "local", "--executor", help="Where the tasks run: local (this process) or dask://HOST:PORT (a Dask scheduler)."
+        "local",
+        "--executor",
+        help="Where the tasks run: local (this process) or dask://HOST:PORT (a Dask scheduler).",
     ),
 ) -> None:
     """Run a design sweep: every cell of the grid simulated with every seed; then sweep.md, a
@@ -49,22 +57,32 @@ def sweep(
     except (GridError, ValueError, OSError) as exc:
         raise fail(f"--grid/--executor: {exc}") from None
     bar = Progress(
-        TextColumn(f"[bold]sweep ({executor.name})"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        TimeRemainingColumn(), console=err_console,
+        TextColumn(f"[bold]sweep ({executor.name})"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
     )
     task = bar.add_task("tasks", total=None)
 
     def started(total: int, done: int) -> None:
         bar.update(task, total=total, completed=done)
         if done:
-            err_console.print(f"resuming: {done} of {total} task(s) already done in {out / 'results'}")
+            err_console.print(
+                f"resuming: {done} of {total} task(s) already done in {out / 'results'}"
+            )
 
     try:
         with bar:
-            results = run_sweep(grid, out, executor, on_start=started, on_result=lambda row: bar.advance(task))
+            results = run_sweep(
+                grid, out, executor, on_start=started, on_result=lambda row: bar.advance(task)
+            )
     except KeyboardInterrupt:
         done = len(finished_results(out))
-        err_console.print(f"interrupted: {done} task(s) done are kept in {out / 'results'}; run the same command to resume")
+        err_console.print(
+            f"interrupted: {done} task(s) done are kept in {out / 'results'}; run the same command to resume"
+        )
         raise typer.Exit(130) from None
     except (StudyConfigError, ValueError) as exc:
         raise fail(str(exc)) from None
@@ -72,7 +90,17 @@ def sweep(
         executor.close()
     report = write_sweep_report(grid, results, out)
     table = Table(title=f"sweep: {len(grid.cells)} cell(s) x {len(grid.seeds)} seed(s)")
-    columns = [*grid.factors, "per_arm", "nlg_pomdp", "nlg_fixed", "d", "d_ci_low", "d_ci_high", "power_at_14", "n_for_80"]
+    columns = [
+        *grid.factors,
+        "per_arm",
+        "nlg_pomdp",
+        "nlg_fixed",
+        "d",
+        "d_ci_low",
+        "d_ci_high",
+        "power_at_14",
+        "n_for_80",
+    ]
     for column in dict.fromkeys(columns):
         table.add_column(column, justify="right")
     for row in summarize_cells(grid, results):

@@ -64,7 +64,9 @@ def parse_answer_line(line: str) -> tuple[str, float | None]:
         return line.strip(), None
     timed = _TIMED.fullmatch(line.strip())
     if timed is None:
-        raise BadLine("After '@' give the attempt's seconds as a number, for example 16 R 1 @ 12.5.")
+        raise BadLine(
+            "After '@' give the attempt's seconds as a number, for example 16 R 1 @ 12.5."
+        )
     try:
         seconds = checked_attempt_seconds(float(timed.group("seconds")))
     except ValueError as exc:
@@ -93,7 +95,9 @@ def say(utterances: list[Utterance], voice: Voice) -> None:
         voice.say(u.text)
 
 
-def render_layout(layout: dict[str, Any], filled: set[str] | None = None, current: str | None = None) -> Text:
+def render_layout(
+    layout: dict[str, Any], filled: set[str] | None = None, current: str | None = None
+) -> Text:
     """The long division as it is written on paper, in plain characters (no colour needed):
     the quotient above a bar over the dividend, ``divisor )`` before it, and under it each
     step's product with a minus sign and a line below it, then what is left.
@@ -162,21 +166,40 @@ def render_help(view: dict[str, Any]) -> None:
 
 def tutor(
     student: str = typer.Option(..., "--student", help="Student id; created if it does not exist."),
-    condition: str = typer.Option("pomdp", "--condition", help="pomdp or fixed (for a new student)."),
+    condition: str = typer.Option(
+        "pomdp", "--condition", help="pomdp or fixed (for a new student)."
+    ),
     db: str = typer.Option(None, "--db", help="SQLite file or database URL (default atpomdp.db)."),
-    pretest_level: int = typer.Option(1, "--pretest-level", help="Pretest knowledge level 0-3 (new student)."),
-    group: str = typer.Option("easy", "--group", help="Difficulty group easy or hard (new student)."),
+    pretest_level: int = typer.Option(
+        1, "--pretest-level", help="Pretest knowledge level 0-3 (new student)."
+    ),
+    group: str = typer.Option(
+        "easy", "--group", help="Difficulty group easy or hard (new student)."
+    ),
     params: str = typer.Option("paper", "--params", help="Parameter preset or JSON file."),
-    policy_file: Path = typer.Option(None, "--policy", help="A saved policy; solved (and cached) if omitted."),
-    minutes: float = typer.Option(15.0, "--minutes", help="Session length in minutes.", callback=positive(MAX_SESSION_MINUTES)),
+    policy_file: Path = typer.Option(
+        None, "--policy", help="A saved policy; solved (and cached) if omitted."
+    ),
+    minutes: float = typer.Option(
+        15.0, "--minutes", help="Session length in minutes.", callback=positive(MAX_SESSION_MINUTES)
+    ),
     simulated_time: bool = typer.Option(
-        False, "--simulated-time", help="Time moves only by the seconds given with answers (for scripts)."
+        False,
+        "--simulated-time",
+        help="Time moves only by the seconds given with answers (for scripts).",
     ),
     voice: bool = typer.Option(False, "--voice", help="Speak the robot's lines with espeak-ng."),
     show_decisions: bool = typer.Option(
-        False, "--show-decisions", help="Also print, for a researcher, each observation and the help the policy chose."
+        False,
+        "--show-decisions",
+        help="Also print, for a researcher, each observation and the help the policy chose.",
     ),
-    time_limit: float = typer.Option(DEFAULT_TIME_LIMIT, "--solve-time", help="Solver time limit if solving.", callback=positive(MAX_TIME_LIMIT_S)),
+    time_limit: float = typer.Option(
+        DEFAULT_TIME_LIMIT,
+        "--solve-time",
+        help="Solver time limit if solving.",
+        callback=positive(MAX_TIME_LIMIT_S),
+    ),
 ) -> None:
     """Run a tutoring session in the terminal (answers and moves from standard input)."""
     if condition not in ("pomdp", "fixed"):
@@ -189,17 +212,29 @@ def tutor(
     try:
         with SolveProgress(time_limit) as progress:
             runtime = build_runtime(
-                db=db, params=params, policy_file=policy_file, settings=SessionSettings(session_minutes=minutes),
-                clock=clock, time_limit=time_limit, progress=progress,
+                db=db,
+                params=params,
+                policy_file=policy_file,
+                settings=SessionSettings(session_minutes=minutes),
+                clock=clock,
+                time_limit=time_limit,
+                progress=progress,
             )
     except (ParamsError, PolicyFileError, ValueError) as exc:
         raise fail(str(exc)) from None
     store = runtime.store
     record = store.get_student(student)
     if record is None:
-        record = StudentRecord(student, condition=condition, pretest_level=pretest_level, difficulty_group=group)  # type: ignore[arg-type]
+        record = StudentRecord(
+            student,
+            condition=condition,  # type: ignore[arg-type]
+            pretest_level=pretest_level,
+            difficulty_group=group,  # type: ignore[arg-type]
+        )
         store.add_student(record)
-        console.print(f"new student {student!r} ({condition}, pretest level K{pretest_level}, {group} group)")
+        console.print(
+            f"new student {student!r} ({condition}, pretest level K{pretest_level}, {group} group)"
+        )
     session = runtime.engine.open_session(student)
     speaker = Voice(voice)
     console.rule(f"Session {session.session_number}")
@@ -215,10 +250,20 @@ def _show_question(session: TutorSession) -> None:
         return
     if problem["word_text"]:
         console.print(Text(problem["word_text"]))
-    console.print(Text(f"{problem['dividend']} ÷ {problem['divisor']}   (try {view['attempt']} of 3)", style="bold"))
+    console.print(
+        Text(
+            f"{problem['dividend']} ÷ {problem['divisor']}   (try {view['attempt']} of 3)",
+            style="bold",
+        )
+    )
 
 
-def run_session(session: TutorSession, speaker: Voice, clock: ManualClock | SystemClock, show_decisions: bool = False) -> None:
+def run_session(
+    session: TutorSession,
+    speaker: Voice,
+    clock: ManualClock | SystemClock,
+    show_decisions: bool = False,
+) -> None:
     """Read lines until the session ends or input runs out (the session then stays open)."""
     _show_question(session)
     asked = time.monotonic()
@@ -286,7 +331,11 @@ def _help_value(session: TutorSession, text: str) -> str:
 
 
 def _report(
-    reply: Reply, speaker: Voice, show_decisions: bool, before: dict[str, Any] | None = None, played: int | None = None
+    reply: Reply,
+    speaker: Voice,
+    show_decisions: bool,
+    before: dict[str, Any] | None = None,
+    played: int | None = None,
 ) -> None:
     """Say and draw what the tutor answered; ``before`` is the help shown before the input and
     ``played`` the tic-tac-toe cell the child took, to draw a finished game's last board."""
@@ -297,16 +346,28 @@ def _report(
         console.print(f"[dim]observed {reply.observation}[/]")
     if show_decisions and reply.decision is not None:
         d = reply.decision
-        console.print(f"[dim]tutor chose {d.action.label} (the other condition would choose {d.alternative_action.label})[/]")
+        console.print(
+            f"[dim]tutor chose {d.action.label} (the other condition would choose {d.alternative_action.label})[/]"
+        )
     utterances = list(reply.utterances)
-    if reply.solution is not None:  # the last try was wrong: the answer, said and drawn, before what comes next
-        told = next((i for i, u in enumerate(utterances) if u.text.startswith("The answer is")), len(utterances) - 1)
+    if (
+        reply.solution is not None
+    ):  # the last try was wrong: the answer, said and drawn, before what comes next
+        told = next(
+            (i for i, u in enumerate(utterances) if u.text.startswith("The answer is")),
+            len(utterances) - 1,
+        )
         say(utterances[: told + 2], speaker)
         console.rule("The answer")
         console.print(render_layout(reply.solution["layout"]))
         utterances = utterances[told + 2 :]
     say(utterances, speaker)
-    if before is not None and before["action"] == "break" and reply.view.get("help") is None and reply.feedback is not None:
+    if (
+        before is not None
+        and before["action"] == "break"
+        and reply.view.get("help") is None
+        and reply.feedback is not None
+    ):
         cells = list(before["view"]["cells"])  # the game is over: its final board
         if played is not None:
             cells[played] = before["view"]["child_mark"]

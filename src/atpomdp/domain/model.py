@@ -23,7 +23,14 @@ ATTEMPT_NAMES = ("A0r", "A0w", "A1", "A2")
 A0R, A0W, A1, A2 = range(4)
 #: After a wrong answer the attempt moves on: A0r/A0w -> A1 -> A2 -> A0w (next problem).
 NEXT_ATTEMPT_AFTER_WRONG = (A1, A1, A2, A0W)
-ACTION_NAMES = ("no-action", "interactive-tutorial", "worked-example", "hint", "think-aloud", "break")
+ACTION_NAMES = (
+    "no-action",
+    "interactive-tutorial",
+    "worked-example",
+    "hint",
+    "think-aloud",
+    "break",
+)
 OBSERVATION_NAMES = ("R-slow", "R-med", "R-fast", "W-slow", "W-med", "W-fast")
 
 
@@ -44,7 +51,9 @@ class StateLayout:
     @classmethod
     def of(cls, params: ATPOMDPParams) -> StateLayout:
         """The layout of the model ``build_model(params)`` builds."""
-        return cls(len(params.knowledge_states), len(params.engagement_states), len(params.attempt_states))
+        return cls(
+            len(params.knowledge_states), len(params.engagement_states), len(params.attempt_states)
+        )
 
     @property
     def n_states(self) -> int:
@@ -62,11 +71,17 @@ class StateLayout:
 
     def states(self) -> list[tuple[int, int, int]]:
         """Every state's ``(knowledge, engagement, attempt)``, in index order."""
-        return list(itertools.product(range(self.n_knowledge), range(self.n_engagement), range(self.n_attempt)))
+        return list(
+            itertools.product(
+                range(self.n_knowledge), range(self.n_engagement), range(self.n_attempt)
+            )
+        )
 
     def grid(self, beliefs: np.ndarray) -> np.ndarray:
         """``beliefs`` (..., S) viewed as (..., knowledge, engagement, attempt)."""
-        return beliefs.reshape(*beliefs.shape[:-1], self.n_knowledge, self.n_engagement, self.n_attempt)
+        return beliefs.reshape(
+            *beliefs.shape[:-1], self.n_knowledge, self.n_engagement, self.n_attempt
+        )
 
     def attempt_states(self, attempt: int) -> np.ndarray:
         """The states on attempt kind ``attempt``, shape (K * E,), knowledge-major."""
@@ -93,14 +108,18 @@ class StateLayout:
 LAYOUT = StateLayout()
 
 
-def state_index(knowledge: int, engagement: int, attempt: int, n_engagement: int = 2, n_attempt: int = 4) -> int:
+def state_index(
+    knowledge: int, engagement: int, attempt: int, n_engagement: int = 2, n_attempt: int = 4
+) -> int:
     """The state index in a layout with ``n_engagement`` x ``n_attempt`` (the paper's by default)."""
     return int(StateLayout(1, n_engagement, n_attempt).index(knowledge, engagement, attempt))
 
 
 def state_name(params: ATPOMDPParams, s: int) -> str:
     k, e, att = StateLayout.of(params).parts(s)
-    return f"{params.knowledge_states[k]}-{params.engagement_states[e]}-{params.attempt_states[att]}"
+    return (
+        f"{params.knowledge_states[k]}-{params.engagement_states[e]}-{params.attempt_states[att]}"
+    )
 
 
 #: The parameter fields that define T and O, in the order :func:`transition_and_observation` takes them.
@@ -147,7 +166,9 @@ def transition_and_observation(p: Mapping[str, Any], xp: Any = np) -> tuple[Any,
     level = np.arange(n_k)
     jump = (level[None, :] - level[:, None])[None, :, None, :]  # (1, K, 1, K'): k' - k
     stay = xp.where(level[None, :, None, None] == top, 1.0, 1.0 - gain)  # (A, K, E, 1)
-    w_knowledge = xp.where(jump > 0, _power(gain, np.maximum(jump, 1), xp), xp.where(jump == 0, stay, 0.0))
+    w_knowledge = xp.where(
+        jump > 0, _power(gain, np.maximum(jump, 1), xp), xp.where(jump == 0, stay, 0.0)
+    )
     # Engagement factor W_e[a, k, e, e'] (knowledge of the start state).
     up = r(p["prob_engagement_gain"], (1, n_k)) * r(p["action_prob_engagement_gain_mult"], (n_a, 1))
     down = r(p["prob_engagement_loss"], (1, n_k)) * np.ones((n_a, 1))  # (A, K)
@@ -175,7 +196,9 @@ def transition_and_observation(p: Mapping[str, Any], xp: Any = np) -> tuple[Any,
     T = T / xp.sum(T, axis=2, keepdims=True)
     # O[a, (k', e', att'), (c, sp)]: correctness is certain from att', speed by e' and action.
     n_sp = p["prob_speeds_for_high_engagement"].shape[0]
-    base = xp.stack([p["prob_speeds_for_low_engagement"], p["prob_speeds_for_high_engagement"]])  # (E', SP)
+    base = xp.stack(
+        [p["prob_speeds_for_low_engagement"], p["prob_speeds_for_high_engagement"]]
+    )  # (E', SP)
     speed = r(base, (1, 2, n_sp)) * r(p["action_speed_multipliers"], (n_a, 1, n_sp))  # (A, E', SP)
     speed = speed / xp.sum(speed, axis=2, keepdims=True)
     correctness = np.stack([to_right, 1.0 - to_right], axis=1)  # (ATT', C)
@@ -196,7 +219,11 @@ def _power(base: Any, exponent: np.ndarray, xp: Any) -> Any:
 
 def build_model(params: ATPOMDPParams, b0: np.ndarray | None = None) -> TabularPOMDP:
     """The AT-POMDP for ``params``; ``b0`` defaults to uniform over the ``*-A0r`` states."""
-    n_k, n_e, n_att = len(params.knowledge_states), len(params.engagement_states), len(params.attempt_states)
+    n_k, n_e, n_att = (
+        len(params.knowledge_states),
+        len(params.engagement_states),
+        len(params.attempt_states),
+    )
     n_a = len(params.actions)
     layout = StateLayout(n_k, n_e, n_att)
     n_s = layout.n_states
@@ -224,8 +251,14 @@ def build_model(params: ATPOMDPParams, b0: np.ndarray | None = None) -> TabularP
     if b0 is None:
         b0 = uniform_first_attempt_belief(params)
     return TabularPOMDP(
-        T=T, O=O, R=R, b0=b0, discount=params.discount,
-        states=tuple(names), actions=tuple(params.actions), observations=tuple(observations),
+        T=T,
+        O=O,
+        R=R,
+        b0=b0,
+        discount=params.discount,
+        states=tuple(names),
+        actions=tuple(params.actions),
+        observations=tuple(observations),
     )
 
 
@@ -238,11 +271,17 @@ def uniform_first_attempt_belief(params: ATPOMDPParams) -> np.ndarray:
     return uniform
 
 
-def deployed_initial_belief(params: ATPOMDPParams, pretest_level: int, confidence: float = 0.7) -> np.ndarray:
+def deployed_initial_belief(
+    params: ATPOMDPParams, pretest_level: int, confidence: float = 0.7
+) -> np.ndarray:
     """The deployed rule: ``confidence`` on the pretest knowledge level (engaged, A0r), the
     rest spread evenly over the other knowledge levels (engaged, A0r)."""
     n_k = len(params.knowledge_states)
-    if isinstance(pretest_level, bool) or not isinstance(pretest_level, (int, np.integer)) or not 0 <= pretest_level < n_k:
+    if (
+        isinstance(pretest_level, bool)
+        or not isinstance(pretest_level, (int, np.integer))
+        or not 0 <= pretest_level < n_k
+    ):
         raise ValueError(
             f"The 'pretest_level' of deployed_initial_belief must be an integer in 0..{n_k - 1}. "
             f"Got {pretest_level!r} instead."
@@ -259,5 +298,7 @@ def deployed_initial_belief(params: ATPOMDPParams, pretest_level: int, confidenc
     layout = StateLayout.of(params)
     b = np.zeros(layout.n_states)
     for k in range(n_k):
-        b[layout.index(k, 1, A0R)] = confidence if k == pretest_level else (1.0 - confidence) / (n_k - 1)
+        b[layout.index(k, 1, A0R)] = (
+            confidence if k == pretest_level else (1.0 - confidence) / (n_k - 1)
+        )
     return b

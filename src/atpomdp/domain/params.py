@@ -23,7 +23,14 @@ PRESETS = {"paper": "paper.json", "variant": "variant.json"}
 
 _LABEL = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*")
 #: The fields that label states, actions and observations.
-_LABEL_FIELDS = ("knowledge_states", "engagement_states", "attempt_states", "actions", "correctness_obs", "speed_obs")
+_LABEL_FIELDS = (
+    "knowledge_states",
+    "engagement_states",
+    "attempt_states",
+    "actions",
+    "correctness_obs",
+    "speed_obs",
+)
 
 
 class ParamsError(ValueError):
@@ -71,10 +78,13 @@ class ATPOMDPParams(BaseModel):
                 if not _LABEL.fullmatch(label) or (name == "actions" and not is_name(label)):
                     raise ValueError(
                         f"field '{name}.{i}' is {shown(label)}: a label must start with a letter and hold "
-                        "only letters, digits, '-' and '_'" + (" (and not be a .pomdp keyword)" if name == "actions" else "")
+                        "only letters, digits, '-' and '_'"
+                        + (" (and not be a .pomdp keyword)" if name == "actions" else "")
                     )
                 if label in seen:
-                    raise ValueError(f"field '{name}.{i}' repeats {label!r} (already {name}.{seen[label]})")
+                    raise ValueError(
+                        f"field '{name}.{i}' repeats {label!r} (already {name}.{seen[label]})"
+                    )
                 seen[label] = i
         return self
 
@@ -89,18 +99,31 @@ class ATPOMDPParams(BaseModel):
         )
         for name in per_knowledge:
             if len(getattr(self, name)) != n_k:
-                raise ValueError(f"field '{name}' has {len(getattr(self, name))} entries; knowledge_states has {n_k}")
-        for name in ("action_prob_knowledge_gain_mult", "action_prob_engagement_gain_mult", "action_rewards", "action_speed_multipliers"):
+                raise ValueError(
+                    f"field '{name}' has {len(getattr(self, name))} entries; knowledge_states has {n_k}"
+                )
+        for name in (
+            "action_prob_knowledge_gain_mult",
+            "action_prob_engagement_gain_mult",
+            "action_rewards",
+            "action_speed_multipliers",
+        ):
             if len(getattr(self, name)) != n_a:
-                raise ValueError(f"field '{name}' has {len(getattr(self, name))} entries; actions has {n_a}")
+                raise ValueError(
+                    f"field '{name}' has {len(getattr(self, name))} entries; actions has {n_a}"
+                )
         for name in ("prob_speeds_for_high_engagement", "prob_speeds_for_low_engagement"):
             if len(getattr(self, name)) != n_sp:
-                raise ValueError(f"field '{name}' has {len(getattr(self, name))} entries; speed_obs has {n_sp}")
+                raise ValueError(
+                    f"field '{name}' has {len(getattr(self, name))} entries; speed_obs has {n_sp}"
+                )
             if sum(getattr(self, name)) <= 0:
                 raise ValueError(f"field '{name}' must have a positive sum")
         for i, row in enumerate(self.action_speed_multipliers):
             if len(row) != n_sp:
-                raise ValueError(f"field 'action_speed_multipliers.{i}' has {len(row)} entries; speed_obs has {n_sp}")
+                raise ValueError(
+                    f"field 'action_speed_multipliers.{i}' has {len(row)} entries; speed_obs has {n_sp}"
+                )
             for name in ("prob_speeds_for_high_engagement", "prob_speeds_for_low_engagement"):
                 # The observation model normalises these products, so each needs a positive sum.
                 if sum(p * m for p, m in zip(getattr(self, name), row)) <= 0:

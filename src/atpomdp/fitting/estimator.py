@@ -135,18 +135,24 @@ class ATPOMDPEstimator(BaseEstimator):
 
     def _validate(self) -> None:
         if self.method not in ("direct", "em"):
-            raise ValueError(f"The 'method' parameter of ATPOMDPEstimator must be 'direct' or 'em'. Got {self.method!r} instead.")
+            raise ValueError(
+                f"The 'method' parameter of ATPOMDPEstimator must be 'direct' or 'em'. Got {self.method!r} instead."
+            )
         if self.intervals not in ("observed-information", "bootstrap", None):
             raise ValueError(
                 "The 'intervals' parameter of ATPOMDPEstimator must be 'observed-information', "
                 f"'bootstrap' or None. Got {self.intervals!r} instead."
             )
         if not 0.0 < self.confidence < 1.0:
-            raise ValueError(f"The 'confidence' parameter of ATPOMDPEstimator must be in (0, 1). Got {self.confidence!r} instead.")
+            raise ValueError(
+                f"The 'confidence' parameter of ATPOMDPEstimator must be in (0, 1). Got {self.confidence!r} instead."
+            )
         for name in ("max_iter", "n_bootstrap"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"The '{name}' parameter of ATPOMDPEstimator must be an integer >= 1. Got {value!r} instead.")
+                raise ValueError(
+                    f"The '{name}' parameter of ATPOMDPEstimator must be an integer >= 1. Got {value!r} instead."
+                )
 
     def sequences(self, logs: Logs) -> ChildSequences:
         """``logs`` as model steps: ready sequences, events, or a log file / database to read."""
@@ -165,9 +171,13 @@ class ATPOMDPEstimator(BaseEstimator):
         started = time.perf_counter()
         seqs = self.sequences(logs)
         start = self._start_params()
-        space = ParameterSpace(start, DEFAULT_FREE if self.free is None else tuple(self.free), self.initial)
+        space = ParameterSpace(
+            start, DEFAULT_FREE if self.free is None else tuple(self.free), self.initial
+        )
         problem = _Likelihood(space, seqs)
-        theta, n_iter, n_passes = _maximise(problem, space.theta0, self.method, self.max_iter, self.tol)
+        theta, n_iter, n_passes = _maximise(
+            problem, space.theta0, self.method, self.max_iter, self.tol
+        )
         self.space_ = space
         self.start_params_ = start
         self.theta_ = theta
@@ -221,7 +231,9 @@ class ATPOMDPEstimator(BaseEstimator):
             centre = np.asarray(space.natural(theta))
             low = from_display_all(names, centre - z * se_display)
             high = from_display_all(names, centre + z * se_display)
-            se = np.where(not_identified, np.nan, se_display * np.abs(_display_derivative(names, fitted)))
+            se = np.where(
+                not_identified, np.nan, se_display * np.abs(_display_derivative(names, fitted))
+            )
         elif self.intervals == "bootstrap":
             draws = self._bootstrap(seqs)
             tail = (1 - self.confidence) / 2 * 100
@@ -229,7 +241,10 @@ class ATPOMDPEstimator(BaseEstimator):
             se = draws.std(axis=0, ddof=1)
         return [
             Estimate(
-                name, field, float(starts[i]), float(fitted[i]),
+                name,
+                field,
+                float(starts[i]),
+                float(fitted[i]),
                 None if se is None or not np.isfinite(se[i]) else float(se[i]),
                 None if low is None else float(low[i]),
                 None if high is None else float(high[i]),
@@ -267,15 +282,21 @@ class ATPOMDPEstimator(BaseEstimator):
 
 
 def from_display_all(names: list[tuple[str, str]], values: np.ndarray) -> np.ndarray:
-    return np.array([float(from_display(field, np.array(v))) for (_, field), v in zip(names, values)])
+    return np.array(
+        [float(from_display(field, np.array(v))) for (_, field), v in zip(names, values)]
+    )
 
 
 def _display_derivative(names: list[tuple[str, str]], values: np.ndarray) -> np.ndarray:
     """d value / d display: value for a log scale, p (1 - p) for a logit scale."""
-    return np.array([v if field.startswith("action_") else v * (1 - v) for (_, field), v in zip(names, values)])
+    return np.array(
+        [v if field.startswith("action_") else v * (1 - v) for (_, field), v in zip(names, values)]
+    )
 
 
-def _predictions(space: ParameterSpace, theta: np.ndarray, seqs: ChildSequences) -> tuple[np.ndarray, np.ndarray]:
+def _predictions(
+    space: ParameterSpace, theta: np.ndarray, seqs: ChildSequences
+) -> tuple[np.ndarray, np.ndarray]:
     problem = _Likelihood(space, seqs)
     table, initial = problem.model(theta)
     out = predictive(problem.steps, table, initial, problem.kinds, problem.before, seqs.action)
@@ -326,7 +347,9 @@ class _Likelihood:
             T, O = transition_and_observation(fields, anp)
             table = steps.table(T, O, anp)
             hidden_initial = initial[:, on_first]
-            return anp.sum(counts.table * anp.log(table + zero_t)) + anp.sum(by_level * anp.log(hidden_initial + zero_i))
+            return anp.sum(counts.table * anp.log(table + zero_t)) + anp.sum(
+                by_level * anp.log(hidden_initial + zero_i)
+            )
 
         return q
 
@@ -346,7 +369,10 @@ class _Likelihood:
         for i in range(n):
             shift = np.zeros(n)
             shift[i] = step
-            hessian[:, i] = (self.value_and_gradient(theta + shift)[1] - self.value_and_gradient(theta - shift)[1]) / (2 * step)
+            hessian[:, i] = (
+                self.value_and_gradient(theta + shift)[1]
+                - self.value_and_gradient(theta - shift)[1]
+            ) / (2 * step)
         return -(hessian + hessian.T) / 2, self.value_and_gradient(theta)[1]
 
 
@@ -365,7 +391,9 @@ def inverse_information(information: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return covariance, vectors[:, ~informed]
 
 
-def _maximise(problem: _Likelihood, theta0: np.ndarray, method: EstimationMethod, max_iter: int, tol: float) -> tuple[np.ndarray, int, int]:
+def _maximise(
+    problem: _Likelihood, theta0: np.ndarray, method: EstimationMethod, max_iter: int, tol: float
+) -> tuple[np.ndarray, int, int]:
     """``(theta, iterations, forward-backward passes)`` at the maximum of log L."""
     n_obs = max(problem.seqs.n_attempts, 1)
     passes_before = problem.passes
@@ -377,7 +405,13 @@ def _maximise(problem: _Likelihood, theta0: np.ndarray, method: EstimationMethod
 
         # Converged when no gradient entry of the mean log-likelihood per attempt exceeds tol
         # (a relative-change test alone stops far too early: the mean moves in its 7th digit).
-        result = minimize(objective, theta0, jac=True, method="L-BFGS-B", options={"maxiter": max_iter, "ftol": 1e-15, "gtol": tol})
+        result = minimize(
+            objective,
+            theta0,
+            jac=True,
+            method="L-BFGS-B",
+            options={"maxiter": max_iter, "ftol": 1e-15, "gtol": tol},
+        )
         return result.x, int(result.nit), problem.passes - passes_before
     theta = theta0.copy()
     previous = -np.inf
@@ -393,5 +427,11 @@ def _maximise(problem: _Likelihood, theta0: np.ndarray, method: EstimationMethod
             value, gradient = q(th)
             return -float(value) / n_obs, -np.asarray(gradient) / n_obs
 
-        theta = minimize(negative_q, theta, jac=True, method="L-BFGS-B", options={"ftol": 1e-15, "gtol": tol * 1e-2}).x
+        theta = minimize(
+            negative_q,
+            theta,
+            jac=True,
+            method="L-BFGS-B",
+            options={"ftol": 1e-15, "gtol": tol * 1e-2},
+        ).x
     return theta, max_iter, problem.passes - passes_before

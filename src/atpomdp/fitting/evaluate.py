@@ -71,16 +71,26 @@ def cross_validate(
     for fold in np.array_split(order, folds):
         train = seqs.subset(np.setdiff1d(order, fold))
         test = seqs.subset(np.sort(fold))
-        estimator = ATPOMDPEstimator(start, free=free, initial=initial, method=method, intervals=None).fit(train)
+        estimator = ATPOMDPEstimator(
+            start, free=free, initial=initial, method=method, intervals=None
+        ).fit(train)
         parts["fitted"].append(estimator.predict_proba(test)[0])
         start_space = ParameterSpace(start, free=(), initial="deployed")
         parts["start"].append(_predictions(start_space, start_space.theta0, test)[0])
         speed_given_correct = _speed_frequencies(train, n_sp)
         p_correct = _bkt_predictions(train, test, start, seed)[:, None]
         parts["pyBKT"].append(
-            np.concatenate([p_correct * speed_given_correct[:n_sp], (1 - p_correct) * speed_given_correct[n_sp:]], axis=1)
+            np.concatenate(
+                [
+                    p_correct * speed_given_correct[:n_sp],
+                    (1 - p_correct) * speed_given_correct[n_sp:],
+                ],
+                axis=1,
+            )
         )
-        parts["majority"].append(np.broadcast_to(_observation_frequencies(train, 2 * n_sp), (test.n_attempts, 2 * n_sp)))
+        parts["majority"].append(
+            np.broadcast_to(_observation_frequencies(train, 2 * n_sp), (test.n_attempts, 2 * n_sp))
+        )
         mask = test.step == ATTEMPT
         observed.append(test.observation[mask])
         known.append(test.speed_known[mask])
@@ -98,7 +108,9 @@ def cross_validate(
             HeldOutScore(
                 model=model,
                 attempts=int(len(obs)),
-                observation_logloss=float(-np.log(p_obs[speed_known]).mean()) if speed_known.any() else float("nan"),
+                observation_logloss=float(-np.log(p_obs[speed_known]).mean())
+                if speed_known.any()
+                else float("nan"),
                 correct_logloss=float(-np.log(p_actual).mean()),
                 correct_auc=auc,
             )
@@ -135,7 +147,9 @@ def bkt_frame(seqs: ChildSequences, params: ATPOMDPParams) -> pandas.DataFrame: 
     )
 
 
-def _bkt_predictions(train: ChildSequences, test: ChildSequences, params: ATPOMDPParams, seed: int) -> np.ndarray:
+def _bkt_predictions(
+    train: ChildSequences, test: ChildSequences, params: ATPOMDPParams, seed: int
+) -> np.ndarray:
     """pyBKT's P(correct) for each held-out attempt, in the order of ``test``'s attempts."""
     from pyBKT.models import Model
 

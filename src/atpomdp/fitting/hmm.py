@@ -57,7 +57,9 @@ class StepTable:
                     after = self.next_attempt(np.array([att]), np.array([o]))[0]
                     source, target = layout.attempt_states(att), layout.attempt_states(after)
                     t_index[i] = (a * n_s + source[:, None]) * n_s + target[None, :]
-                    o_index[i] = np.broadcast_to((a * n_s + target[None, :]) * self.n_obs + o, (n_hidden, n_hidden))
+                    o_index[i] = np.broadcast_to(
+                        (a * n_s + target[None, :]) * self.n_obs + o, (n_hidden, n_hidden)
+                    )
         self._t_index, self._o_index = t_index, o_index
 
     def kind(self, action: Any, attempt: Any, observation: Any) -> Any:
@@ -65,7 +67,11 @@ class StepTable:
 
     def next_attempt(self, attempt: np.ndarray, observation: np.ndarray) -> np.ndarray:
         """The attempt kind an observation leads to (:func:`~atpomdp.tutoring.rules.next_attempts`)."""
-        wrong = np.where(observation >= 2 * self.n_speeds, observation - 2 * self.n_speeds, observation // self.n_speeds)
+        wrong = np.where(
+            observation >= 2 * self.n_speeds,
+            observation - 2 * self.n_speeds,
+            observation // self.n_speeds,
+        )
         return rules.next_attempts(attempt, wrong == 0)
 
     def index(self, seqs: ChildSequences) -> tuple[np.ndarray, np.ndarray]:
@@ -81,7 +87,9 @@ class StepTable:
             is_attempt = step == ATTEMPT
             obs = seqs.observation[:, t]
             obs = np.where(seqs.speed_known[:, t], obs, 2 * self.n_speeds + obs // self.n_speeds)
-            kinds[:, t] = np.where(is_attempt, self.kind(seqs.action[:, t], attempt, obs), self.identity)
+            kinds[:, t] = np.where(
+                is_attempt, self.kind(seqs.action[:, t], attempt, obs), self.identity
+            )
             attempt = np.where(is_attempt, self.next_attempt(attempt, obs), attempt)
         return kinds, before
 
@@ -114,7 +122,9 @@ class ExpectedCounts:
     initial: np.ndarray
 
 
-def forward(table: np.ndarray, initial: np.ndarray, kinds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def forward(
+    table: np.ndarray, initial: np.ndarray, kinds: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """The filtering pass: ``(alphas (L + 1, N, H), scales (N, L))``.
 
     ``table`` includes the identity; ``alphas[t + 1]`` is each child's belief over the
@@ -136,11 +146,16 @@ def step_grouping(kinds: np.ndarray, n_table: int) -> sparse.csr_matrix:
     """The one-hot matrix (n_table, L * N) that sums per-step quantities by step kind; the
     kinds are fixed by the data, so it is built once per data set, not once per pass."""
     flat = kinds.T.ravel()  # step-major, as expected_counts stores the steps
-    return sparse.csr_matrix((np.ones(flat.shape[0]), (flat, np.arange(flat.shape[0]))), shape=(n_table, flat.shape[0]))
+    return sparse.csr_matrix(
+        (np.ones(flat.shape[0]), (flat, np.arange(flat.shape[0]))), shape=(n_table, flat.shape[0])
+    )
 
 
 def expected_counts(
-    table: np.ndarray, initial: np.ndarray, kinds: np.ndarray, grouping: sparse.csr_matrix | None = None
+    table: np.ndarray,
+    initial: np.ndarray,
+    kinds: np.ndarray,
+    grouping: sparse.csr_matrix | None = None,
 ) -> ExpectedCounts:
     """Forward-backward (scaled): log-likelihood and expected counts of the step entries.
 
@@ -167,7 +182,11 @@ def expected_counts(
 
 
 def predictive(
-    steps: StepTable, table: np.ndarray, initial: np.ndarray, kinds: np.ndarray, before: np.ndarray,
+    steps: StepTable,
+    table: np.ndarray,
+    initial: np.ndarray,
+    kinds: np.ndarray,
+    before: np.ndarray,
     action: np.ndarray,
 ) -> np.ndarray:
     """``(N, L, 2 SP)``: each attempt's predicted distribution over the model's observations
@@ -182,6 +201,8 @@ def predictive(
         rows = np.flatnonzero(is_attempt[:, t])
         if rows.size == 0:
             continue
-        options = steps.kind(action[rows, t][:, None], before[rows, t][:, None], np.arange(n_full)[None, :])
+        options = steps.kind(
+            action[rows, t][:, None], before[rows, t][:, None], np.arange(n_full)[None, :]
+        )
         out[rows, t] = np.einsum("ns,nos->no", alphas[t, rows], row_sums[options])
     return out

@@ -114,20 +114,26 @@ class ParameterSpace:
     pretest level, :meth:`params` to a validated parameter file.
     """
 
-    def __init__(self, start: ATPOMDPParams, free: Sequence[str] = DEFAULT_FREE, initial: InitialMode = "fit") -> None:
+    def __init__(
+        self, start: ATPOMDPParams, free: Sequence[str] = DEFAULT_FREE, initial: InitialMode = "fit"
+    ) -> None:
         unknown = [f for f in free if f not in FITTABLE_FIELDS]
         if unknown:
             raise ValueError(
                 f"The 'free' fields of a fit must be among {', '.join(FITTABLE_FIELDS)}. Got {unknown} instead."
             )
         if initial not in ("fit", "deployed"):
-            raise ValueError(f"The 'initial' of a fit must be 'fit' or 'deployed'. Got {initial!r} instead.")
+            raise ValueError(
+                f"The 'initial' of a fit must be 'fit' or 'deployed'. Got {initial!r} instead."
+            )
         self.start = start
         self.free = tuple(f for f in FITTABLE_FIELDS if f in free)
         self.initial_mode = initial
         self.n_knowledge = len(start.knowledge_states)
         self.layout = StateLayout.of(start)
-        self._start_arrays = {name: np.asarray(getattr(start, name), dtype=float) for name in PROBABILITY_FIELDS}
+        self._start_arrays = {
+            name: np.asarray(getattr(start, name), dtype=float) for name in PROBABILITY_FIELDS
+        }
         self._slices: dict[str, slice] = {}
         pieces: list[np.ndarray] = []
 
@@ -153,7 +159,9 @@ class ParameterSpace:
                 add(mult, _logit(s[mult][1:] / mult_cap))
         if initial == "fit":
             k = self.n_knowledge
-            start_k = self.layout.knowledge_marginal(np.array([deployed_initial_belief(start, level) for level in range(k)]))
+            start_k = self.layout.knowledge_marginal(
+                np.array([deployed_initial_belief(start, level) for level in range(k)])
+            )
             logits = np.log(np.clip(start_k, EDGE, None))
             logits -= np.diag(logits)[:, None]
             add("initial_knowledge", logits[~np.eye(k, dtype=bool)])
@@ -178,7 +186,9 @@ class ParameterSpace:
     def n_file_parameters(self) -> int:
         """Entries of the parameter file that the fit moves (the nuisance not counted)."""
         return sum(
-            sl.stop - sl.start for name, sl in self._slices.items() if not name.startswith("initial_")
+            sl.stop - sl.start
+            for name, sl in self._slices.items()
+            if not name.startswith("initial_")
         )
 
     # ------------------------------------------------------------------ the map
@@ -222,7 +232,11 @@ class ParameterSpace:
         layout = self.layout
         on_first = (np.arange(layout.n_attempt) == A0R).astype(float)
         # (level, knowledge, engagement, attempt): the layout's grid, flattened to its states
-        joint = xp.reshape(p_knowledge, (k, k, 1, 1)) * xp.reshape(p_engagement, (1, 1, 2, 1)) * on_first
+        joint = (
+            xp.reshape(p_knowledge, (k, k, 1, 1))
+            * xp.reshape(p_engagement, (1, 1, 2, 1))
+            * on_first
+        )
         return xp.reshape(joint, (k, layout.n_states))
 
     def params(self, theta: np.ndarray) -> ATPOMDPParams:
@@ -247,7 +261,9 @@ class ParameterSpace:
             if start.ndim == 0:
                 names.append((name, name))
             else:
-                names.extend((f"{name}[{i}]", name) for i in range(start.shape[0]) if not _anchored(name, i))
+                names.extend(
+                    (f"{name}[{i}]", name) for i in range(start.shape[0]) if not _anchored(name, i)
+                )
         return names
 
     def natural(self, theta: Any, xp: Any = np) -> Any:

@@ -47,23 +47,40 @@ class FitReport:
 
     @classmethod
     def from_estimator(
-        cls, estimator: ATPOMDPEstimator, start_name: str, held_out: list[HeldOutScore] | None = None,
+        cls,
+        estimator: ATPOMDPEstimator,
+        start_name: str,
+        held_out: list[HeldOutScore] | None = None,
         folds: int | None = None,
     ) -> FitReport:
         space = estimator.space_
         held = {name: reason for name, reason in HELD_REASONS.items()}
         for name in ("action_prob_knowledge_gain_mult", "action_prob_engagement_gain_mult"):
             if name in space.free:
-                held[f"{name}[0]"] = "the no-action multiplier anchors the scale (only base x multiplier is identified)"
-        for name in ("prob_knowledge_gain", "action_prob_knowledge_gain_mult", "prob_engagement_gain",
-                     "action_prob_engagement_gain_mult", "prob_engagement_loss", "prob_correct_answer",
-                     "prob_correct_answer_after_1_attempt", "prob_drop_for_low_engagement",
-                     "prob_speeds_for_high_engagement", "prob_speeds_for_low_engagement"):
+                held[f"{name}[0]"] = (
+                    "the no-action multiplier anchors the scale (only base x multiplier is identified)"
+                )
+        for name in (
+            "prob_knowledge_gain",
+            "action_prob_knowledge_gain_mult",
+            "prob_engagement_gain",
+            "action_prob_engagement_gain_mult",
+            "prob_engagement_loss",
+            "prob_correct_answer",
+            "prob_correct_answer_after_1_attempt",
+            "prob_drop_for_low_engagement",
+            "prob_speeds_for_high_engagement",
+            "prob_speeds_for_low_engagement",
+        ):
             if name not in space.free:
                 held[name] = "not freed (--free)"
         initial = estimator.initial_distribution_
         knowledge = space.layout.knowledge_marginal(initial)  # (level, K)
-        engaged = float(space.layout.engagement_marginal(initial)[0, 1]) if space.initial_mode == "fit" else None
+        engaged = (
+            float(space.layout.engagement_marginal(initial)[0, 1])
+            if space.initial_mode == "fit"
+            else None
+        )
         return cls(
             start=start_name,
             method=estimator.method,
@@ -90,7 +107,10 @@ class FitReport:
 
     def movers(self) -> list[Estimate]:
         """The entries that moved most, by the change on the interval scale (logit / log)."""
-        return sorted(self.estimates, key=lambda e: -abs(_display(e.field, e.fitted) - _display(e.field, e.start)))[:TOP_MOVERS]
+        return sorted(
+            self.estimates,
+            key=lambda e: -abs(_display(e.field, e.fitted) - _display(e.field, e.start)),
+        )[:TOP_MOVERS]
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
@@ -119,32 +139,46 @@ class FitReport:
         for e in self.estimates:
             interval = "" if e.low is None or e.high is None else f"[{e.low:.4g}, {e.high:.4g}]"
             moved = _display(e.field, e.fitted) - _display(e.field, e.start)
-            lines.append(f"| `{e.name}` | {e.start:.4g} | {e.fitted:.4g} | {interval} | {moved:+.2f} |")
+            lines.append(
+                f"| `{e.name}` | {e.start:.4g} | {e.fitted:.4g} | {interval} | {moved:+.2f} |"
+            )
         lines += [
             "",
             "*moved*: change on the logit scale (probabilities) or the log scale (multipliers).",
             "",
-            "Moved most: " + ", ".join(f"`{e.name}` ({e.start:.4g} → {e.fitted:.4g})" for e in self.movers()) + ".",
+            "Moved most: "
+            + ", ".join(f"`{e.name}` ({e.start:.4g} → {e.fitted:.4g})" for e in self.movers())
+            + ".",
             "",
             "## Held from the start file",
             "",
         ]
         lines += [f"- `{name}`: {reason}" for name, reason in self.held.items()]
-        lines += ["", "## Where children start (nuisance, not in the parameter file)", "",
-                  "| pretest level | " + " | ".join(f"P(K{k})" for k in range(len(self.initial_knowledge))) + " |",
-                  "|---|" + "---|" * len(self.initial_knowledge)]
+        lines += [
+            "",
+            "## Where children start (nuisance, not in the parameter file)",
+            "",
+            "| pretest level | "
+            + " | ".join(f"P(K{k})" for k in range(len(self.initial_knowledge)))
+            + " |",
+            "|---|" + "---|" * len(self.initial_knowledge),
+        ]
         for level, row in enumerate(self.initial_knowledge):
             lines.append(f"| {level} | " + " | ".join(f"{p:.3f}" for p in row) + " |")
         if self.initial_engagement is not None:
             lines += ["", f"P(engaged at the start) = {self.initial_engagement:.3f}."]
         if self.held_out:
             lines += [
-                "", f"## Held-out comparison ({self.folds}-fold over children)", "",
+                "",
+                f"## Held-out comparison ({self.folds}-fold over children)",
+                "",
                 "| model | next-observation log-loss | correctness log-loss | correctness AUC |",
                 "|---|---|---|---|",
             ]
             for s in self.held_out:
-                lines.append(f"| {s.model} | {s.observation_logloss:.4f} | {s.correct_logloss:.4f} | {s.correct_auc:.4f} |")
+                lines.append(
+                    f"| {s.model} | {s.observation_logloss:.4f} | {s.correct_logloss:.4f} | {s.correct_auc:.4f} |"
+                )
             lines += [
                 "",
                 "Observation log-loss over the attempts past the speed rule's warm-up; pyBKT and majority predict",

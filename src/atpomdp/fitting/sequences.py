@@ -99,11 +99,15 @@ class _Child:
     steps: list[tuple[int, int]] = field(default_factory=list)  # (step code, action)
     correct: list[bool] = field(default_factory=list)  # per attempt
     seconds: list[float] = field(default_factory=list)  # per attempt
-    logged: list[tuple[str, str, int]] = field(default_factory=list)  # (action, observation, session)
+    logged: list[tuple[str, str, int]] = field(
+        default_factory=list
+    )  # (action, observation, session)
 
 
 def sequences_from_events(
-    events: Iterable[Event], params: ATPOMDPParams, speed: rules.SpeedSettings = rules.SpeedSettings()
+    events: Iterable[Event],
+    params: ATPOMDPParams,
+    speed: rules.SpeedSettings = rules.SpeedSettings(),
 ) -> ChildSequences:
     """Each child's (action, observation) steps, in the log's order within each session.
 
@@ -134,12 +138,27 @@ def sequences_from_events(
         on_attempt = np.flatnonzero(codes == ATTEMPT)
         observation[row, on_attempt] = observations[row, : len(on_attempt)]
         speed_known[row, on_attempt] = known[row, : len(on_attempt)]
-        _check_logged(ids[row], child, params, observation[row, on_attempt], action[row, on_attempt])
-    levels = np.array([_pretest_level(i, c, len(params.knowledge_states)) for i, c in zip(ids, children)], dtype=np.int64)
-    return ChildSequences(tuple(ids), tuple(c.condition for c in children), levels, step, action, observation, speed_known)
+        _check_logged(
+            ids[row], child, params, observation[row, on_attempt], action[row, on_attempt]
+        )
+    levels = np.array(
+        [_pretest_level(i, c, len(params.knowledge_states)) for i, c in zip(ids, children)],
+        dtype=np.int64,
+    )
+    return ChildSequences(
+        tuple(ids),
+        tuple(c.condition for c in children),
+        levels,
+        step,
+        action,
+        observation,
+        speed_known,
+    )
 
 
-def _observations(children: list[_Child], speed: rules.SpeedSettings, n_speeds: int) -> tuple[np.ndarray, np.ndarray]:
+def _observations(
+    children: list[_Child], speed: rules.SpeedSettings, n_speeds: int
+) -> tuple[np.ndarray, np.ndarray]:
     """``(observation index, speed classified)`` of every child's attempts, each (N, max attempts):
     the deployed speed rule applied to all children at once, one attempt position at a time."""
     n = len(children)
@@ -157,7 +176,9 @@ def _observations(children: list[_Child], speed: rules.SpeedSettings, n_speeds: 
     known = np.zeros((n, width), dtype=bool)
     for j in range(width):
         rows = np.flatnonzero(made[:, j])
-        speeds[rows, j] = rules.classify_speeds(history[rows], counts[rows], seconds[rows, j], speed)
+        speeds[rows, j] = rules.classify_speeds(
+            history[rows], counts[rows], seconds[rows, j], speed
+        )
         known[rows, j] = counts[rows] >= speed.warmup_attempts
         history[rows] = rules.insert_times(history[rows], seconds[rows, j])
         counts[rows] += 1
@@ -167,7 +188,9 @@ def _observations(children: list[_Child], speed: rules.SpeedSettings, n_speeds: 
 def _parse_child(student_id: str, events: Sequence[Event]) -> _Child:
     conditions = sorted({e.condition for e in events})
     if len(conditions) != 1:
-        raise FitDataError(f"Child {student_id!r} has events in more than one condition: {conditions}.")
+        raise FitDataError(
+            f"Child {student_id!r} has events in more than one condition: {conditions}."
+        )
     child = _Child(conditions[0])
     types = {e.type for e in events}
     help_type = EventType.HELP_STARTED if EventType.HELP_STARTED in types else EventType.DECISION
@@ -192,7 +215,12 @@ def _parse_child(student_id: str, events: Sequence[Event]) -> _Child:
             pending = _help_action(student_id, event)
         elif kind is EventType.ATTEMPT_RIGHT or kind is EventType.ATTEMPT_WRONG:
             seconds = event.data.get("seconds")
-            if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not np.isfinite(seconds) or seconds < 0:
+            if (
+                isinstance(seconds, bool)
+                or not isinstance(seconds, (int, float))
+                or not np.isfinite(seconds)
+                or seconds < 0
+            ):
                 raise FitDataError(
                     f"The {kind} event of child {student_id!r} (session {event.session_number}) needs "
                     f"a number of seconds >= 0 in 'seconds'. Got {seconds!r} instead."
@@ -202,11 +230,23 @@ def _parse_child(student_id: str, events: Sequence[Event]) -> _Child:
             child.seconds.append(float(seconds))
             pending = HelpAction.NO_ACTION
         elif kind is EventType.OBSERVATION:
-            child.logged.append((str(event.data.get("action")), str(event.data.get("observation")), event.session_number))
+            child.logged.append(
+                (
+                    str(event.data.get("action")),
+                    str(event.data.get("observation")),
+                    event.session_number,
+                )
+            )
     return child
 
 
-def _check_logged(student_id: str, child: _Child, params: ATPOMDPParams, observations: np.ndarray, actions: np.ndarray) -> None:
+def _check_logged(
+    student_id: str,
+    child: _Child,
+    params: ATPOMDPParams,
+    observations: np.ndarray,
+    actions: np.ndarray,
+) -> None:
     """The reconstructed steps against the tutor's own ``observation`` events, when logged."""
     if not child.logged:
         return
@@ -215,7 +255,9 @@ def _check_logged(student_id: str, child: _Child, params: ATPOMDPParams, observa
         raise FitDataError(
             f"Child {student_id!r} has {len(observations)} attempts but {len(child.logged)} observation events."
         )
-    for number, (a, o, (action, observation, session)) in enumerate(zip(actions, observations, child.logged), start=1):
+    for number, (a, o, (action, observation, session)) in enumerate(
+        zip(actions, observations, child.logged), start=1
+    ):
         if (params.actions[a], names[o]) != (action, observation):
             raise FitDataError(
                 f"Child {student_id!r}, attempt {number} (session {session}): the log's observation event "
@@ -247,7 +289,9 @@ def _level(student_id: str, value: object) -> int:
 def _score(student_id: str, event: Event) -> float:
     score = event.data.get("score")
     if isinstance(score, bool) or not isinstance(score, (int, float)) or not 0.0 <= score <= 1.0:
-        raise FitDataError(f"The pretest 'score' of child {student_id!r} must be in [0, 1]. Got {score!r} instead.")
+        raise FitDataError(
+            f"The pretest 'score' of child {student_id!r} must be in [0, 1]. Got {score!r} instead."
+        )
     return float(score)
 
 
@@ -262,5 +306,7 @@ def _pretest_level(student_id: str, child: _Child, n_knowledge: int) -> int:
             "score: the fit needs the level the tutor started from."
         )
     if level >= n_knowledge:
-        raise FitDataError(f"Child {student_id!r} has pretest level {level}; the model has {n_knowledge} knowledge levels.")
+        raise FitDataError(
+            f"Child {student_id!r} has pretest level {level}; the model has {n_knowledge} knowledge levels."
+        )
     return level

@@ -65,12 +65,16 @@ def simulate_model_children(
             state = layout.index(k, e, rules.carry_over_attempts(attempt))
         for i in range(n_children):
             data = {"pretest_level": int(level[i])} if session == 1 else {}
-            events[i].append(Event(ids[i], "model", session, clock, EventType.SESSION_START, data=data))
+            events[i].append(
+                Event(ids[i], "model", session, clock, EventType.SESSION_START, data=data)
+            )
         for _ in range(attempts_per_session):
             clock += 1000
             attempt = layout.parts(state)[2]
             number = rules.ATTEMPT_NUMBER_OF_KIND[attempt]
-            action = np.where(rules.needs_help(number), helps[rng.integers(len(helps), size=n_children)], 0)
+            action = np.where(
+                rules.needs_help(number), helps[rng.integers(len(helps), size=n_children)], 0
+            )
             state = _draw(rng, model.T[action, state])
             drawn = _draw(rng, model.O[action, state])
             seconds = _seconds_for(history, counts, drawn % n_sp, rng, speed)
@@ -82,11 +86,31 @@ def simulate_model_children(
             for i in range(n_children):
                 label = HelpAction(int(action[i])).label
                 if action[i] != 0:
-                    events[i].append(Event(ids[i], "model", session, clock, EventType.HELP_STARTED, data={"action": label}))
+                    events[i].append(
+                        Event(
+                            ids[i],
+                            "model",
+                            session,
+                            clock,
+                            EventType.HELP_STARTED,
+                            data={"action": label},
+                        )
+                    )
                 kind = EventType.ATTEMPT_RIGHT if right[i] else EventType.ATTEMPT_WRONG
-                events[i].append(Event(ids[i], "model", session, clock, kind, data={"seconds": float(seconds[i])}))
                 events[i].append(
-                    Event(ids[i], "model", session, clock, EventType.OBSERVATION, data={"observation": names[observed[i]], "action": label})
+                    Event(
+                        ids[i], "model", session, clock, kind, data={"seconds": float(seconds[i])}
+                    )
+                )
+                events[i].append(
+                    Event(
+                        ids[i],
+                        "model",
+                        session,
+                        clock,
+                        EventType.OBSERVATION,
+                        data={"observation": names[observed[i]], "action": label},
+                    )
                 )
     return [event for child in events for event in child]
 
@@ -99,7 +123,11 @@ def _draw(rng: np.random.Generator, rows: np.ndarray) -> np.ndarray:
 
 
 def _seconds_for(
-    history: np.ndarray, counts: np.ndarray, speeds: np.ndarray, rng: np.random.Generator, speed: rules.SpeedSettings
+    history: np.ndarray,
+    counts: np.ndarray,
+    speeds: np.ndarray,
+    rng: np.random.Generator,
+    speed: rules.SpeedSettings,
 ) -> np.ndarray:
     """Attempt times (n,) the deployed rule classifies as ``speeds`` (any time in its warm-up).
 

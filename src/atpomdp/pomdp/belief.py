@@ -22,7 +22,9 @@ class ImpossibleObservationError(ValueError):
         )
 
 
-def update_belief(model: TabularPOMDP, belief: np.ndarray, action: int, observation: int) -> np.ndarray:
+def update_belief(
+    model: TabularPOMDP, belief: np.ndarray, action: int, observation: int
+) -> np.ndarray:
     """b'(s') ∝ O[a, s', o] · Σ_s T[a, s, s'] b(s).
 
     ``action`` and ``observation`` are indices (labels are accepted too); an index out of range
@@ -35,7 +37,9 @@ def update_belief(model: TabularPOMDP, belief: np.ndarray, action: int, observat
     total = unnormalised.sum()
     if not total > 0.0:
         raise ImpossibleObservationError(
-            belief, action, observation,
+            belief,
+            action,
+            observation,
             f" ({model.observations[observation]!r}, action {model.actions[action]!r})",
         )
     posterior: np.ndarray = unnormalised / total
@@ -79,7 +83,9 @@ class BeliefTracker:
             or (b < 0).any()
             or abs(b.sum() - 1.0) > 1e-9
         ):
-            raise ValueError(f"belief must be a distribution over {self.model.n_states} states; got {b}")
+            raise ValueError(
+                f"belief must be a distribution over {self.model.n_states} states; got {b}"
+            )
         return b
 
     def update(self, action: int | str, observation: int | str) -> np.ndarray:

@@ -59,7 +59,24 @@ __all__ = [
 
 #: Words the format reserves; none of them can name a state, action or observation.
 RESERVED_WORDS = frozenset(
-    ["discount", "values", "states", "actions", "observations", "T", "O", "R", "uniform", "identity", "reward", "cost", "start", "include", "exclude", "reset"]
+    [
+        "discount",
+        "values",
+        "states",
+        "actions",
+        "observations",
+        "T",
+        "O",
+        "R",
+        "uniform",
+        "identity",
+        "reward",
+        "cost",
+        "start",
+        "include",
+        "exclude",
+        "reset",
+    ]
 )
 #: How far a probability row may be from summing to 1 in a file (pomdp-solve's own tolerance).
 FORMAT_TOLERANCE = 1e-5
@@ -506,7 +523,9 @@ class _Parser:
             self.R[a, s, s2, :] = values
             return
         o = self.reference("observation", "R:")
-        self.need_reward_axes(end_state=not isinstance(s2, slice), observation=not isinstance(o, slice))
+        self.need_reward_axes(
+            end_state=not isinstance(s2, slice), observation=not isinstance(o, slice)
+        )
         self.R[a, s, s2, o], _ = self.number("R: entry")
 
     def need_reward_axes(self, end_state: bool, observation: bool) -> None:
@@ -698,9 +717,7 @@ def parse_pomdp(
     return _Parser(text, origin, max_entries).parse()
 
 
-def read_pomdp(
-    path: str | PathLike[str], max_entries: int = DEFAULT_MAX_ENTRIES
-) -> TabularPOMDP:
+def read_pomdp(path: str | PathLike[str], max_entries: int = DEFAULT_MAX_ENTRIES) -> TabularPOMDP:
     """The POMDP in the ``.pomdp`` file at ``path``; errors name the path as given."""
     data = Path(path).read_bytes()
     return parse_pomdp(

@@ -53,7 +53,9 @@ class TabularPOMDP:
         O = _float_array("O", self.O, ndim=3)
         n_actions, n_states, n_states2 = T.shape
         if n_states != n_states2 or 0 in T.shape:
-            raise ModelValidationError(f"T must have shape (A, S, S) with A, S >= 1; got {T.shape}.")
+            raise ModelValidationError(
+                f"T must have shape (A, S, S) with A, S >= 1; got {T.shape}."
+            )
         if O.shape[:2] != (n_actions, n_states) or O.shape[2] == 0:
             raise ModelValidationError(
                 f"O must have shape (A={n_actions}, S={n_states}, O) with O >= 1; got {O.shape}."
@@ -65,7 +67,11 @@ class TabularPOMDP:
         elif R.ndim == 3:
             R = R[:, :, :, None]
         expected_r = (n_actions, n_states, n_states, n_obs)
-        if R.ndim != 4 or any(r not in (1, e) for r, e in zip(R.shape, expected_r)) or R.shape[:2] != expected_r[:2]:
+        if (
+            R.ndim != 4
+            or any(r not in (1, e) for r, e in zip(R.shape, expected_r))
+            or R.shape[:2] != expected_r[:2]
+        ):
             raise ModelValidationError(
                 f"R must have shape (A, S), (A, S, S) or (A, S, S, O) = {expected_r}; got {np.shape(self.R)}."
             )
@@ -82,7 +88,9 @@ class TabularPOMDP:
         except (TypeError, ValueError):
             discount = float("nan")
         if not (0.0 <= discount < 1.0):
-            raise ModelValidationError(f"The discount must be a float in [0, 1). Got {self.discount!r} instead.")
+            raise ModelValidationError(
+                f"The discount must be a float in [0, 1). Got {self.discount!r} instead."
+            )
         states = _labels("states", self.states, n_states, "s")
         actions = _labels("actions", self.actions, n_actions, "a")
         observations = _labels("observations", self.observations, n_obs, "o")
@@ -141,7 +149,9 @@ class TabularPOMDP:
 
     def index(self, kind: str, label: str | int) -> int:
         """Index of a state / action / observation given by label or index."""
-        labels: tuple[str, ...] = getattr(self, {"state": "states", "action": "actions", "observation": "observations"}[kind])
+        labels: tuple[str, ...] = getattr(
+            self, {"state": "states", "action": "actions", "observation": "observations"}[kind]
+        )
         if isinstance(label, (int, np.integer)):
             if not 0 <= int(label) < len(labels):
                 raise KeyError(f"{kind} index {label} out of range 0..{len(labels) - 1}")
@@ -153,7 +163,9 @@ class TabularPOMDP:
 
     def with_initial_belief(self, b0: np.ndarray) -> TabularPOMDP:
         """The same model with another initial belief."""
-        return TabularPOMDP(self.T, self.O, self.R, b0, self.discount, self.states, self.actions, self.observations)
+        return TabularPOMDP(
+            self.T, self.O, self.R, b0, self.discount, self.states, self.actions, self.observations
+        )
 
     def allclose(self, other: TabularPOMDP, atol: float = 1e-12) -> bool:
         """Whether two models have the same labels and arrays within ``atol``."""
@@ -199,7 +211,9 @@ def _check_finite(name: str, array: np.ndarray) -> None:
     bad = np.argwhere(~np.isfinite(array))
     if bad.size:
         idx = tuple(int(i) for i in bad[0])
-        raise ModelValidationError(f"{name}[{_index_text(idx)}] is {float(array[idx])!r}; every entry must be finite.")
+        raise ModelValidationError(
+            f"{name}[{_index_text(idx)}] is {float(array[idx])!r}; every entry must be finite."
+        )
 
 
 def _check_distributions(name: str, array: np.ndarray, index_prefix: bool = True) -> None:

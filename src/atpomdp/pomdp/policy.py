@@ -63,7 +63,9 @@ class AlphaVectorPolicy:
     def __post_init__(self) -> None:
         alphas = np.array(self.alphas, dtype=float, ndmin=2)
         if alphas.ndim != 2 or alphas.shape[1] == 0:
-            raise ValueError(f"alpha vectors must form an (N, S) array with S >= 1; got shape {alphas.shape}")
+            raise ValueError(
+                f"alpha vectors must form an (N, S) array with S >= 1; got shape {alphas.shape}"
+            )
         raw_actions = np.asarray(self.alpha_actions)
         if raw_actions.size and (
             raw_actions.dtype.kind not in "iuf"
@@ -72,11 +74,15 @@ class AlphaVectorPolicy:
             raise ValueError(f"alpha actions must be integers; got {raw_actions.tolist()!r}")
         acts = np.array(raw_actions, dtype=np.int64).reshape(-1)
         if alphas.shape[0] == 0 or alphas.shape[0] != acts.shape[0]:
-            raise ValueError(f"need one action per alpha vector; got {alphas.shape[0]} vectors, {acts.shape[0]} actions")
+            raise ValueError(
+                f"need one action per alpha vector; got {alphas.shape[0]} vectors, {acts.shape[0]} actions"
+            )
         if not np.isfinite(alphas).all():
             raise ValueError("alpha vectors must be finite")
         n_actions = len(self.actions) if self.actions else int(acts.max()) + 1
-        if not self.actions and n_actions > MAX_UNLABELLED_ACTIONS:  # each would get a label a0, a1...
+        if (
+            not self.actions and n_actions > MAX_UNLABELLED_ACTIONS
+        ):  # each would get a label a0, a1...
             raise ValueError(
                 f"alpha action {n_actions - 1} without action labels; at most {MAX_UNLABELLED_ACTIONS - 1} "
                 "unless the actions are named"
@@ -84,12 +90,16 @@ class AlphaVectorPolicy:
         if acts.min() < 0 or acts.max() >= n_actions:
             raise ValueError(f"alpha actions must lie in 0..{n_actions - 1}")
         if self.states and len(self.states) != alphas.shape[1]:
-            raise ValueError(f"{len(self.states)} state labels for vectors of length {alphas.shape[1]}")
+            raise ValueError(
+                f"{len(self.states)} state labels for vectors of length {alphas.shape[1]}"
+            )
         alphas.setflags(write=False)
         acts.setflags(write=False)
         object.__setattr__(self, "alphas", alphas)
         object.__setattr__(self, "alpha_actions", acts)
-        object.__setattr__(self, "actions", tuple(self.actions) or tuple(f"a{i}" for i in range(n_actions)))
+        object.__setattr__(
+            self, "actions", tuple(self.actions) or tuple(f"a{i}" for i in range(n_actions))
+        )
         object.__setattr__(self, "states", tuple(self.states))
 
     @property
@@ -132,7 +142,9 @@ class AlphaVectorPolicy:
     def check_model(self, model: TabularPOMDP) -> None:
         """Raise if the policy was made for a model with other states or actions."""
         if self.alphas.shape[1] != model.n_states:
-            raise ValueError(f"policy has vectors over {self.alphas.shape[1]} states; model has {model.n_states}")
+            raise ValueError(
+                f"policy has vectors over {self.alphas.shape[1]} states; model has {model.n_states}"
+            )
         if self.states and self.states != model.states:
             raise ValueError("policy state labels differ from the model's")
         if len(self.actions) != model.n_actions:
@@ -148,7 +160,9 @@ class AlphaVectorPolicy:
             path.write_text(json.dumps(self.to_dict(), indent=1))
 
     @classmethod
-    def load(cls, path: str | Path, actions: Sequence[str] = (), states: Sequence[str] = ()) -> AlphaVectorPolicy:
+    def load(
+        cls, path: str | Path, actions: Sequence[str] = (), states: Sequence[str] = ()
+    ) -> AlphaVectorPolicy:
         path = Path(path)
         text = read_text(path, PolicyFileError, "policy file")
         if path.suffix == ".alpha":
@@ -177,7 +191,9 @@ class AlphaVectorPolicy:
         _check_json_field(origin, "alphas", data["alphas"], _is_matrix)
         _check_json_field(origin, "actions", data["actions"], _is_str_list)
         _check_json_field(origin, "states", data.get("states", []), _is_str_list)
-        _check_json_field(origin, "metadata", data.get("metadata", {}), lambda v: isinstance(v, dict))
+        _check_json_field(
+            origin, "metadata", data.get("metadata", {}), lambda v: isinstance(v, dict)
+        )
         try:
             return cls(
                 alphas=np.array(data["alphas"], dtype=float),
@@ -186,7 +202,11 @@ class AlphaVectorPolicy:
                 states=tuple(data.get("states", ())),
                 metadata=dict(data.get("metadata", {})),
             )
-        except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: an index beyond int64
+        except (
+            TypeError,
+            ValueError,
+            OverflowError,
+        ) as exc:  # OverflowError: an index beyond int64
             raise PolicyFileError(f"{origin}: {exc}") from None
 
     def to_alpha_text(self) -> str:
@@ -201,7 +221,11 @@ class AlphaVectorPolicy:
 
     @classmethod
     def from_alpha_text(
-        cls, text: str, actions: Sequence[str] = (), states: Sequence[str] = (), origin: str = "<alpha>"
+        cls,
+        text: str,
+        actions: Sequence[str] = (),
+        states: Sequence[str] = (),
+        origin: str = "<alpha>",
     ) -> AlphaVectorPolicy:
         """Read pomdp-solve's format: non-empty lines alternate between an action index and the
         vector's values; blank lines are ignored. Errors name ``origin`` and the line."""
@@ -222,7 +246,9 @@ class AlphaVectorPolicy:
             try:
                 action = int(line_a)
             except ValueError:
-                raise PolicyFileError(f"{origin}:{n_a}: expected an action index, got {line_a!r}") from None
+                raise PolicyFileError(
+                    f"{origin}:{n_a}: expected an action index, got {line_a!r}"
+                ) from None
             if action < 0 or (n_actions and action >= n_actions):
                 allowed = f"0..{n_actions - 1}" if n_actions else ">= 0"
                 raise PolicyFileError(f"{origin}:{n_a}: action index {action} is not in {allowed}")
@@ -231,7 +257,9 @@ class AlphaVectorPolicy:
             except ValueError as exc:
                 raise PolicyFileError(f"{origin}:{n_v}: bad vector value ({exc})") from None
             if not all(np.isfinite(row)):
-                raise PolicyFileError(f"{origin}:{n_v}: vector values must be finite, got {line_v!r}")
+                raise PolicyFileError(
+                    f"{origin}:{n_v}: vector values must be finite, got {line_v!r}"
+                )
             if width is None:
                 width = len(row)
             if len(row) != width:
@@ -274,7 +302,9 @@ def _is_number(value: object) -> bool:
 
 
 def _is_int_list(value: object) -> bool:
-    return isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    return isinstance(value, list) and all(
+        isinstance(v, int) and not isinstance(v, bool) for v in value
+    )
 
 
 def _is_matrix(value: object) -> bool:
@@ -287,7 +317,9 @@ def _is_str_list(value: object) -> bool:
     return isinstance(value, list) and all(isinstance(v, str) for v in value)
 
 
-def _check_json_field(origin: str, name: str, value: object, valid: Callable[[object], bool]) -> None:
+def _check_json_field(
+    origin: str, name: str, value: object, valid: Callable[[object], bool]
+) -> None:
     if not valid(value):
         kinds = {
             "alpha_actions": "a list of integers",
@@ -299,4 +331,6 @@ def _check_json_field(origin: str, name: str, value: object, valid: Callable[[ob
         shown = repr(value)
         if len(shown) > 80:
             shown = shown[:77] + "..."
-        raise PolicyFileError(f"{origin}: field '{name}' must be {kinds[name]}. Got {shown} instead.")
+        raise PolicyFileError(
+            f"{origin}: field '{name}' must be {kinds[name]}. Got {shown} instead."
+        )

@@ -38,7 +38,9 @@ from atpomdp.pomdp.sparse import SparsePOMDP
 __all__ = ["PomdpxFormatError", "parse_pomdpx", "read_pomdpx"]
 
 _MAX_DIGITS = 18
-_NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?\Z")  # no overlapping repeats: linear
+_NUMBER = re.compile(
+    r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?\Z"
+)  # no overlapping repeats: linear
 
 
 class PomdpxFormatError(PomdpFormatError):
@@ -87,11 +89,15 @@ def _parse_xml(data: bytes, origin: str) -> _Element:
     try:
         parser.Parse(data, True)
     except expat.ExpatError as error:
-        raise PomdpxFormatError(f"not well-formed XML: {expat.ErrorString(error.code)}", origin, error.lineno) from None
+        raise PomdpxFormatError(
+            f"not well-formed XML: {expat.ErrorString(error.code)}", origin, error.lineno
+        ) from None
     except LookupError as error:  # the XML declaration names an encoding Python does not know
         raise PomdpxFormatError(f"unknown encoding: {str(error)[:80]}", origin, 1) from None
     if not root or root[0].tag != "pomdpx":
-        raise PomdpxFormatError("the root element must be <pomdpx>", origin, root[0].line if root else None)
+        raise PomdpxFormatError(
+            "the root element must be <pomdpx>", origin, root[0].line if root else None
+        )
     return root[0]
 
 
@@ -112,8 +118,12 @@ class _Reader:
         self.max_entries = max_entries
 
     def fail(self, reason: str, element: _Element | None) -> PomdpxFormatError:
-        return PomdpxFormatError(reason, self.origin, None if element is None else element.line,
-                                 None if element is None else f"<{element.tag}>")
+        return PomdpxFormatError(
+            reason,
+            self.origin,
+            None if element is None else element.line,
+            None if element is None else f"<{element.tag}>",
+        )
 
     def need(self, parent: _Element, tag: str) -> _Element:
         found = parent.find(tag)
@@ -140,7 +150,9 @@ class _Reader:
         if count is not None:
             text = count.text.strip()
             if not text.isdigit() or len(text) > _MAX_DIGITS or int(text) < 1:
-                raise self.fail(f"<NumValues> must be a positive integer; found {text[:40]!r}", count)
+                raise self.fail(
+                    f"<NumValues> must be a positive integer; found {text[:40]!r}", count
+                )
             self.check_size("<NumValues>", int(text), count)
             return tuple(f"{prefix}{i}" for i in range(int(text)))
         raise self.fail(f"<{element.tag}> needs <ValueEnum> or <NumValues>", element)
@@ -157,12 +169,15 @@ class _Reader:
             self.prev[prev] = self.curr[curr] = len(self.state_vars)
             self.state_vars.append(_Variable(prev, self.values_of(element, "s")))
         self.obs_vars = [
-            _Variable(self.attribute(e, "vname"), self.values_of(e, "o")) for e in block.all("ObsVar")
+            _Variable(self.attribute(e, "vname"), self.values_of(e, "o"))
+            for e in block.all("ObsVar")
         ]
         actions = block.all("ActionVar")
         if len(actions) != 1:
             raise self.fail(f"exactly one <ActionVar> is supported; found {len(actions)}", block)
-        self.action_var = _Variable(self.attribute(actions[0], "vname"), self.values_of(actions[0], "a"))
+        self.action_var = _Variable(
+            self.attribute(actions[0], "vname"), self.values_of(actions[0], "a")
+        )
         self.reward_vars = {self.attribute(e, "vname") for e in block.all("RewardVar")}
         if not self.state_vars or not self.obs_vars:
             raise self.fail("the model needs at least one <StateVar> and one <ObsVar>", block)
@@ -183,10 +198,15 @@ class _Reader:
     # -- tables ------------------------------------------------------------------------
     def variable(self, name: str, allowed: dict[str, _Variable], element: _Element) -> _Variable:
         if name not in allowed:
-            raise self.fail(f"unknown or misplaced variable {name[:40]!r} (allowed here: {', '.join(allowed)})", element)
+            raise self.fail(
+                f"unknown or misplaced variable {name[:40]!r} (allowed here: {', '.join(allowed)})",
+                element,
+            )
         return allowed[name]
 
-    def table(self, cond: _Element, allowed: dict[str, _Variable], value_tag: str) -> tuple[list[str], np.ndarray]:
+    def table(
+        self, cond: _Element, allowed: dict[str, _Variable], value_tag: str
+    ) -> tuple[list[str], np.ndarray]:
         """(names of the table's axes, the dense table) of one <CondProb> or <Func>."""
         var_name = self.need(cond, "Var").text.strip()
         parent_text = self.need(cond, "Parent").text.split()
@@ -200,16 +220,21 @@ class _Reader:
         out = np.zeros(shape)
         parameter = self.need(cond, "Parameter")
         if parameter.attrib.get("type", "TBL").strip() != "TBL":
-            raise self.fail("only table parameters (type=\"TBL\") are supported", parameter)
+            raise self.fail('only table parameters (type="TBL") are supported', parameter)
         for entry in parameter.all("Entry"):
             self.fill(out, axes, entry, value_tag)
         return names, out
 
-    def fill(self, out: np.ndarray, axes: Sequence[_Variable], entry: _Element, value_tag: str) -> None:
+    def fill(
+        self, out: np.ndarray, axes: Sequence[_Variable], entry: _Element, value_tag: str
+    ) -> None:
         instance = self.need(entry, "Instance")
         tokens = instance.text.split()
         if len(tokens) != len(axes) and not (not axes and tokens == ["-"]):
-            raise self.fail(f"<Instance> needs {len(axes)} tokens (one per variable); found {len(tokens)}", instance)
+            raise self.fail(
+                f"<Instance> needs {len(axes)} tokens (one per variable); found {len(tokens)}",
+                instance,
+            )
         index: list[int | slice] = []
         listed: list[int] = []  # sizes of the '-' axes, in order
         shape: list[int] = []
@@ -231,12 +256,17 @@ class _Reader:
             values = np.full(shape, 1.0 / axes[-1].size)
         elif words == ["identity"] and value_tag == "ProbTable":
             if len(listed) != 2 or listed[0] != listed[1]:
-                raise self.fail("'identity' needs two '-' tokens over variables of the same size", table)
+                raise self.fail(
+                    "'identity' needs two '-' tokens over variables of the same size", table
+                )
             values = np.eye(listed[0]).reshape(shape)
         else:
             count = math.prod(listed)
             if len(words) != count:
-                raise self.fail(f"<{value_tag}> needs {count} numbers for this instance; found {len(words)}", table)
+                raise self.fail(
+                    f"<{value_tag}> needs {count} numbers for this instance; found {len(words)}",
+                    table,
+                )
             values = np.array([self.number(w, table) for w in words]).reshape(shape)
         out[tuple(index)] = values
 
@@ -252,7 +282,9 @@ class _Reader:
         yield from self.need(self.root, section).all("CondProb")
 
     # -- flattening --------------------------------------------------------------------
-    def per_state(self, names: list[str], table: np.ndarray, roles: dict[str, int], a: int) -> np.ndarray:
+    def per_state(
+        self, names: list[str], table: np.ndarray, roles: dict[str, int], a: int
+    ) -> np.ndarray:
         """The table at action ``a`` for each joint state: (S, trailing axes...)."""
         index: list[Any] = []
         for name in names:
@@ -279,7 +311,10 @@ class _Reader:
             seen.add(i)
             b0 *= table[self.state_values[i]]
         if len(seen) != len(self.state_vars):
-            raise self.fail("<InitialStateBelief> needs one <CondProb> per state variable", self.need(self.root, "InitialStateBelief"))
+            raise self.fail(
+                "<InitialStateBelief> needs one <CondProb> per state variable",
+                self.need(self.root, "InitialStateBelief"),
+            )
         return b0
 
     def transitions(self) -> list[sp.csr_matrix]:
@@ -290,13 +325,22 @@ class _Reader:
         for cond in self.conditionals("StateTransitionFunction"):
             names, table = self.table(cond, allowed, "ProbTable")
             if names[-1] not in self.curr or any(n in self.curr for n in names[:-1]):
-                raise self.fail("a transition table must be over one current-step variable given action and previous-step variables", cond)
+                raise self.fail(
+                    "a transition table must be over one current-step variable given action and previous-step variables",
+                    cond,
+                )
             tables[self.curr[names[-1]]] = (names, table, cond)
         if len(tables) != len(self.state_vars):
-            raise self.fail("<StateTransitionFunction> needs one <CondProb> per state variable", self.need(self.root, "StateTransitionFunction"))
+            raise self.fail(
+                "<StateTransitionFunction> needs one <CondProb> per state variable",
+                self.need(self.root, "StateTransitionFunction"),
+            )
         out = []
         for a in range(self.action_var.size):
-            factors = [self.per_state(tables[i][0], tables[i][1], self.prev, a) for i in range(len(self.state_vars))]
+            factors = [
+                self.per_state(tables[i][0], tables[i][1], self.prev, a)
+                for i in range(len(self.state_vars))
+            ]
             out.append(self.face_product(factors, tables[0][2]))
         return out
 
@@ -307,11 +351,19 @@ class _Reader:
         tables: dict[str, tuple[list[str], np.ndarray, _Element]] = {}
         for cond in self.conditionals("ObsFunction"):
             names, table = self.table(cond, allowed, "ProbTable")
-            if names[-1] not in {v.name for v in self.obs_vars} or any(n not in self.curr and n != self.action_var.name for n in names[:-1]):
-                raise self.fail("an observation table must be over one observation variable given action and current-step variables", cond)
+            if names[-1] not in {v.name for v in self.obs_vars} or any(
+                n not in self.curr and n != self.action_var.name for n in names[:-1]
+            ):
+                raise self.fail(
+                    "an observation table must be over one observation variable given action and current-step variables",
+                    cond,
+                )
             tables[names[-1]] = (names, table, cond)
         if len(tables) != len(self.obs_vars):
-            raise self.fail("<ObsFunction> needs one <CondProb> per observation variable", self.need(self.root, "ObsFunction"))
+            raise self.fail(
+                "<ObsFunction> needs one <CondProb> per observation variable",
+                self.need(self.root, "ObsFunction"),
+            )
         out = []
         for a in range(self.action_var.size):
             factors = [self.per_state(*tables[v.name][:2], self.curr, a) for v in self.obs_vars]
@@ -328,7 +380,9 @@ class _Reader:
             uses_next = any(n in self.curr for n in names)
             for a in range(self.action_var.size):
                 if not uses_next:
-                    R[a] += np.broadcast_to(self.per_state(names, table, self.prev, a), (self.n_states,))
+                    R[a] += np.broadcast_to(
+                        self.per_state(names, table, self.prev, a), (self.n_states,)
+                    )
                     continue
                 # a reward on the next state too: its expectation under T, entry by entry
                 coo = T[a].tocoo()
@@ -357,7 +411,11 @@ class _Reader:
             starts = f.indptr[rows][take]
             within = np.arange(len(take)) - np.repeat(np.cumsum(counts) - counts, counts)
             pos = starts + within
-            rows, cols, vals = rows[take], cols[take] * f.shape[1] + f.indices[pos], vals[take] * f.data[pos]
+            rows, cols, vals = (
+                rows[take],
+                cols[take] * f.shape[1] + f.indices[pos],
+                vals[take] * f.data[pos],
+            )
             width *= f.shape[1]
         return sp.csr_matrix((vals, (rows, cols)), shape=(self.n_states, width))
 
@@ -369,18 +427,36 @@ class _Reader:
         T = self.transitions()
         O = self.observations()
         R = self.rewards(T)
-        labels = ["|".join(v.values[i] for v, i in zip(self.state_vars, column)) for column in self.state_values.T]
-        obs_values = np.array(np.unravel_index(np.arange(self.n_obs), [v.size for v in self.obs_vars])).reshape(len(self.obs_vars), -1)
-        obs_labels = ["|".join(v.values[i] for v, i in zip(self.obs_vars, column)) for column in obs_values.T]
+        labels = [
+            "|".join(v.values[i] for v, i in zip(self.state_vars, column))
+            for column in self.state_values.T
+        ]
+        obs_values = np.array(
+            np.unravel_index(np.arange(self.n_obs), [v.size for v in self.obs_vars])
+        ).reshape(len(self.obs_vars), -1)
+        obs_labels = [
+            "|".join(v.values[i] for v, i in zip(self.obs_vars, column)) for column in obs_values.T
+        ]
         try:
-            return SparsePOMDP(T=tuple(T), O=tuple(O), R_as=R, b0=b0, discount=discount,
-                               states=tuple(labels), actions=self.action_var.values,
-                               observations=tuple(obs_labels))
+            return SparsePOMDP(
+                T=tuple(T),
+                O=tuple(O),
+                R_as=R,
+                b0=b0,
+                discount=discount,
+                states=tuple(labels),
+                actions=self.action_var.values,
+                observations=tuple(obs_labels),
+            )
         except ModelValidationError as error:
-            raise PomdpxFormatError(f"the file does not describe a valid POMDP: {error}", self.origin) from error
+            raise PomdpxFormatError(
+                f"the file does not describe a valid POMDP: {error}", self.origin
+            ) from error
 
 
-def parse_pomdpx(data: bytes | str, origin: str = "<string>", max_entries: int = DEFAULT_MAX_ENTRIES) -> SparsePOMDP:
+def parse_pomdpx(
+    data: bytes | str, origin: str = "<string>", max_entries: int = DEFAULT_MAX_ENTRIES
+) -> SparsePOMDP:
     """The POMDP a ``.pomdpx`` text describes, flattened (see the module notes).
 
     Raises

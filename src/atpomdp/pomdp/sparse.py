@@ -62,20 +62,30 @@ class SparsePOMDP:
         n_actions, n_states, n_obs = len(T), T[0].shape[0], O[0].shape[1]
         for a in range(n_actions):
             if T[a].shape != (n_states, n_states):
-                raise ModelValidationError(f"T[{a}] must have shape (S, S) = ({n_states}, {n_states}); got {T[a].shape}.")
+                raise ModelValidationError(
+                    f"T[{a}] must have shape (S, S) = ({n_states}, {n_states}); got {T[a].shape}."
+                )
             if O[a].shape != (n_states, n_obs):
-                raise ModelValidationError(f"O[{a}] must have shape (S, O) = ({n_states}, {n_obs}); got {O[a].shape}.")
+                raise ModelValidationError(
+                    f"O[{a}] must have shape (S, O) = ({n_states}, {n_obs}); got {O[a].shape}."
+                )
             _check_rows(f"T[{a}]", T[a])
             _check_rows(f"O[{a}]", O[a])
         R = np.array(self.R_as, dtype=float)
         if R.shape != (n_actions, n_states) or not np.isfinite(R).all():
-            raise ModelValidationError(f"R_as must be a finite (A, S) = ({n_actions}, {n_states}) array; got shape {R.shape}.")
+            raise ModelValidationError(
+                f"R_as must be a finite (A, S) = ({n_actions}, {n_states}) array; got shape {R.shape}."
+            )
         b0 = np.array(self.b0, dtype=float)
         if b0.shape != (n_states,) or (b0 < 0).any() or abs(b0.sum() - 1.0) > PROBABILITY_TOLERANCE:
-            raise ModelValidationError(f"b0 must be a probability vector over the {n_states} states.")
+            raise ModelValidationError(
+                f"b0 must be a probability vector over the {n_states} states."
+            )
         discount = float(self.discount)
         if not 0.0 <= discount < 1.0:
-            raise ModelValidationError(f"The discount must be a float in [0, 1). Got {self.discount!r} instead.")
+            raise ModelValidationError(
+                f"The discount must be a float in [0, 1). Got {self.discount!r} instead."
+            )
         R.setflags(write=False)
         b0.setflags(write=False)
         object.__setattr__(self, "T", T)
@@ -85,7 +95,9 @@ class SparsePOMDP:
         object.__setattr__(self, "discount", discount)
         object.__setattr__(self, "states", _labels("states", self.states, n_states, "s"))
         object.__setattr__(self, "actions", _labels("actions", self.actions, n_actions, "a"))
-        object.__setattr__(self, "observations", _labels("observations", self.observations, n_obs, "o"))
+        object.__setattr__(
+            self, "observations", _labels("observations", self.observations, n_obs, "o")
+        )
 
     @property
     def n_states(self) -> int:
@@ -102,7 +114,9 @@ class SparsePOMDP:
     @property
     def nbytes(self) -> int:
         """Bytes held by the model's arrays."""
-        matrices = sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in (*self.T, *self.O))
+        matrices = sum(
+            m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in (*self.T, *self.O)
+        )
         return int(matrices + self.R_as.nbytes + self.b0.nbytes)
 
     @classmethod

@@ -35,9 +35,11 @@ def channel_url(server: str, key: str) -> str:
     base = server.rstrip("/")
     for http, ws in (("http://", "ws://"), ("https://", "wss://")):
         if base.startswith(http):
-            base = ws + base[len(http):]
+            base = ws + base[len(http) :]
     if not base.startswith(("ws://", "wss://")):
-        raise ValueError(f"The server URL must start with http://, https://, ws:// or wss://. Got {server!r} instead.")
+        raise ValueError(
+            f"The server URL must start with http://, https://, ws:// or wss://. Got {server!r} instead."
+        )
     return f"{base}/robot/{key}"
 
 
@@ -56,7 +58,9 @@ class RobotChannel:
         delay = 0.2
         while True:
             try:
-                async with connect(self.url, open_timeout=10, ping_interval=10, ping_timeout=10) as socket:
+                async with connect(
+                    self.url, open_timeout=10, ping_interval=10, ping_timeout=10
+                ) as socket:
                     self._socket = socket
                     await socket.send(json.dumps({"type": "attach", "robot": self.robot_name}))
                     delay = 0.2
@@ -66,11 +70,15 @@ class RobotChannel:
                         if message["type"] == "attached":
                             self.attached.set()
                         if message["type"] == "error" and message["code"] == "unknown_session":
-                            raise UnknownRobotKeyError("The server knows no session with this robot key.")
+                            raise UnknownRobotKeyError(
+                                "The server knows no session with this robot key."
+                            )
                         await self._on_message(message)
             except websockets.ConnectionClosed as closed:
                 if closed.rcvd is not None and closed.rcvd.code == CLOSE_UNKNOWN_KEY:
-                    raise UnknownRobotKeyError("The server knows no session with this robot key.") from None
+                    raise UnknownRobotKeyError(
+                        "The server knows no session with this robot key."
+                    ) from None
                 log.warning("robot channel closed (%s); reconnecting in %.1f s", closed, delay)
             except OSError as exc:
                 log.warning("cannot reach the robot channel (%s); retrying in %.1f s", exc, delay)

@@ -57,15 +57,21 @@ log = logging.getLogger(__name__)
 NODE_SCRIPT = Path(__file__).with_name("ros1_node.py")
 DONE_WORDS = frozenset({"DONE", "INTRO-DONE"})
 NEXT_STEP = {
-    "no-action": "QUESTION-REPEAT", "think-aloud": "THINKALOUD", "hint": "SHOWHINT",
-    "worked-example": "SHOWEXAMPLE", "interactive-tutorial": "SHOWSTRUCTURE", "break": "TICTACTOE",
+    "no-action": "QUESTION-REPEAT",
+    "think-aloud": "THINKALOUD",
+    "hint": "SHOWHINT",
+    "worked-example": "SHOWEXAMPLE",
+    "interactive-tutorial": "SHOWSTRUCTURE",
+    "break": "TICTACTOE",
 }
 LESSON_TYPE = {"worked-example": "EXAMPLE", "interactive-tutorial": "TUTORIAL"}
 GAME_END = {"child": "TICTACTOE-WIN", "robot": "TICTACTOE-LOSS", "draw": "TICTACTOE-DRAW"}
 #: The robot topic each published topic's handshake comes back on (None: no answer expected).
 ANSWER_TOPIC = {
-    "tablet_msg": "robot_speech_msg", "model_decision_msg": "robot_speech_msg",
-    "tablet_lesson_msg": "robot_lesson_msg", "tablet_inactivity_msg": "robot_inactivity_msg",
+    "tablet_msg": "robot_speech_msg",
+    "model_decision_msg": "robot_speech_msg",
+    "tablet_lesson_msg": "robot_lesson_msg",
+    "tablet_inactivity_msg": "robot_inactivity_msg",
 }
 
 
@@ -79,12 +85,29 @@ class GraphMessage:
     answered: bool = True  # whether the controller sends DONE for it
 
 
-def tablet(msg_type: str, speech: str = "", number: int = 0, question_type: str = "", other: str = "") -> dict[str, Any]:
-    return {"msgType": msg_type, "questionNumOrPart": number, "questionType": question_type, "robotSpeech": speech, "otherInfo": other}
+def tablet(
+    msg_type: str, speech: str = "", number: int = 0, question_type: str = "", other: str = ""
+) -> dict[str, Any]:
+    return {
+        "msgType": msg_type,
+        "questionNumOrPart": number,
+        "questionType": question_type,
+        "robotSpeech": speech,
+        "otherInfo": other,
+    }
 
 
-def control(next_step: str, speech: str = "", number: int = 0, level: int = 0, other: str = "") -> dict[str, Any]:
-    return {"nextStep": next_step, "questionNum": number, "questionLevel": level, "questionType": "", "robotSpeech": speech, "otherInfo": other}
+def control(
+    next_step: str, speech: str = "", number: int = 0, level: int = 0, other: str = ""
+) -> dict[str, Any]:
+    return {
+        "nextStep": next_step,
+        "questionNum": number,
+        "questionLevel": level,
+        "questionType": "",
+        "robotSpeech": speech,
+        "otherInfo": other,
+    }
 
 
 class Translator:
@@ -113,52 +136,147 @@ class Translator:
             other = json.dumps({"utterance_ids": ids})
             if kind == "greeting":
                 self.question_number = -1
-                out.append(GraphMessage("tablet_msg", tablet("START", text, question_type=str(self.session_number), other=other), ids))
+                out.append(
+                    GraphMessage(
+                        "tablet_msg",
+                        tablet("START", text, question_type=str(self.session_number), other=other),
+                        ids,
+                    )
+                )
             elif kind == "question":
                 self.help_action = None
                 self.question_number += 1
                 if self.question_number == 0:
-                    out.append(GraphMessage("model_decision_msg", control("QUESTION-FIRST", text, self.question_number, other=other), ids))
+                    out.append(
+                        GraphMessage(
+                            "model_decision_msg",
+                            control("QUESTION-FIRST", text, self.question_number, other=other),
+                            ids,
+                        )
+                    )
                 else:
-                    out.append(GraphMessage("model_decision_msg", control("QUESTION-NEXT", text, self.question_number), [], answered=False))
-                    out.append(GraphMessage("tablet_msg", tablet("SHOWING-QUESTION", "", self.question_number, other=other), ids))
+                    out.append(
+                        GraphMessage(
+                            "model_decision_msg",
+                            control("QUESTION-NEXT", text, self.question_number),
+                            [],
+                            answered=False,
+                        )
+                    )
+                    out.append(
+                        GraphMessage(
+                            "tablet_msg",
+                            tablet("SHOWING-QUESTION", "", self.question_number, other=other),
+                            ids,
+                        )
+                    )
             elif kind == "feedback":
-                out.append(GraphMessage("tablet_msg", tablet("CA" if say["kind"] == "right" else "IA", text, self.question_number, other=other), ids))
+                out.append(
+                    GraphMessage(
+                        "tablet_msg",
+                        tablet(
+                            "CA" if say["kind"] == "right" else "IA",
+                            text,
+                            self.question_number,
+                            other=other,
+                        ),
+                        ids,
+                    )
+                )
             elif kind in ("help", "game"):
-                out.append(self._help_step(say, lines[0], index == len(groups) - 1 or groups[index + 1][0] != kind, groups, index))
+                out.append(
+                    self._help_step(
+                        say,
+                        lines[0],
+                        index == len(groups) - 1 or groups[index + 1][0] != kind,
+                        groups,
+                        index,
+                    )
+                )
             elif kind == "goodbye":
-                out.append(GraphMessage("tablet_msg", tablet("END", text, other=other), ids, answered=False))
+                out.append(
+                    GraphMessage(
+                        "tablet_msg", tablet("END", text, other=other), ids, answered=False
+                    )
+                )
             else:
                 out.append(GraphMessage("tablet_msg", tablet("SPEAK", text, other=other), ids))
-        if say["kind"] == "wrong" and say["help_action"] == "no-action" and not any(k in ("help", "game") for k, _ in groups):
+        if (
+            say["kind"] == "wrong"
+            and say["help_action"] == "no-action"
+            and not any(k in ("help", "game") for k, _ in groups)
+        ):
             # Another try with no help: the model's decision, with nothing to say.
-            position = next((i + 1 for i, step in enumerate(out) if step.fields.get("msgType") == "IA"), len(out))
-            out.insert(position, GraphMessage("model_decision_msg", control("QUESTION-REPEAT", "", self.question_number), [], answered=False))
+            position = next(
+                (i + 1 for i, step in enumerate(out) if step.fields.get("msgType") == "IA"),
+                len(out),
+            )
+            out.insert(
+                position,
+                GraphMessage(
+                    "model_decision_msg",
+                    control("QUESTION-REPEAT", "", self.question_number),
+                    [],
+                    answered=False,
+                ),
+            )
         return out
 
-    def _help_step(self, say: dict[str, Any], utterance: dict[str, Any], last_of_kind: bool, groups: Any, index: int) -> GraphMessage:
+    def _help_step(
+        self,
+        say: dict[str, Any],
+        utterance: dict[str, Any],
+        last_of_kind: bool,
+        groups: Any,
+        index: int,
+    ) -> GraphMessage:
         ids = [utterance["id"]]
         other = json.dumps({"utterance_ids": ids})
         text = utterance["text"]
-        opening = say["kind"] == "wrong" and (index == 0 or groups[index - 1][0] not in ("help", "game"))
+        opening = say["kind"] == "wrong" and (
+            index == 0 or groups[index - 1][0] not in ("help", "game")
+        )
         if opening:  # the help the model chose: its first line goes with the decision
             self.help_action = say["help_action"]
-            return GraphMessage("model_decision_msg", control(NEXT_STEP.get(str(say["help_action"]), "QUESTION-REPEAT"), text, self.question_number, other=other), ids)
+            return GraphMessage(
+                "model_decision_msg",
+                control(
+                    NEXT_STEP.get(str(say["help_action"]), "QUESTION-REPEAT"),
+                    text,
+                    self.question_number,
+                    other=other,
+                ),
+                ids,
+            )
         activity = self.help_action
         if activity == "break" or utterance.get("kind") == "game":
             if say.get("game_result") and last_of_kind:
-                return GraphMessage("tablet_msg", tablet(GAME_END[say["game_result"]], text, self.question_number, other=other), ids)
-            return GraphMessage("tablet_inactivity_msg", tablet("TICTACTOE", text, self.question_number, other=other), ids)
+                return GraphMessage(
+                    "tablet_msg",
+                    tablet(GAME_END[say["game_result"]], text, self.question_number, other=other),
+                    ids,
+                )
+            return GraphMessage(
+                "tablet_inactivity_msg",
+                tablet("TICTACTOE", text, self.question_number, other=other),
+                ids,
+            )
         lesson = LESSON_TYPE.get(str(activity), "LESSON")
         finished = last_of_kind and index + 1 < len(groups) and groups[index + 1][0] == "question"
         part = int(utterance["id"].split(".")[1])
-        return GraphMessage("tablet_lesson_msg", tablet(lesson + ("-DONE" if finished else ""), text, part, other=other), ids)
+        return GraphMessage(
+            "tablet_lesson_msg",
+            tablet(lesson + ("-DONE" if finished else ""), text, part, other=other),
+            ids,
+        )
 
 
 class Ros1Adapter:
     """The channel, the translator and the ROS 1 node process."""
 
-    def __init__(self, *, url: str, robot_name: str, system_python: str, done_timeout_s: float = 30.0) -> None:
+    def __init__(
+        self, *, url: str, robot_name: str, system_python: str, done_timeout_s: float = 30.0
+    ) -> None:
         self.channel = RobotChannel(url, robot_name, self._on_server)
         self.system_python = system_python
         self.done_timeout_s = done_timeout_s
@@ -170,14 +288,23 @@ class Ros1Adapter:
 
     async def run(self) -> None:
         self._node = await asyncio.create_subprocess_exec(
-            self.system_python, str(NODE_SCRIPT), stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE,
+            self.system_python,
+            str(NODE_SCRIPT),
+            stdin=asyncio.subprocess.PIPE,
+            stdout=asyncio.subprocess.PIPE,
         )
         assert self._node.stdout is not None
         ready = json.loads(await self._node.stdout.readline() or b"{}")
         if not ready.get("ready"):
-            raise RuntimeError(f"The ROS 1 node ({self.system_python} {NODE_SCRIPT}) did not start; is Debian's python3-rospy installed?")
+            raise RuntimeError(
+                f"The ROS 1 node ({self.system_python} {NODE_SCRIPT}) did not start; is Debian's python3-rospy installed?"
+            )
         self.md5 = ready["md5"]
-        tasks = [asyncio.create_task(self._read_node()), asyncio.create_task(self._speak()), asyncio.create_task(self.channel.run_forever())]
+        tasks = [
+            asyncio.create_task(self._read_node()),
+            asyncio.create_task(self._speak()),
+            asyncio.create_task(self.channel.run_forever()),
+        ]
         try:
             await asyncio.gather(*tasks)
         finally:
@@ -205,7 +332,9 @@ class Ros1Adapter:
     async def _speak(self) -> None:
         while True:
             say = await self._says.get()
-            await asyncio.sleep(0.05)  # the state of the same seq (the session number) follows the say
+            await asyncio.sleep(
+                0.05
+            )  # the state of the same seq (the session number) follows the say
             for step in self.translator.steps(say):
                 await self._send(step)
 
@@ -215,7 +344,9 @@ class Ros1Adapter:
             self._answers.get_nowait()
         for utterance_id in step.utterance_ids:
             await self.channel.report("speech_started", utterance_id)
-        self._node.stdin.write((json.dumps({"topic": step.topic, "fields": step.fields}) + "\n").encode())
+        self._node.stdin.write(
+            (json.dumps({"topic": step.topic, "fields": step.fields}) + "\n").encode()
+        )
         await self._node.stdin.drain()
         if step.answered:
             expected = ANSWER_TOPIC[step.topic]
@@ -224,7 +355,9 @@ class Ros1Adapter:
                     while (await self._answers.get())[0] != expected:
                         pass
             except TimeoutError:
-                log.warning("no DONE on %s within %.0f s for %s", expected, self.done_timeout_s, step.fields)
+                log.warning(
+                    "no DONE on %s within %.0f s for %s", expected, self.done_timeout_s, step.fields
+                )
         for utterance_id in step.utterance_ids:
             await self.channel.report("speech_done", utterance_id)
 

@@ -38,7 +38,9 @@ def message_classes():
     for name in ("TabletMsg", "ControlMsg"):
         with open(os.path.join(MSG_DIR, name + ".msg"), encoding="utf-8") as handle:
             text = handle.read()
-        classes[name] = genpy.dynamic.generate_dynamic(PACKAGE + "/" + name, text)[PACKAGE + "/" + name]
+        classes[name] = genpy.dynamic.generate_dynamic(PACKAGE + "/" + name, text)[
+            PACKAGE + "/" + name
+        ]
     return classes
 
 
@@ -53,10 +55,17 @@ def main():
             sys.stdout.write(json.dumps(obj) + "\n")
             sys.stdout.flush()
 
-    publishers = {topic: rospy.Publisher(topic, classes["TabletMsg"], queue_size=50) for topic in TABLET_TOPICS}
-    publishers["model_decision_msg"] = rospy.Publisher("model_decision_msg", classes["ControlMsg"], queue_size=50)
+    publishers = {
+        topic: rospy.Publisher(topic, classes["TabletMsg"], queue_size=50)
+        for topic in TABLET_TOPICS
+    }
+    publishers["model_decision_msg"] = rospy.Publisher(
+        "model_decision_msg", classes["ControlMsg"], queue_size=50
+    )
     for topic in ROBOT_TOPICS:
-        rospy.Subscriber(topic, String, lambda message, topic=topic: emit({"topic": topic, "data": message.data}))
+        rospy.Subscriber(
+            topic, String, lambda message, topic=topic: emit({"topic": topic, "data": message.data})
+        )
     emit({"ready": True, "md5": {name: cls._md5sum for name, cls in classes.items()}})
     for line in sys.stdin:
         request = json.loads(line)

@@ -48,22 +48,35 @@ def topic(namespace: str, name: str) -> str:
 def utterance_payload(say: dict[str, Any], utterance: dict[str, Any]) -> dict[str, Any]:
     """What ``NS/utterance`` carries for one utterance of a ``say`` message."""
     return {
-        "id": utterance["id"], "text": utterance["text"], "gesture": utterance["gesture"],
-        "kind": utterance.get("kind"), "seq": say["seq"], "event": say["event"],
-        "help_action": say["help_action"], "timestamp_ms": say["timestamp_ms"],
+        "id": utterance["id"],
+        "text": utterance["text"],
+        "gesture": utterance["gesture"],
+        "kind": utterance.get("kind"),
+        "seq": say["seq"],
+        "event": say["event"],
+        "help_action": say["help_action"],
+        "timestamp_ms": say["timestamp_ms"],
     }
 
 
 def decision_payload(decision: dict[str, Any]) -> dict[str, Any]:
-    return {key: decision[key] for key in ("seq", "action", "value", "action_values", "alternative_action", "belief")}
+    return {
+        key: decision[key]
+        for key in ("seq", "action", "value", "action_values", "alternative_action", "belief")
+    }
 
 
 class Ros2Bridge:
     """The node and the channel: server messages become topics, robot reports go back."""
 
     def __init__(
-        self, *, url: str, robot_name: str, namespace: str = DEFAULT_NAMESPACE,
-        ros_args: list[str] | None = None, estimate_ms_per_char: float = 0.0,
+        self,
+        *,
+        url: str,
+        robot_name: str,
+        namespace: str = DEFAULT_NAMESPACE,
+        ros_args: list[str] | None = None,
+        estimate_ms_per_char: float = 0.0,
     ) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
@@ -80,7 +93,10 @@ class Ros2Bridge:
         }
         for name in ("speech_started", "speech_done", "gesture_done"):
             self.node.create_subscription(
-                String, topic(namespace, name), lambda message, kind=name: self._from_robot(kind, message.data), QUEUE_DEPTH
+                String,
+                topic(namespace, name),
+                lambda message, kind=name: self._from_robot(kind, message.data),
+                QUEUE_DEPTH,
             )
         self._executor = SingleThreadedExecutor(context=self.context)
         self._executor.add_node(self.node)

@@ -95,7 +95,9 @@ class Rows(Sequence[R]):
     def __init__(self, row_type: type[R], columns: dict[str, np.ndarray]) -> None:
         names = [f.name for f in fields(row_type)]  # type: ignore[arg-type]
         if list(columns) != names:
-            raise ValueError(f"The columns of a {row_type.__name__} table must be {names}. Got {list(columns)} instead.")
+            raise ValueError(
+                f"The columns of a {row_type.__name__} table must be {names}. Got {list(columns)} instead."
+            )
         self.row_type = row_type
         self.columns = columns
 
@@ -111,7 +113,9 @@ class Rows(Sequence[R]):
     def __getitem__(self, index: int | slice) -> R | list[R]:
         if isinstance(index, slice):
             return [self[i] for i in range(*index.indices(len(self)))]
-        return self.row_type(**{name: _plain(column[index]) for name, column in self.columns.items()})
+        return self.row_type(
+            **{name: _plain(column[index]) for name, column in self.columns.items()}
+        )
 
     def plain_columns(self) -> dict[str, list[Any]]:
         """Each column as a list of plain Python values (``None`` for NaN)."""
@@ -145,8 +149,6 @@ def _plain(value: Any) -> Any:
     if isinstance(value, float) and math.isnan(value):
         return None
     return value
-
-
 
 
 @dataclass(frozen=True)
@@ -312,7 +314,9 @@ class StudyAnalysis:
         for c in self.comparisons:
             if c.measure == measure and c.kind == kind and c.within == within:
                 return c
-        raise KeyError(f"no {kind} comparison of {measure!r}" + (f" within {within!r}" if within else ""))
+        raise KeyError(
+            f"no {kind} comparison of {measure!r}" + (f" within {within!r}" if within else "")
+        )
 
     def excluded_count(self, reason: str = PERFECT_PRETEST) -> int:
         return sum(s.excluded == reason for s in self.students)
@@ -379,7 +383,9 @@ def log_pieces(source: str | Path) -> Iterator[pa.Table]:
         return
     columns = [*READ_COLUMNS, *(f"other_info.{name}" for name in READ_FIELDS)]
     try:
-        reader = pq.ParquetFile(path, read_dictionary=[f"other_info.{n}" for n in ("action", "alternative_action")])
+        reader = pq.ParquetFile(
+            path, read_dictionary=[f"other_info.{n}" for n in ("action", "alternative_action")]
+        )
         for group in range(reader.metadata.num_row_groups):
             yield reader.read_row_group(group, columns=columns)
     except (OSError, pa.ArrowException, KeyError) as exc:
@@ -395,7 +401,9 @@ def _events_from_database(url: str, shown: str) -> list[Event]:
     try:
         return SqlStore(engine).events()
     except SQLAlchemyError as exc:
-        raise AnalysisError(f"Could not read events from the database {shown!r}: {exc.__class__.__name__}: {exc}") from None
+        raise AnalysisError(
+            f"Could not read events from the database {shown!r}: {exc.__class__.__name__}: {exc}"
+        ) from None
     finally:
         engine.dispose()
 
@@ -451,7 +459,9 @@ class _Compact:
     code_of: dict[str, int] = field(default_factory=dict)
     conditions: dict[int, set[str]] = field(default_factory=dict)
     scores: dict[tuple[int, EventType], float] = field(default_factory=dict)
-    sessions: list[np.ndarray] = field(default_factory=list)  # (student << 32 | session + 2**31) keys
+    sessions: list[np.ndarray] = field(
+        default_factory=list
+    )  # (student << 32 | session + 2**31) keys
     student: list[np.ndarray] = field(default_factory=list)
     session: list[np.ndarray] = field(default_factory=list)
     kind: list[np.ndarray] = field(default_factory=list)
@@ -478,7 +488,9 @@ class _Compact:
         clash = condition != first[local]
         for i in np.flatnonzero(np.bincount(local[clash], minlength=len(names)) > 0).tolist():
             found = {condition_names[c] for c in np.unique(condition[local == i]).tolist()}
-            raise AnalysisError(f"Student {names[i]!r} has events in more than one condition: {sorted(found)}.")
+            raise AnalysisError(
+                f"Student {names[i]!r} has events in more than one condition: {sorted(found)}."
+            )
         for i in np.flatnonzero(first >= 0).tolist():
             self.conditions.setdefault(self.code_of[names[i]], set()).add(condition_names[first[i]])
         type_local, type_names = labels(piece.column("type"))
@@ -508,12 +520,20 @@ class _Compact:
         alternative = _label_codes(fields_["alternative_action"], ACTIONS)
         decision, started = is_(EventType.DECISION), is_(EventType.HELP_STARTED)
         choice = f"a help action, one of {', '.join(ACTIONS)},"
-        for rows, key in (((decision | started) & (action < 0), "action"), (decision & (alternative < 0), "alternative_action")):
+        for rows, key in (
+            ((decision | started) & (action < 0), "action"),
+            (decision & (alternative < 0), "alternative_action"),
+        ):
             if rows.any():
                 refuse(rows, choice, key)
         self._add_tests(piece, fields_, student, kind)
         tutoring = ~is_(EventType.PRETEST, EventType.POSTTEST)
-        self.sessions.append(np.unique(student[tutoring].astype(np.int64) << 32 | session[tutoring].astype(np.int64) + 2**31))
+        self.sessions.append(
+            np.unique(
+                student[tutoring].astype(np.int64) << 32
+                | session[tutoring].astype(np.int64) + 2**31
+            )
+        )
         # Only attempts and help decisions are kept event by event.
         keep = attempt | decision | started
         self.student.append(student[keep])
@@ -523,8 +543,13 @@ class _Compact:
         self.action.append(action[keep])
         self.alternative.append(np.where(decision, alternative, -1).astype(np.int8)[keep])
 
-    def _add_tests(self, piece: pa.Table, fields_: dict[str, pa.ChunkedArray], student: np.ndarray,
-                   kind: np.ndarray) -> None:
+    def _add_tests(
+        self,
+        piece: pa.Table,
+        fields_: dict[str, pa.ChunkedArray],
+        student: np.ndarray,
+        kind: np.ndarray,
+    ) -> None:
         rows = np.flatnonzero(np.isin(kind, [_CODE[EventType.PRETEST], _CODE[EventType.POSTTEST]]))
         if not rows.size:
             return
@@ -532,11 +557,15 @@ class _Compact:
         score = fields_["score"].take(taken).to_pylist()
         accuracy = fields_["accuracy"].take(taken).to_pylist()
         strategy = fields_["strategy"].take(taken).to_pylist()
-        for at, value, points, strategies in zip(rows.tolist(), score, accuracy, strategy, strict=True):
+        for at, value, points, strategies in zip(
+            rows.tolist(), score, accuracy, strategy, strict=True
+        ):
             test = EVENT_TYPES[kind[at]]
             name, who = str(test), self.ids[student[at]]
             if (int(student[at]), test) in self.scores:
-                raise AnalysisError(f"Student {who!r} has more than one {name} event; expected at most one.")
+                raise AnalysisError(
+                    f"Student {who!r} has more than one {name} event; expected at most one."
+                )
             if value is None:
                 try:
                     value = TestScore.from_dict({"accuracy": points, "strategy": strategies}).score
@@ -546,7 +575,9 @@ class _Compact:
                         f"'strategy' points. Got {_row_data(piece, at)!r} instead ({exc})."
                     ) from None
             if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-                raise AnalysisError(f"The {name} 'score' of student {who!r} must be in [0, 1]. Got {value!r} instead.")
+                raise AnalysisError(
+                    f"The {name} 'score' of student {who!r} must be in [0, 1]. Got {value!r} instead."
+                )
             self.scores[(int(student[at]), test)] = float(value)
 
 
@@ -571,7 +602,9 @@ def _label_codes(column: pa.ChunkedArray, names: Sequence[str]) -> np.ndarray:
     chunks = []
     for chunk in column.chunks:
         if pa.types.is_dictionary(chunk.type):
-            known = pc.index_in(chunk.dictionary.cast(pa.string()), value_set=pa.array(names)).fill_null(-1)
+            known = pc.index_in(
+                chunk.dictionary.cast(pa.string()), value_set=pa.array(names)
+            ).fill_null(-1)
             codes = known.to_numpy(zero_copy_only=False).astype(np.int8)
             indices = chunk.indices.fill_null(0).to_numpy(zero_copy_only=False)
             valid = chunk.is_valid().to_numpy(zero_copy_only=False)
@@ -587,7 +620,9 @@ def _row_data(table: pa.Table, row: int) -> dict[str, Any]:
     piece = table.slice(row, 1)
     if "other_info" in piece.column_names and piece.column("other_info").type.equals(OTHER_INFO):
         return next(table_to_events(conform(piece, "<event>"))).data
-    return {name: values[0].as_py() for name, values in _fields(piece).items() if values[0].is_valid}
+    return {
+        name: values[0].as_py() for name, values in _fields(piece).items() if values[0].is_valid
+    }
 
 
 def _read_log(pieces: Iterable[pa.Table]) -> _Log:
@@ -599,8 +634,12 @@ def _read_log(pieces: Iterable[pa.Table]) -> _Log:
     ids, n_students = compact.ids, len(compact.ids)
     for code, found in compact.conditions.items():
         if len(found) > 1:
-            raise AnalysisError(f"Student {ids[code]!r} has events in more than one condition: {sorted(found)}.")
-    condition = np.array([next(iter(compact.conditions[i])) for i in range(n_students)], dtype=object)
+            raise AnalysisError(
+                f"Student {ids[code]!r} has events in more than one condition: {sorted(found)}."
+            )
+    condition = np.array(
+        [next(iter(compact.conditions[i])) for i in range(n_students)], dtype=object
+    )
     pretest, posttest = np.full(n_students, math.nan), np.full(n_students, math.nan)
     for (code, test), value in compact.scores.items():
         (pretest if test is EventType.PRETEST else posttest)[code] = value
@@ -631,18 +670,24 @@ def _read_log(pieces: Iterable[pa.Table]) -> _Log:
     right = kind == _CODE[EventType.ATTEMPT_RIGHT]
     a_student = t_student[attempt]
     attempts = np.bincount(a_student, minlength=n_students)
-    attempts_right = np.bincount(a_student, weights=right[attempt], minlength=n_students).astype(np.int64)
+    attempts_right = np.bincount(a_student, weights=right[attempt], minlength=n_students).astype(
+        np.int64
+    )
     a_seconds = seconds[attempt]
     total = np.bincount(a_student, weights=a_seconds, minlength=n_students)
     with np.errstate(invalid="ignore", divide="ignore"):
         seconds_mean = total / attempts
-        squares = np.bincount(a_student, weights=(a_seconds - seconds_mean[a_student]) ** 2, minlength=n_students)
+        squares = np.bincount(
+            a_student, weights=(a_seconds - seconds_mean[a_student]) ** 2, minlength=n_students
+        )
         seconds_sd = np.where(attempts >= 2, np.sqrt(squares / (attempts - 1)), math.nan)
 
     decision = kind == _CODE[EventType.DECISION]
     started = kind == _CODE[EventType.HELP_STARTED]
     has_started = np.bincount(t_student[started], minlength=n_students) > 0
-    help_from_decisions = ~has_started & (np.bincount(t_student[decision], minlength=n_students) > 0)
+    help_from_decisions = ~has_started & (
+        np.bincount(t_student[decision], minlength=n_students) > 0
+    )
     is_help = (started & has_started[t_student]) | (decision & ~has_started[t_student])
 
     # The attempt just before and just after each help in the same session.
@@ -743,7 +788,10 @@ def analyze_pieces(pieces: Iterable[pa.Table]) -> StudyAnalysis:
 def _student_order(log: _Log, conditions: tuple[str, ...]) -> np.ndarray:
     """Student codes in the report's order: by condition (:func:`_ordered_conditions`), then id."""
     rank = {c: i for i, c in enumerate(conditions)}
-    return np.array(sorted(range(len(log.ids)), key=lambda i: (rank[str(log.condition[i])], log.ids[i])), dtype=np.int64)
+    return np.array(
+        sorted(range(len(log.ids)), key=lambda i: (rank[str(log.condition[i])], log.ids[i])),
+        dtype=np.int64,
+    )
 
 
 def _ordered_conditions(found: set[str]) -> tuple[str, ...]:
@@ -765,41 +813,55 @@ def _summaries(log: _Log, order: np.ndarray) -> list[StudentMeasures]:
         nlg = None
         if pre is not None and post is not None and excluded is None:
             nlg = normalized_learning_gain(pre, post)
-        attempts, right, sessions = int(log.attempts[i]), int(log.attempts_right[i]), int(log.sessions[i])
-        out.append(StudentMeasures(
-            student_id=log.ids[i],
-            condition=str(log.condition[i]),
-            pretest=pre,
-            posttest=post,
-            nlg=nlg,
-            excluded=excluded,
-            sessions=sessions,
-            attempts=attempts,
-            attempts_right=right,
-            attempt_accuracy=right / attempts if attempts else None,
-            attempts_per_session=attempts / sessions if sessions else None,
-            right_per_session=right / sessions if sessions else None,
-            mean_seconds=_optional(log.seconds_mean[i]),
-            sd_seconds=_optional(log.seconds_sd[i]),
-            help_actions=int(helps[i]),
-        ))
+        attempts, right, sessions = (
+            int(log.attempts[i]),
+            int(log.attempts_right[i]),
+            int(log.sessions[i]),
+        )
+        out.append(
+            StudentMeasures(
+                student_id=log.ids[i],
+                condition=str(log.condition[i]),
+                pretest=pre,
+                posttest=post,
+                nlg=nlg,
+                excluded=excluded,
+                sessions=sessions,
+                attempts=attempts,
+                attempts_right=right,
+                attempt_accuracy=right / attempts if attempts else None,
+                attempts_per_session=attempts / sessions if sessions else None,
+                right_per_session=right / sessions if sessions else None,
+                mean_seconds=_optional(log.seconds_mean[i]),
+                sd_seconds=_optional(log.seconds_sd[i]),
+                help_actions=int(helps[i]),
+            )
+        )
     return out
 
 
-def _notes(students: list[StudentMeasures], conditions: tuple[str, ...], arms: tuple[str, str] | None,
-           from_decisions: int) -> list[str]:
+def _notes(
+    students: list[StudentMeasures],
+    conditions: tuple[str, ...],
+    arms: tuple[str, str] | None,
+    from_decisions: int,
+) -> list[str]:
     notes = []
     perfect = [s for s in students if s.excluded == PERFECT_PRETEST]
     if perfect:
         by_arm = Counter(s.condition for s in perfect)
         notes.append(
             f"{len(perfect)} student(s) with a perfect pretest excluded from the analysis, as in the paper "
-            f"(nlg is undefined for them): " + ", ".join(f"{arm} {n}" for arm, n in sorted(by_arm.items())) + "."
+            f"(nlg is undefined for them): "
+            + ", ".join(f"{arm} {n}" for arm, n in sorted(by_arm.items()))
+            + "."
         )
     for name in ("pretest", "posttest"):
         missing = [s for s in students if s.excluded is None and getattr(s, name) is None]
         if missing:
-            notes.append(f"{len(missing)} student(s) have no {name}: left out of the score analyses.")
+            notes.append(
+                f"{len(missing)} student(s) have no {name}: left out of the score analyses."
+            )
     if from_decisions:
         notes.append(
             f"{from_decisions} student(s) have no help_started events: their help actions are "
@@ -808,7 +870,8 @@ def _notes(students: list[StudentMeasures], conditions: tuple[str, ...], arms: t
     if arms is None:
         notes.append(
             f"The between-arm tests need exactly two conditions; the log has {len(conditions)}: "
-            + ", ".join(repr(c) for c in conditions) + "."
+            + ", ".join(repr(c) for c in conditions)
+            + "."
         )
     unknown = [c for c in conditions if c not in ARM_ORDER]
     if unknown:
@@ -823,11 +886,16 @@ def _attempt(test: str, context: str, run: Callable[[], Any]) -> Any:
         return NotComputed(test, f"{context}: {exc}")
 
 
-def _paired_comparisons(sample: list[StudentMeasures], conditions: tuple[str, ...]) -> list[Comparison]:
+def _paired_comparisons(
+    sample: list[StudentMeasures], conditions: tuple[str, ...]
+) -> list[Comparison]:
     out = []
     for arm in conditions:
-        pairs = [(s.pretest, s.posttest) for s in sample
-                 if s.condition == arm and s.pretest is not None and s.posttest is not None]
+        pairs = [
+            (s.pretest, s.posttest)
+            for s in sample
+            if s.condition == arm and s.pretest is not None and s.posttest is not None
+        ]
         pre = [p for p, _ in pairs]
         post = [q for _, q in pairs]
         result = _attempt(
@@ -839,7 +907,9 @@ def _paired_comparisons(sample: list[StudentMeasures], conditions: tuple[str, ..
     return out
 
 
-def _between_arm_comparisons(sample: list[StudentMeasures], arms: tuple[str, str] | None) -> list[Comparison]:
+def _between_arm_comparisons(
+    sample: list[StudentMeasures], arms: tuple[str, str] | None
+) -> list[Comparison]:
     measures: list[tuple[str, Callable[[StudentMeasures], float | None], tuple[bool, ...]]] = [
         ("pretest", lambda s: s.pretest, (True,)),
         ("help actions", lambda s: float(s.help_actions), (True,)),
@@ -852,13 +922,22 @@ def _between_arm_comparisons(sample: list[StudentMeasures], arms: tuple[str, str
             kind = "student" if equal_var else "welch"
             test = f"{'Student' if equal_var else 'Welch'} t-test of {measure} between arms"
             if arms is None:
-                out.append(Comparison(measure, a_name, b_name, None, kind,
-                                      NotComputed(test, "the log does not have exactly two conditions")))
+                out.append(
+                    Comparison(
+                        measure,
+                        a_name,
+                        b_name,
+                        None,
+                        kind,
+                        NotComputed(test, "the log does not have exactly two conditions"),
+                    )
+                )
                 continue
             a = [v for s in sample if s.condition == a_name and (v := value(s)) is not None]
             b = [v for s in sample if s.condition == b_name and (v := value(s)) is not None]
             result = _attempt(
-                test, f"{a_name} n = {len(a)}, {b_name} n = {len(b)}",
+                test,
+                f"{a_name} n = {len(a)}, {b_name} n = {len(b)}",
                 partial(independent_ttest, a, b, equal_var=equal_var),
             )
             out.append(Comparison(measure, a_name, b_name, None, kind, result))
@@ -868,7 +947,9 @@ def _between_arm_comparisons(sample: list[StudentMeasures], arms: tuple[str, str
 def _action_counts(log: _Log) -> np.ndarray:
     """counts[student, action]: each student's help actions by kind, in :data:`ACTIONS` order."""
     n_actions = len(ACTIONS)
-    flat = np.bincount(log.help_student * n_actions + log.help_action, minlength=len(log.ids) * n_actions)
+    flat = np.bincount(
+        log.help_student * n_actions + log.help_action, minlength=len(log.ids) * n_actions
+    )
     return flat.reshape(len(log.ids), n_actions)
 
 
@@ -889,18 +970,25 @@ def _help_counts(log: _Log, order: np.ndarray, sample: np.ndarray) -> Rows[HelpC
     chosen = sample[log.help_student]
     help_keys = log.help_student[chosen] * width + (log.help_session[chosen] - low)
     row_of_help = by_key[np.searchsorted(row_keys[by_key], help_keys)]
-    counts = np.bincount(row_of_help * n_actions + log.help_action[chosen], minlength=row_keys.size * n_actions)
+    counts = np.bincount(
+        row_of_help * n_actions + log.help_action[chosen], minlength=row_keys.size * n_actions
+    )
     ids = np.array(log.ids, dtype=object)
-    return Rows(HelpCount, {
-        "student_id": np.repeat(ids[s_student], n_actions),
-        "condition": np.repeat(log.condition[s_student], n_actions),
-        "session_number": np.repeat(s_number, n_actions),
-        "action": np.tile(np.array(ACTIONS, dtype=object), s_student.size),
-        "count": counts,
-    })
+    return Rows(
+        HelpCount,
+        {
+            "student_id": np.repeat(ids[s_student], n_actions),
+            "condition": np.repeat(log.condition[s_student], n_actions),
+            "session_number": np.repeat(s_number, n_actions),
+            "action": np.tile(np.array(ACTIONS, dtype=object), s_student.size),
+            "count": counts,
+        },
+    )
 
 
-def _action_rates(log: _Log, counts: np.ndarray, sample: np.ndarray, conditions: tuple[str, ...]) -> list[ActionRate]:
+def _action_rates(
+    log: _Log, counts: np.ndarray, sample: np.ndarray, conditions: tuple[str, ...]
+) -> list[ActionRate]:
     rows = []
     for arm in conditions:
         chosen = sample & (log.condition == arm) & (log.sessions > 0)
@@ -919,24 +1007,37 @@ def _action_rates(log: _Log, counts: np.ndarray, sample: np.ndarray, conditions:
     return rows
 
 
-def _score_summaries(sample: list[StudentMeasures], conditions: tuple[str, ...]) -> list[ScoreSummary]:
+def _score_summaries(
+    sample: list[StudentMeasures], conditions: tuple[str, ...]
+) -> list[ScoreSummary]:
     rows = []
     for arm in conditions:
         for measure in ("pretest", "posttest", "nlg"):
-            values = [v for s in sample if s.condition == arm and (v := getattr(s, measure)) is not None]
+            values = [
+                v for s in sample if s.condition == arm and (v := getattr(s, measure)) is not None
+            ]
             if values:
                 d = describe(values)
                 rows.append(ScoreSummary(arm, measure, d.n, d.mean, d.sd, d.sem))
     return rows
 
 
-def _action_distribution(log: _Log, counts: np.ndarray, sample: np.ndarray,
-                         conditions: tuple[str, ...]) -> ChiSquareResult | NotComputed:
+def _action_distribution(
+    log: _Log, counts: np.ndarray, sample: np.ndarray, conditions: tuple[str, ...]
+) -> ChiSquareResult | NotComputed:
     test = "chi-square of help-action counts, arm x action"
-    table = [counts[sample & (log.condition == arm)].sum(axis=0).astype(int).tolist() for arm in conditions]
+    table = [
+        counts[sample & (log.condition == arm)].sum(axis=0).astype(int).tolist()
+        for arm in conditions
+    ]
     students = int((sample & np.isin(log.condition, conditions)).sum())
-    return _attempt(test, f"{len(conditions)} arm(s), {sum(map(sum, table))} help actions", lambda: chi_square_independence(
-        table, row_labels=conditions, column_labels=ACTIONS, n_reported=students))
+    return _attempt(
+        test,
+        f"{len(conditions)} arm(s), {sum(map(sum, table))} help actions",
+        lambda: chi_square_independence(
+            table, row_labels=conditions, column_labels=ACTIONS, n_reported=students
+        ),
+    )
 
 
 def _alternative_distribution(log: _Log, sample: np.ndarray) -> ChiSquareResult | NotComputed:
@@ -948,17 +1049,29 @@ def _alternative_distribution(log: _Log, sample: np.ndarray) -> ChiSquareResult 
     alternative = np.bincount(log.decision_alternative[chosen], minlength=len(ACTIONS))
     table = [received.tolist(), alternative.tolist()]
     students = int((sample & (log.condition == POMDP)).sum())
-    return _attempt(test, f"{int(chosen.sum())} decisions", lambda: chi_square_independence(
-        table, row_labels=("received", "fixed policy"), column_labels=ACTIONS, n_reported=students))
+    return _attempt(
+        test,
+        f"{int(chosen.sum())} decisions",
+        lambda: chi_square_independence(
+            table,
+            row_labels=("received", "fixed policy"),
+            column_labels=ACTIONS,
+            n_reported=students,
+        ),
+    )
 
 
-def _policy_agreement(log: _Log, sample: np.ndarray, conditions: tuple[str, ...]) -> list[PolicyAgreement]:
+def _policy_agreement(
+    log: _Log, sample: np.ndarray, conditions: tuple[str, ...]
+) -> list[PolicyAgreement]:
     rows = []
     differs = log.decision_action != log.decision_alternative
     for arm in conditions:
         chosen = (sample & (log.condition == arm))[log.decision_student]
         decisions, differing = int(chosen.sum()), int((chosen & differs).sum())
-        rows.append(PolicyAgreement(arm, decisions, differing, differing / decisions if decisions else None))
+        rows.append(
+            PolicyAgreement(arm, decisions, differing, differing / decisions if decisions else None)
+        )
     return rows
 
 
@@ -966,8 +1079,12 @@ def _cases(log: _Log, order: np.ndarray) -> Rows[CaseAction]:
     """Student x action case rows for every student, in ``order``."""
     n_students, n_actions = len(log.ids), len(ACTIONS)
 
-    def per_cell(student: np.ndarray, action: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-        flat = np.bincount(student * n_actions + action, weights=weights, minlength=n_students * n_actions)
+    def per_cell(
+        student: np.ndarray, action: np.ndarray, weights: np.ndarray | None = None
+    ) -> np.ndarray:
+        flat = np.bincount(
+            student * n_actions + action, weights=weights, minlength=n_students * n_actions
+        )
         return flat.reshape(n_students, n_actions)[order].reshape(-1)
 
     followed = log.help_next_correct >= 0
@@ -975,31 +1092,41 @@ def _cases(log: _Log, order: np.ndarray) -> Rows[CaseAction]:
     received = per_cell(log.help_student, log.help_action).astype(np.int64)
     alternative = per_cell(log.decision_student, log.decision_alternative).astype(np.int64)
     next_attempts = per_cell(log.help_student[followed], log.help_action[followed]).astype(np.int64)
-    next_right = per_cell(log.help_student[followed], log.help_action[followed],
-                          log.help_next_correct[followed].astype(float)).astype(np.int64)
+    next_right = per_cell(
+        log.help_student[followed],
+        log.help_action[followed],
+        log.help_next_correct[followed].astype(float),
+    ).astype(np.int64)
     timed_count = per_cell(log.help_student[timed], log.help_action[timed])
-    timed_total = per_cell(log.help_student[timed], log.help_action[timed], log.help_seconds_before[timed])
+    timed_total = per_cell(
+        log.help_student[timed], log.help_action[timed], log.help_seconds_before[timed]
+    )
     with np.errstate(invalid="ignore", divide="ignore"):
         accuracy = np.where(next_attempts > 0, next_right / next_attempts, math.nan)
         before = np.where(timed_count > 0, timed_total / timed_count, math.nan)
     ids = np.array(log.ids, dtype=object)
-    return Rows(CaseAction, {
-        "student_id": np.repeat(ids[order], n_actions),
-        "condition": np.repeat(log.condition[order], n_actions),
-        "action": np.tile(np.array(ACTIONS, dtype=object), order.size),
-        "received": received,
-        "alternative": alternative,
-        "next_attempts": next_attempts,
-        "next_right": next_right,
-        "next_accuracy": accuracy,
-        "mean_seconds_before": before,
-    })
+    return Rows(
+        CaseAction,
+        {
+            "student_id": np.repeat(ids[order], n_actions),
+            "condition": np.repeat(log.condition[order], n_actions),
+            "action": np.tile(np.array(ACTIONS, dtype=object), order.size),
+            "received": received,
+            "alternative": alternative,
+            "next_attempts": next_attempts,
+            "next_right": next_right,
+            "next_accuracy": accuracy,
+            "mean_seconds_before": before,
+        },
+    )
 
 
 def _power(nlg_test: TTestResult | NotComputed) -> PowerResult | NotComputed:
     test = "children per arm for the observed nlg effect"
     if isinstance(nlg_test, NotComputed):
         return NotComputed(test, f"the nlg t-test was not computed ({nlg_test.reason})")
-    return _attempt(test, f"observed Cohen's d = {nlg_test.cohen_d:.4g}",
-                    lambda: n_per_arm_for_power(nlg_test.cohen_d, alpha=0.05, power=0.8))
-
+    return _attempt(
+        test,
+        f"observed Cohen's d = {nlg_test.cohen_d:.4g}",
+        lambda: n_per_arm_for_power(nlg_test.cohen_d, alpha=0.05, power=0.8),
+    )

@@ -292,12 +292,10 @@ def build_context(
     )
 
 
-
 def available_cores() -> int:
     return (
         len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     )
-
 
 
 @contextmanager

@@ -69,8 +69,15 @@ def plot_help_actions(rates: Sequence[ActionRate], conditions: Sequence[str], pa
         by_action = {r.action: r for r in rates if r.condition == arm}
         means = [by_action[a].mean if a in by_action else 0.0 for a in ACTIONS]
         sems = _err([by_action[a].sem if a in by_action else None for a in ACTIONS])
-        ax.bar(x + (i - (len(conditions) - 1) / 2) * width, means, width, yerr=sems, capsize=3,
-               label=arm, color=_colour(arm, i))
+        ax.bar(
+            x + (i - (len(conditions) - 1) / 2) * width,
+            means,
+            width,
+            yerr=sems,
+            capsize=3,
+            label=arm,
+            color=_colour(arm, i),
+        )
     ax.set_xticks(x, list(ACTIONS), rotation=20, ha="right")
     ax.set_ylabel("actions per student per session")
     ax.set_title("(a) Help actions by condition")
@@ -89,8 +96,19 @@ def plot_pre_post(summaries: Sequence[ScoreSummary], conditions: Sequence[str], 
         means = [rows[a].mean if a in rows else 0.0 for a in conditions]
         sems = _err([rows[a].sem if a in rows else None for a in conditions])
         colours = [_colour(a, i) for i, a in enumerate(conditions)]
-        ax.bar(x + (j - 0.5) * width, means, width, yerr=sems, capsize=3, color=colours, alpha=shade,
-               edgecolor="black", linewidth=0.6, hatch=hatch, label=measure)
+        ax.bar(
+            x + (j - 0.5) * width,
+            means,
+            width,
+            yerr=sems,
+            capsize=3,
+            color=colours,
+            alpha=shade,
+            edgecolor="black",
+            linewidth=0.6,
+            hatch=hatch,
+            label=measure,
+        )
     ax.set_xticks(x, list(conditions))
     ax.set_ylim(0, 1)
     ax.set_ylabel("test score")
@@ -99,8 +117,12 @@ def plot_pre_post(summaries: Sequence[ScoreSummary], conditions: Sequence[str], 
     return _save(fig, path)
 
 
-def plot_nlg(summaries: Sequence[ScoreSummary], students: Sequence[StudentMeasures],
-             conditions: Sequence[str], path: Path) -> Path:
+def plot_nlg(
+    summaries: Sequence[ScoreSummary],
+    students: Sequence[StudentMeasures],
+    conditions: Sequence[str],
+    path: Path,
+) -> Path:
     """Figure 3c: mean normalised learning gain by arm, with each student as a dot (small arms)."""
     fig = _figure((4.5, 4.2))
     ax = fig.add_subplot()
@@ -108,10 +130,22 @@ def plot_nlg(summaries: Sequence[ScoreSummary], students: Sequence[StudentMeasur
     rows = {s.condition: s for s in summaries if s.measure == "nlg"}
     means = [rows[a].mean if a in rows else 0.0 for a in conditions]
     sems = _err([rows[a].sem if a in rows else None for a in conditions])
-    ax.bar(x, means, 0.6, yerr=sems, capsize=4, color=[_colour(a, i) for i, a in enumerate(conditions)], alpha=0.8)
+    ax.bar(
+        x,
+        means,
+        0.6,
+        yerr=sems,
+        capsize=4,
+        color=[_colour(a, i) for i, a in enumerate(conditions)],
+        alpha=0.8,
+    )
     low, high = min([0.0, *means]), max([0.0, *means])
     for i, arm in enumerate(conditions):
-        values = [s.nlg for s in students if s.condition == arm and s.excluded is None and s.nlg is not None]
+        values = [
+            s.nlg
+            for s in students
+            if s.condition == arm and s.excluded is None and s.nlg is not None
+        ]
         if values:
             low, high = min(low, means[i] - sems[i]), max(high, means[i] + sems[i])
         if 0 < len(values) <= MAX_POINTS_PER_ARM:
@@ -128,7 +162,9 @@ def plot_nlg(summaries: Sequence[ScoreSummary], students: Sequence[StudentMeasur
     return _save(fig, path)
 
 
-def plot_sweep_factor(cells: Sequence[dict[str, Any]], factor: str, others: Sequence[str], path: Path) -> Path:
+def plot_sweep_factor(
+    cells: Sequence[dict[str, Any]], factor: str, others: Sequence[str], path: Path
+) -> Path:
     """A design sweep against one factor: Cohen's d with its 95% CI (left) and the children
     per arm for 80% power (right, log scale); one line per combination of the other factors."""
     fig = _figure((10, 4.2))
@@ -136,7 +172,9 @@ def plot_sweep_factor(cells: Sequence[dict[str, Any]], factor: str, others: Sequ
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for cell in cells:
         groups.setdefault(tuple(cell[o] for o in others), []).append(cell)
-    numeric = all(isinstance(c[factor], (int, float)) and not isinstance(c[factor], bool) for c in cells)
+    numeric = all(
+        isinstance(c[factor], (int, float)) and not isinstance(c[factor], bool) for c in cells
+    )
     order = sorted({c[factor] for c in cells}, key=lambda v: v if numeric else str(v))
     for i, (key, rows) in enumerate(groups.items()):
         rows = sorted(rows, key=lambda c: order.index(c[factor]))
@@ -146,7 +184,9 @@ def plot_sweep_factor(cells: Sequence[dict[str, Any]], factor: str, others: Sequ
         high = np.array([c["d_ci_high"] for c in rows], dtype=float)
         label = ", ".join(f"{o} = {v}" for o, v in zip(others, key, strict=True)) or None
         colour = OTHER_COLOURS[i % len(OTHER_COLOURS)] if len(groups) > 1 else ARM_COLOURS["pomdp"]
-        left.errorbar(x, d, yerr=[d - low, high - d], marker="o", capsize=3, color=colour, label=label)
+        left.errorbar(
+            x, d, yerr=[d - low, high - d], marker="o", capsize=3, color=colour, label=label
+        )
         needed = [np.nan if c["n_for_80"] is None else c["n_for_80"] for c in rows]
         right.plot(x, needed, marker="o", color=colour, label=label)
     left.axhline(0, color="black", linewidth=0.8)

@@ -46,14 +46,30 @@ from atpomdp.study.stats import (
 )
 from atpomdp.tutoring.events import Event
 
-__all__ = ["FIGURES", "analyze_events", "render_markdown", "write_analysis", "write_report", "write_tables"]
+__all__ = [
+    "FIGURES",
+    "analyze_events",
+    "render_markdown",
+    "write_analysis",
+    "write_report",
+    "write_tables",
+]
 
 REPORT_NAME = "report.md"
 #: The CSV tables go in this sub-folder, clear of an event log or study files in the same folder.
 TABLES_DIR = "tables"
 #: The CSV tables, by name (``tables/<name>.csv``).
-TABLE_NAMES = ("students", "help_counts", "action_rates", "scores", "tests", "chi_square",
-               "policy_agreement", "cases", "power")
+TABLE_NAMES = (
+    "students",
+    "help_counts",
+    "action_rates",
+    "scores",
+    "tests",
+    "chi_square",
+    "policy_agreement",
+    "cases",
+    "power",
+)
 #: Figure file names, keyed by the paper's panel.
 FIGURES = {"3a": "fig3a_help_actions.png", "3b": "fig3b_pre_post.png", "3c": "fig3c_nlg.png"}
 DASH = "—"
@@ -91,7 +107,9 @@ def write_figures(analysis: StudyAnalysis, out_dir: Path) -> dict[str, Path]:
     return {
         "3a": plots.plot_help_actions(analysis.action_rates, conditions, out_dir / FIGURES["3a"]),
         "3b": plots.plot_pre_post(analysis.score_summaries, conditions, out_dir / FIGURES["3b"]),
-        "3c": plots.plot_nlg(analysis.score_summaries, analysis.students, conditions, out_dir / FIGURES["3c"]),
+        "3c": plots.plot_nlg(
+            analysis.score_summaries, analysis.students, conditions, out_dir / FIGURES["3c"]
+        ),
     }
 
 
@@ -102,13 +120,11 @@ def write_tables(analysis: StudyAnalysis, out_dir: Path) -> dict[str, Path]:
     """Each table of the analysis as ``out_dir/tables/<name>.csv``; returns the paths by name."""
     tables: dict[str, tuple[list[str], Iterable[dict[str, Any]]]] = {
         "students": _dataclass_table(StudentMeasures, analysis.students),
-
         "action_rates": _dataclass_table(None, analysis.action_rates),
         "scores": _dataclass_table(None, analysis.score_summaries),
         "tests": _tests_table(analysis),
         "chi_square": _chi_square_table(analysis),
         "policy_agreement": _dataclass_table(None, analysis.policy_agreement),
-
         "power": _power_table(analysis.power),
     }
     folder = out_dir / TABLES_DIR
@@ -123,7 +139,9 @@ def write_tables(analysis: StudyAnalysis, out_dir: Path) -> dict[str, Path]:
     return {name: paths[name] for name in TABLE_NAMES}
 
 
-def _dataclass_table(kind: type | None, rows: Sequence[Any]) -> tuple[list[str], list[dict[str, Any]]]:
+def _dataclass_table(
+    kind: type | None, rows: Sequence[Any]
+) -> tuple[list[str], list[dict[str, Any]]]:
     """Columns and rows of a table of flat dataclass rows (read field by field: the rows hold
     plain values only, and a study can have hundreds of thousands of them)."""
     if kind is None and rows:
@@ -139,7 +157,13 @@ def _tests_table(analysis: StudyAnalysis) -> tuple[list[str], list[dict[str, Any
     columns = ["measure", "a", "b", "within", "kind", *_TTEST_COLUMNS, "apa", "not_computed"]
     rows = []
     for c in analysis.comparisons:
-        row: dict[str, Any] = {"measure": c.measure, "a": c.a, "b": c.b, "within": c.within, "kind": c.kind}
+        row: dict[str, Any] = {
+            "measure": c.measure,
+            "a": c.a,
+            "b": c.b,
+            "within": c.within,
+            "kind": c.kind,
+        }
         if isinstance(c.result, TTestResult):
             row.update(c.result.as_row(), apa=c.result.apa())
         else:
@@ -149,11 +173,24 @@ def _tests_table(analysis: StudyAnalysis) -> tuple[list[str], list[dict[str, Any
 
 
 def _chi_square_table(analysis: StudyAnalysis) -> tuple[list[str], list[dict[str, Any]]]:
-    columns = ["table", "statistic", "dof", "p_value", "n_observations", "n_reported", "cramers_v",
-               "min_expected", "dropped_columns", "apa", "not_computed"]
+    columns = [
+        "table",
+        "statistic",
+        "dof",
+        "p_value",
+        "n_observations",
+        "n_reported",
+        "cramers_v",
+        "min_expected",
+        "dropped_columns",
+        "apa",
+        "not_computed",
+    ]
     rows = []
-    for name, result in (("arm x action", analysis.action_distribution),
-                         ("pomdp received vs fixed policy", analysis.alternative_distribution)):
+    for name, result in (
+        ("arm x action", analysis.action_distribution),
+        ("pomdp received vs fixed policy", analysis.alternative_distribution),
+    ):
         if isinstance(result, ChiSquareResult):
             rows.append({"table": name, **result.as_row(), "apa": result.apa()})
         else:
@@ -178,7 +215,9 @@ def _write_csv(path: Path, columns: list[str], rows: Iterable[dict[str, Any]]) -
 
 def _write_columns_csv(path: Path, table: Rows[Any]) -> None:
     """A column table as CSV, written by Arrow (hundreds of thousands of rows in a large study)."""
-    columns = {name: pa.array(values, from_pandas=True) for name, values in table.columns.items()}  # NaN: empty
+    columns = {
+        name: pa.array(values, from_pandas=True) for name, values in table.columns.items()
+    }  # NaN: empty
     pyarrow.csv.write_csv(pa.table(columns), path, pyarrow.csv.WriteOptions(quoting_style="needed"))
 
 
@@ -228,8 +267,12 @@ def render_markdown(analysis: StudyAnalysis) -> str:
     lines += _learning_section(analysis)
     lines += _power_section(analysis)
     lines += _cases_section(analysis)
-    lines += ["## Files", "",
-              f"Tables as CSV in `{TABLES_DIR}/`: " + ", ".join(f"`{n}.csv`" for n in TABLE_NAMES) + ".", ""]
+    lines += [
+        "## Files",
+        "",
+        f"Tables as CSV in `{TABLES_DIR}/`: " + ", ".join(f"`{n}.csv`" for n in TABLE_NAMES) + ".",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -242,13 +285,29 @@ def _sample_section(analysis: StudyAnalysis) -> list[str]:
         attempts = sum(s.attempts for s in sample)
         right = sum(s.attempts_right for s in sample)
         sessions = [s.sessions for s in sample]
-        rows.append([
-            arm, str(len(everyone)), str(sum(s.excluded == PERFECT_PRETEST for s in everyone)), str(len(sample)),
-            _num(sum(sessions) / len(sessions), 1) if sessions else DASH,
-            str(attempts), _pct(right / attempts if attempts else None),
-        ])
-    lines += _table(["condition", "students in log", "perfect pretest (excluded)", "in sample",
-                     "sessions per student", "attempts", "attempt accuracy"], rows)
+        rows.append(
+            [
+                arm,
+                str(len(everyone)),
+                str(sum(s.excluded == PERFECT_PRETEST for s in everyone)),
+                str(len(sample)),
+                _num(sum(sessions) / len(sessions), 1) if sessions else DASH,
+                str(attempts),
+                _pct(right / attempts if attempts else None),
+            ]
+        )
+    lines += _table(
+        [
+            "condition",
+            "students in log",
+            "perfect pretest (excluded)",
+            "in sample",
+            "sessions per student",
+            "attempts",
+            "attempt accuracy",
+        ],
+        rows,
+    )
     excluded = analysis.excluded_count(PERFECT_PRETEST)
     lines.append(
         f"Normalised learning gain nlg = (post - pre) / (1 - pre). Students with a perfect pretest "
@@ -263,11 +322,20 @@ def _sample_section(analysis: StudyAnalysis) -> list[str]:
 
 
 def _actions_section(analysis: StudyAnalysis) -> list[str]:
-    lines = ["## Help actions (Figure 3a)", "", f"![Figure 3a]({FIGURES['3a']})", "",
-             "Bars in the figures are means over students; error bars are standard errors.", ""]
+    lines = [
+        "## Help actions (Figure 3a)",
+        "",
+        f"![Figure 3a]({FIGURES['3a']})",
+        "",
+        "Bars in the figures are means over students; error bars are standard errors.",
+        "",
+    ]
     rates = {(r.condition, r.action): r for r in analysis.action_rates}
-    header = ["action"] + [f"{arm}: per student per session (SD)" for arm in analysis.conditions] + \
-             [f"{arm}: total" for arm in analysis.conditions]
+    header = (
+        ["action"]
+        + [f"{arm}: per student per session (SD)" for arm in analysis.conditions]
+        + [f"{arm}: total" for arm in analysis.conditions]
+    )
     rows = []
     for action in (*ACTIONS, ALL_ACTIONS):
         cells = [action]
@@ -300,16 +368,24 @@ def _actions_section(analysis: StudyAnalysis) -> list[str]:
             f"smallest expected count {chi.min_expected:.1f})."
         )
         if chi.dropped_columns:
-            lines.append(f"Actions never given in any arm, left out of the table: {', '.join(chi.dropped_columns)}.")
+            lines.append(
+                f"Actions never given in any arm, left out of the table: {', '.join(chi.dropped_columns)}."
+            )
     else:
-        lines.append(f"Distribution of help actions between conditions: not computed: {chi.reason}.")
+        lines.append(
+            f"Distribution of help actions between conditions: not computed: {chi.reason}."
+        )
     lines.append("")
 
     lines.append("Decisions that differ from what the other condition's policy would have chosen:")
     lines.append("")
-    lines += _table(["condition", "decisions", "differing", "share"],
-                    [[p.condition, str(p.decisions), str(p.differing), _pct(p.share_differing)]
-                     for p in analysis.policy_agreement])
+    lines += _table(
+        ["condition", "decisions", "differing", "share"],
+        [
+            [p.condition, str(p.decisions), str(p.differing), _pct(p.share_differing)]
+            for p in analysis.policy_agreement
+        ],
+    )
     pomdp = next((p for p in analysis.policy_agreement if p.condition == POMDP), None)
     if pomdp is not None and pomdp.share_differing is not None:
         lines.append(
@@ -318,16 +394,26 @@ def _actions_section(analysis: StudyAnalysis) -> list[str]:
         )
     alt = analysis.alternative_distribution
     if isinstance(alt, ChiSquareResult):
-        lines.append(f"Actions received in the {POMDP} arm vs the {FIXED} policy's choices at the same decisions: {alt.apa()}.")
+        lines.append(
+            f"Actions received in the {POMDP} arm vs the {FIXED} policy's choices at the same decisions: {alt.apa()}."
+        )
     else:
-        lines.append(f"Actions received in the {POMDP} arm vs the {FIXED} policy's choices: not computed: {alt.reason}.")
+        lines.append(
+            f"Actions received in the {POMDP} arm vs the {FIXED} policy's choices: not computed: {alt.reason}."
+        )
     lines.append("")
     return lines
 
 
 def _learning_section(analysis: StudyAnalysis) -> list[str]:
-    lines = ["## Learning gains (Figures 3b and 3c)", "",
-             f"![Figure 3b]({FIGURES['3b']})", "", f"![Figure 3c]({FIGURES['3c']})", ""]
+    lines = [
+        "## Learning gains (Figures 3b and 3c)",
+        "",
+        f"![Figure 3b]({FIGURES['3b']})",
+        "",
+        f"![Figure 3c]({FIGURES['3c']})",
+        "",
+    ]
     summaries = {(s.condition, s.measure): s for s in analysis.score_summaries}
     rows = []
     for arm in analysis.conditions:
@@ -353,7 +439,9 @@ def _learning_section(analysis: StudyAnalysis) -> list[str]:
     lines.append("")
 
     if analysis.arms is None:
-        lines.append(f"Between-arm tests: not computed: {analysis.comparison('nlg', 'student').result.reason}.")  # type: ignore[union-attr]
+        lines.append(
+            f"Between-arm tests: not computed: {analysis.comparison('nlg', 'student').result.reason}."  # type: ignore[union-attr]
+        )
         lines.append("")
         return lines
     a, b = analysis.arms
@@ -370,7 +458,9 @@ def _learning_section(analysis: StudyAnalysis) -> list[str]:
     else:
         lines.append(f"- Student: {_ttest_sentence(student)}.")
     if isinstance(welch, TTestResult):
-        lines.append(f"- Welch {welch.apa()}; 95% CI of the difference [{welch.ci_low:.3f}, {welch.ci_high:.3f}].")
+        lines.append(
+            f"- Welch {welch.apa()}; 95% CI of the difference [{welch.ci_low:.3f}, {welch.ci_high:.3f}]."
+        )
     else:
         lines.append(f"- Welch: {_ttest_sentence(welch)}.")
     if isinstance(student, TTestResult):
@@ -405,9 +495,11 @@ def _cases_section(analysis: StudyAnalysis) -> list[str]:
     sample = analysis.sample
     attempts = sum(s.attempts for s in sample)
     right = sum(s.attempts_right for s in sample)
-    lines.append(f"Attempt accuracy of the whole sample: {_pct(right / attempts if attempts else None)} "
-                 f"({right:,} of {attempts:,} attempts). Every student is in `tables/students.csv` and `tables/cases.csv`; "
-                 "shown here, per condition: the most and least accurate student and the one given the most breaks.")
+    lines.append(
+        f"Attempt accuracy of the whole sample: {_pct(right / attempts if attempts else None)} "
+        f"({right:,} of {attempts:,} attempts). Every student is in `tables/students.csv` and `tables/cases.csv`; "
+        "shown here, per condition: the most and least accurate student and the one given the most breaks."
+    )
     lines.append("")
     break_counts = _received(analysis.cases, "break")
     for arm in analysis.conditions:
@@ -420,18 +512,29 @@ def _cases_section(analysis: StudyAnalysis) -> list[str]:
 def _received(cases: Rows[CaseAction], action: str) -> dict[str, int]:
     """How often each student received ``action`` (from the case table's columns)."""
     rows = cases.columns["action"] == action
-    return dict(zip(cases.columns["student_id"][rows].tolist(), cases.columns["received"][rows].tolist(), strict=True))
+    return dict(
+        zip(
+            cases.columns["student_id"][rows].tolist(),
+            cases.columns["received"][rows].tolist(),
+            strict=True,
+        )
+    )
 
 
-def _case_picks(students: list[StudentMeasures], break_counts: dict[str, int]) -> list[tuple[str, StudentMeasures]]:
+def _case_picks(
+    students: list[StudentMeasures], break_counts: dict[str, int]
+) -> list[tuple[str, StudentMeasures]]:
     if not students:
         return []
     picks: list[tuple[str, StudentMeasures]] = []
     best = max(students, key=lambda s: (s.attempt_accuracy or 0.0, s.student_id))
     worst = min(students, key=lambda s: (s.attempt_accuracy or 0.0, s.student_id))
     most_breaks = max(students, key=lambda s: (break_counts.get(s.student_id, 0), s.student_id))
-    for label, student in (("highest attempt accuracy", best), ("lowest attempt accuracy", worst),
-                           ("most breaks", most_breaks)):
+    for label, student in (
+        ("highest attempt accuracy", best),
+        ("lowest attempt accuracy", worst),
+        ("most breaks", most_breaks),
+    ):
         if all(student.student_id != p.student_id for _, p in picks):
             picks.append((label, student))
     return picks
@@ -458,8 +561,25 @@ def _case(label: str, student: StudentMeasures, rows: list[CaseAction]) -> list[
     ]
     if student.help_actions:
         lines += _table(
-            ["help", "received", "next attempts", "right after", "accuracy after", "attempt time before (s)"],
-            [[r.action, str(r.received), str(r.next_attempts), str(r.next_right), _pct(r.next_accuracy),
-              _num(r.mean_seconds_before, 1)] for r in rows if r.received],
+            [
+                "help",
+                "received",
+                "next attempts",
+                "right after",
+                "accuracy after",
+                "attempt time before (s)",
+            ],
+            [
+                [
+                    r.action,
+                    str(r.received),
+                    str(r.next_attempts),
+                    str(r.next_right),
+                    _pct(r.next_accuracy),
+                    _num(r.mean_seconds_before, 1),
+                ]
+                for r in rows
+                if r.received
+            ],
         )
     return lines

@@ -80,8 +80,6 @@ from atpomdp.tutoring.vocabulary import as_condition
 _INTERACTIVE = (HelpAction.INTERACTIVE_TUTORIAL, HelpAction.BREAK)
 
 
-
-
 @dataclass
 class StudyResult:
     """What :func:`run_study` produced: per-child outcomes and the event log.
@@ -100,7 +98,9 @@ class StudyResult:
 
     def _check_kept(self) -> None:
         if not self.events_kept:
-            raise RuntimeError("this study's events were written to its log as it ran, not kept in memory")
+            raise RuntimeError(
+                "this study's events were written to its log as it ran, not kept in memory"
+            )
 
     def log_pieces(self) -> Iterator[pa.Table | list[Event]]:
         """The log as it is kept: one table per block, or the one list of events."""
@@ -126,7 +126,6 @@ class StudyResult:
         if self._events and isinstance(self._events[0], pa.Table):
             return pa.concat_tables(self._events).unify_dictionaries()
         return events_to_table(self._events)
-
 
 
 # --------------------------------------------------------------------------- the reference path
@@ -319,12 +318,9 @@ def _run_chunk(
     return outcomes, store.events()
 
 
-
 def default_workers(n_students: int) -> int:
     """Processes worth starting: one per core, but only with at least 4 children each."""
     return max(1, min(available_cores(), n_students // 4))
-
-
 
 
 def run_reference(
@@ -451,7 +447,10 @@ def write_outputs(
     with EventLogWriter(events, log_format) as log:
         for piece in result.log_pieces():
             log.write(piece)
-    return {"events": events, **write_study_files(result, out_dir, log_seconds=log.seconds, events=log.rows)}
+    return {
+        "events": events,
+        **write_study_files(result, out_dir, log_seconds=log.seconds, events=log.rows),
+    }
 
 
 def write_study_files(

@@ -149,8 +149,9 @@ class TTestResult:
         return asdict(self)
 
 
-def paired_ttest(a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray,
-                 *, confidence: float = 0.95) -> TTestResult:
+def paired_ttest(
+    a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray, *, confidence: float = 0.95
+) -> TTestResult:
     """Paired t-test of ``a`` against ``b`` (one pair per student, in the same order)."""
     _check_confidence(confidence)
     x = _finite_sample(a, "first sample of the paired t-test", minimum=2)
@@ -176,17 +177,35 @@ def paired_ttest(a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarra
     d = mean_diff / sd
     d_low, d_high, method = _d_interval(t, df, math.sqrt(n), d, n, n, confidence, paired=True)
     return TTestResult(
-        test="paired", statistic=t, dof=float(df), p_value=_two_sided_p(t, df),
-        mean_a=float(x.mean()), mean_b=float(y.mean()), sd_a=float(x.std(ddof=1)), sd_b=float(y.std(ddof=1)),
+        test="paired",
+        statistic=t,
+        dof=float(df),
+        p_value=_two_sided_p(t, df),
+        mean_a=float(x.mean()),
+        mean_b=float(y.mean()),
+        sd_a=float(x.std(ddof=1)),
+        sd_b=float(y.std(ddof=1)),
         mean_difference=mean_diff,
-        ci_low=mean_diff - half, ci_high=mean_diff + half, confidence=confidence,
-        cohen_d=d, hedges_g=d * hedges_correction(df) if df >= 2 else None, d_ci_low=d_low, d_ci_high=d_high,
-        d_ci_method=method, n_a=n, n_b=n,
+        ci_low=mean_diff - half,
+        ci_high=mean_diff + half,
+        confidence=confidence,
+        cohen_d=d,
+        hedges_g=d * hedges_correction(df) if df >= 2 else None,
+        d_ci_low=d_low,
+        d_ci_high=d_high,
+        d_ci_method=method,
+        n_a=n,
+        n_b=n,
     )
 
 
-def independent_ttest(a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray,
-                      *, equal_var: bool, confidence: float = 0.95) -> TTestResult:
+def independent_ttest(
+    a: Sequence[float] | np.ndarray,
+    b: Sequence[float] | np.ndarray,
+    *,
+    equal_var: bool,
+    confidence: float = 0.95,
+) -> TTestResult:
     """Independent two-sample t-test: Student's (``equal_var=True``) or Welch's (``False``)."""
     _check_confidence(confidence)
     name = "Student" if equal_var else "Welch"
@@ -214,21 +233,38 @@ def independent_ttest(a: Sequence[float] | np.ndarray, b: Sequence[float] | np.n
     d = mean_diff / pooled_sd
     scale = math.sqrt(1 / n_a + 1 / n_b)
     t_pooled = d / scale
-    d_low, d_high, method = _d_interval(t_pooled, pooled_df, 1 / scale, d, n_a, n_b, confidence, paired=False)
+    d_low, d_high, method = _d_interval(
+        t_pooled, pooled_df, 1 / scale, d, n_a, n_b, confidence, paired=False
+    )
     return TTestResult(
-        test="student" if equal_var else "welch", statistic=t, dof=df, p_value=_two_sided_p(t, df),
-        mean_a=float(x.mean()), mean_b=float(y.mean()), sd_a=float(x.std(ddof=1)), sd_b=float(y.std(ddof=1)),
+        test="student" if equal_var else "welch",
+        statistic=t,
+        dof=df,
+        p_value=_two_sided_p(t, df),
+        mean_a=float(x.mean()),
+        mean_b=float(y.mean()),
+        sd_a=float(x.std(ddof=1)),
+        sd_b=float(y.std(ddof=1)),
         mean_difference=mean_diff,
-        ci_low=mean_diff - half, ci_high=mean_diff + half, confidence=confidence,
-        cohen_d=d, hedges_g=d * hedges_correction(pooled_df), d_ci_low=d_low, d_ci_high=d_high,
-        d_ci_method=method, n_a=n_a, n_b=n_b,
+        ci_low=mean_diff - half,
+        ci_high=mean_diff + half,
+        confidence=confidence,
+        cohen_d=d,
+        hedges_g=d * hedges_correction(pooled_df),
+        d_ci_low=d_low,
+        d_ci_high=d_high,
+        d_ci_method=method,
+        n_a=n_a,
+        n_b=n_b,
     )
 
 
 def hedges_correction(df: int) -> float:
     """Hedges' exact small-sample bias correction J(df) for a standardised mean difference."""
     if df < 2:
-        raise StatsError(f"Hedges' correction needs at least 2 degrees of freedom. Got {df} instead.")
+        raise StatsError(
+            f"Hedges' correction needs at least 2 degrees of freedom. Got {df} instead."
+        )
     return math.exp(special.gammaln(df / 2) - special.gammaln((df - 1) / 2)) / math.sqrt(df / 2)
 
 
@@ -236,8 +272,17 @@ def _two_sided_p(t: float, df: float) -> float:
     return float(2 * sps.t.sf(abs(t), df))
 
 
-def _d_interval(t: float, df: int, ncp_per_d: float, d: float, n_a: int, n_b: int,
-                confidence: float, *, paired: bool) -> tuple[float, float, str]:
+def _d_interval(
+    t: float,
+    df: int,
+    ncp_per_d: float,
+    d: float,
+    n_a: int,
+    n_b: int,
+    confidence: float,
+    *,
+    paired: bool,
+) -> tuple[float, float, str]:
     """Confidence interval of d: the noncentrality parameters whose t distributions put the
     observed t at the upper and lower tail quantiles, divided by ``ncp_per_d``."""
     tail = (1 - confidence) / 2
@@ -314,9 +359,13 @@ class ChiSquareResult:
 
     def as_row(self) -> dict[str, Any]:
         return {
-            "statistic": self.statistic, "dof": self.dof, "p_value": self.p_value,
-            "n_observations": self.n_observations, "n_reported": self.n_reported,
-            "cramers_v": self.cramers_v, "min_expected": self.min_expected,
+            "statistic": self.statistic,
+            "dof": self.dof,
+            "p_value": self.p_value,
+            "n_observations": self.n_observations,
+            "n_reported": self.n_reported,
+            "cramers_v": self.cramers_v,
+            "min_expected": self.min_expected,
             "dropped_columns": ";".join(self.dropped_columns),
         }
 
@@ -336,10 +385,14 @@ def chi_square_independence(
             f"(rows x columns as labelled). Got shape {table.shape} instead."
         )
     if not np.all(np.isfinite(table)) or np.any(table < 0) or np.any(table != np.round(table)):
-        raise StatsError(f"A contingency table holds counts (whole numbers >= 0). Got {table.tolist()} instead.")
+        raise StatsError(
+            f"A contingency table holds counts (whole numbers >= 0). Got {table.tolist()} instead."
+        )
     empty_rows = [label for label, row in zip(row_labels, table) if row.sum() == 0]
     if empty_rows:
-        raise StatsError(f"Every row of the contingency table needs a count. Rows {empty_rows} are all 0.")
+        raise StatsError(
+            f"Every row of the contingency table needs a count. Rows {empty_rows} are all 0."
+        )
     keep = table.sum(axis=0) > 0
     kept = table[:, keep]
     if kept.shape[0] < 2 or kept.shape[1] < 2:
@@ -399,22 +452,30 @@ class PowerResult:
 def two_sample_power(effect_size: float, n_per_arm: int, *, alpha: float = 0.05) -> float:
     """Power of the two-sided Student t-test with ``n_per_arm`` in each arm at effect ``d``."""
     if n_per_arm < 2:
-        raise StatsError(f"The power of a two-sample t-test needs at least 2 per arm. Got {n_per_arm} instead.")
+        raise StatsError(
+            f"The power of a two-sample t-test needs at least 2 per arm. Got {n_per_arm} instead."
+        )
     _check_probability("alpha", alpha)
     df = 2 * n_per_arm - 2
     critical = float(sps.t.ppf(1 - alpha / 2, df))
     noncentrality = abs(effect_size) * math.sqrt(n_per_arm / 2)
-    return float(sps.nct.sf(critical, df, noncentrality) + sps.nct.cdf(-critical, df, noncentrality))
+    return float(
+        sps.nct.sf(critical, df, noncentrality) + sps.nct.cdf(-critical, df, noncentrality)
+    )
 
 
-def n_per_arm_for_power(effect_size: float, *, alpha: float = 0.05, power: float = 0.8) -> PowerResult:
+def n_per_arm_for_power(
+    effect_size: float, *, alpha: float = 0.05, power: float = 0.8
+) -> PowerResult:
     """The fewest children per arm for a two-sided two-sample t-test to detect ``effect_size``
     (Cohen's d) at ``alpha`` with at least ``power``: d = 0.5 needs 64 per arm."""
     _check_probability("alpha", alpha)
     _check_probability("power", power)
     d = abs(float(effect_size))
     if not math.isfinite(d) or d == 0.0:
-        raise StatsError(f"The effect size to detect must be a finite, non-zero Cohen's d. Got {effect_size!r} instead.")
+        raise StatsError(
+            f"The effect size to detect must be a finite, non-zero Cohen's d. Got {effect_size!r} instead."
+        )
     # Start from the normal approximation, then step to the exact smallest n.
     z = float(sps.norm.ppf(1 - alpha / 2) + sps.norm.ppf(power))
     n = max(2, math.ceil(2 * (z / d) ** 2))
@@ -427,8 +488,13 @@ def n_per_arm_for_power(effect_size: float, *, alpha: float = 0.05, power: float
         n += 1
     while n > 2 and two_sample_power(d, n - 1, alpha=alpha) >= power:
         n -= 1
-    return PowerResult(effect_size=d, alpha=alpha, power=power, n_per_arm=n,
-                       achieved_power=two_sample_power(d, n, alpha=alpha))
+    return PowerResult(
+        effect_size=d,
+        alpha=alpha,
+        power=power,
+        n_per_arm=n,
+        achieved_power=two_sample_power(d, n, alpha=alpha),
+    )
 
 
 # --------------------------------------------------------------------------- validation
@@ -437,12 +503,16 @@ def n_per_arm_for_power(effect_size: float, *, alpha: float = 0.05, power: float
 def _finite_sample(values: Sequence[float] | np.ndarray, what: str, *, minimum: int) -> np.ndarray:
     x = np.asarray(values, dtype=float)
     if x.ndim != 1:
-        raise StatsError(f"The {what} must be a flat list of numbers. Got an array of shape {x.shape} instead.")
+        raise StatsError(
+            f"The {what} must be a flat list of numbers. Got an array of shape {x.shape} instead."
+        )
     if x.size < minimum:
         raise StatsError(f"The {what} needs at least {minimum} values. Got {x.size} instead.")
     bad = np.flatnonzero(~np.isfinite(x))
     if bad.size:
-        raise StatsError(f"The {what} must hold finite numbers. Got {x[bad[0]]} at position {int(bad[0])} instead.")
+        raise StatsError(
+            f"The {what} must hold finite numbers. Got {x[bad[0]]} at position {int(bad[0])} instead."
+        )
     return x
 
 

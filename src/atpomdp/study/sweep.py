@@ -91,15 +91,21 @@ def _check_setting(name: str, value: Any, where: str) -> Any:
             raise GridError(f"{where}: '{name}' is too large. Got {shown(value)} instead.")
         value = float(value)
     if type(value) is not expected:
-        raise GridError(f"{where}: '{name}' must be a {expected.__name__}. Got {shown(value)} instead.")
+        raise GridError(
+            f"{where}: '{name}' must be a {expected.__name__}. Got {shown(value)} instead."
+        )
     if name in ("per_arm", "sessions") and value < (2 if name == "per_arm" else 1):
-        raise GridError(f"{where}: '{name}' must be at least {2 if name == 'per_arm' else 1}. Got {value!r} instead.")
+        raise GridError(
+            f"{where}: '{name}' must be at least {2 if name == 'per_arm' else 1}. Got {value!r} instead."
+        )
     if name in ("learning_rate", "minutes") and not (math.isfinite(value) and value > 0):
         raise GridError(f"{where}: '{name}' must be a positive number. Got {value!r} instead.")
     if name == "variation" and not 0.0 <= value < 1.0:
         raise GridError(f"{where}: 'variation' must be in [0, 1). Got {value!r} instead.")
     if name == "difficulty" and value not in DIFFICULTIES:
-        raise GridError(f"{where}: 'difficulty' must be one of {', '.join(DIFFICULTIES)}. Got {value!r} instead.")
+        raise GridError(
+            f"{where}: 'difficulty' must be one of {', '.join(DIFFICULTIES)}. Got {value!r} instead."
+        )
     return value
 
 
@@ -116,17 +122,25 @@ def _yaml_data(text: str, origin: str) -> tuple[yaml.MappingNode, Any]:
     """The grid's root node (for line numbers) and its data; aliases are refused (a grid needs
     none, and nested aliases expand exponentially), as is any malformed YAML."""
     if len(text) > MAX_GRID_CHARS:
-        raise GridError(f"{origin}: longer than {MAX_GRID_CHARS} characters; a grid is a few lines.")
+        raise GridError(
+            f"{origin}: longer than {MAX_GRID_CHARS} characters; a grid is a few lines."
+        )
     try:
         depth = 0
         for event in yaml.parse(text, Loader=yaml.SafeLoader):
-            depth += isinstance(event, yaml.CollectionStartEvent) - isinstance(event, yaml.CollectionEndEvent)
+            depth += isinstance(event, yaml.CollectionStartEvent) - isinstance(
+                event, yaml.CollectionEndEvent
+            )
             if depth > MAX_GRID_DEPTH:
                 line = event.start_mark.line + 1 if event.start_mark else 1
-                raise GridError(f"{origin}, line {line}: nested more than {MAX_GRID_DEPTH} levels deep.")
+                raise GridError(
+                    f"{origin}, line {line}: nested more than {MAX_GRID_DEPTH} levels deep."
+                )
             if isinstance(event, yaml.AliasEvent):
                 line = event.start_mark.line + 1 if event.start_mark else 1
-                raise GridError(f"{origin}, line {line}: YAML aliases (*name) are not allowed in a grid.")
+                raise GridError(
+                    f"{origin}, line {line}: YAML aliases (*name) are not allowed in a grid."
+                )
         root = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.safe_load(text) if isinstance(root, yaml.MappingNode) else None
     except GridError:
@@ -146,7 +160,11 @@ def parse_grid(text: str, origin: str = "<grid>", *, base_dir: Path | None = Non
     """Read and validate a grid (see the module docstring); parameter files are resolved
     against ``base_dir`` (the grid file's folder)."""
     root, data = _yaml_data(text, origin)
-    lines = {key.value: key.start_mark.line + 1 for key, _ in root.value if isinstance(key, yaml.ScalarNode)}
+    lines = {
+        key.value: key.start_mark.line + 1
+        for key, _ in root.value
+        if isinstance(key, yaml.ScalarNode)
+    }
     unknown = sorted(str(key) for key in set(data) - {"seeds", "base", "axes", "solver_time_limit"})
     if unknown:
         raise GridError(
@@ -161,8 +179,10 @@ def parse_grid(text: str, origin: str = "<grid>", *, base_dir: Path | None = Non
     if isinstance(seeds, int) and not isinstance(seeds, bool) and 0 < seeds <= MAX_SEEDS:
         seeds = list(range(seeds))
     if (
-        not isinstance(seeds, list) or not 0 < len(seeds) <= MAX_SEEDS
-        or any(type(s) is not int or s < 0 for s in seeds) or len(set(seeds)) != len(seeds)
+        not isinstance(seeds, list)
+        or not 0 < len(seeds) <= MAX_SEEDS
+        or any(type(s) is not int or s < 0 for s in seeds)
+        or len(set(seeds)) != len(seeds)
     ):
         raise GridError(
             f"{where('seeds')}: must be a count or a list of distinct integers >= 0 (at most {MAX_SEEDS}). "
@@ -172,23 +192,35 @@ def parse_grid(text: str, origin: str = "<grid>", *, base_dir: Path | None = Non
     axes = data.get("axes") or {}
     for field, mapping in (("base", base), ("axes", axes)):
         if not isinstance(mapping, dict):
-            raise GridError(f"{where(field)}: must be a mapping of settings. Got {shown(mapping)} instead.")
+            raise GridError(
+                f"{where(field)}: must be a mapping of settings. Got {shown(mapping)} instead."
+            )
         for name in mapping:
             if name not in SETTINGS:
-                raise GridError(f"{where(field)}: unknown setting {shown(name)} (settings: {', '.join(SETTINGS)}).")
+                raise GridError(
+                    f"{where(field)}: unknown setting {shown(name)} (settings: {', '.join(SETTINGS)})."
+                )
     settings = dict(SETTINGS)
     for name, value in base.items():
         settings[name] = _check_setting(name, value, where("base"))
     levels: dict[str, list[Any]] = {}
     for name, values in axes.items():
         if not isinstance(values, list) or not values:
-            raise GridError(f"{where('axes')}: '{name}' must be a non-empty list of values. Got {shown(values)} instead.")
+            raise GridError(
+                f"{where('axes')}: '{name}' must be a non-empty list of values. Got {shown(values)} instead."
+            )
         levels[name] = [_check_setting(name, v, where("axes")) for v in values]
     if math.prod(len(values) for values in levels.values()) > MAX_CELLS:
         raise GridError(f"{where('axes')}: the axes make more than {MAX_CELLS} cells.")
     time_limit = data.get("solver_time_limit", DEFAULT_TIME_LIMIT)
-    if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) or not 0 < time_limit < 2**53:
-        raise GridError(f"{where('solver_time_limit')}: must be a positive number. Got {shown(time_limit)} instead.")
+    if (
+        isinstance(time_limit, bool)
+        or not isinstance(time_limit, (int, float))
+        or not 0 < time_limit < 2**53
+    ):
+        raise GridError(
+            f"{where('solver_time_limit')}: must be a positive number. Got {shown(time_limit)} instead."
+        )
     sources: dict[tuple[str, str], str] = {}  # each parameter file is checked once
     cells = []
     for combination in itertools.product(*levels.values()):
@@ -239,7 +271,11 @@ class Task:
 
 
 def tasks_of(grid: Grid) -> list[Task]:
-    return [Task(i, cell, seed, grid.solver_time_limit) for i, cell in enumerate(grid.cells) for seed in grid.seeds]
+    return [
+        Task(i, cell, seed, grid.solver_time_limit)
+        for i, cell in enumerate(grid.cells)
+        for seed in grid.seeds
+    ]
 
 
 def solve_planner(planner: str, time_limit: float) -> AlphaVectorPolicy:
@@ -251,9 +287,16 @@ def run_task(task: Task, policy: AlphaVectorPolicy) -> dict[str, Any]:
     """Simulate one (cell, seed) and summarise it (the numbers of one row of the results)."""
     cell = task.cell
     config = StudyConfig(
-        per_arm=cell["per_arm"], sessions=cell["sessions"], minutes=cell["minutes"],
-        planner_params=cell["planner"], student_params=cell["students"], seed=task.seed,
-        variation=cell["variation"], difficulty=cell["difficulty"], engine="vectorized", workers=1,
+        per_arm=cell["per_arm"],
+        sessions=cell["sessions"],
+        minutes=cell["minutes"],
+        planner_params=cell["planner"],
+        student_params=cell["students"],
+        seed=task.seed,
+        variation=cell["variation"],
+        difficulty=cell["difficulty"],
+        engine="vectorized",
+        workers=1,
         solver_time_limit=task.solver_time_limit,
     )
     context = build_context(config, policy)
@@ -261,9 +304,13 @@ def run_task(task: Task, policy: AlphaVectorPolicy) -> dict[str, Any]:
     if cell["learning_rate"] != 1.0:
         scaled = [min(1.0, p * cell["learning_rate"]) for p in students.prob_knowledge_gain]
         try:
-            students = type(students).model_validate({**students.model_dump(), "prob_knowledge_gain": scaled})
+            students = type(students).model_validate(
+                {**students.model_dump(), "prob_knowledge_gain": scaled}
+            )
         except ValueError as exc:
-            raise StudyConfigError("learning_rate", f"scaling the children's learning rate: {exc}") from None
+            raise StudyConfigError(
+                "learning_rate", f"scaling the children's learning rate: {exc}"
+            ) from None
     context = replace(context, population=replace(context.population, params=students))
     result = run_study(config, context=context, on_events=lambda table: None)
     row: dict[str, Any] = {"task": task.key, "cell": task.cell_index, "seed": task.seed, **cell}
@@ -276,7 +323,9 @@ def run_task(task: Task, policy: AlphaVectorPolicy) -> dict[str, Any]:
         row[f"n_{arm}"] = int(nlg[arm].size)
     try:
         test = independent_ttest(nlg["pomdp"], nlg["fixed"], equal_var=True)
-        row.update(d=test.cohen_d, d_ci_low=test.d_ci_low, d_ci_high=test.d_ci_high, p_value=test.p_value)
+        row.update(
+            d=test.cohen_d, d_ci_low=test.d_ci_low, d_ci_high=test.d_ci_high, p_value=test.p_value
+        )
     except StatsError:
         row.update(d=math.nan, d_ci_low=math.nan, d_ci_high=math.nan, p_value=math.nan)
     row.update(effect_summary(row["d"]))
@@ -305,8 +354,12 @@ class Executor:
 
     name = "local"
 
-    def map_unordered(self, fn: Callable[..., Any], args: Sequence[tuple[Any, ...]],
-                      on_result: Callable[[int, Any], None]) -> None:
+    def map_unordered(
+        self,
+        fn: Callable[..., Any],
+        args: Sequence[tuple[Any, ...]],
+        on_result: Callable[[int, Any], None],
+    ) -> None:
         for i, item in enumerate(args):
             on_result(i, fn(*item))
 
@@ -324,8 +377,12 @@ class DaskExecutor(Executor):
         self.name = f"dask://{address}"
         self.client = Client(address, set_as_default=False, timeout="30s")
 
-    def map_unordered(self, fn: Callable[..., Any], args: Sequence[tuple[Any, ...]],
-                      on_result: Callable[[int, Any], None]) -> None:
+    def map_unordered(
+        self,
+        fn: Callable[..., Any],
+        args: Sequence[tuple[Any, ...]],
+        on_result: Callable[[int, Any], None],
+    ) -> None:
         from distributed import as_completed
 
         if not args:
@@ -344,7 +401,9 @@ class DaskExecutor(Executor):
                     scattered.append(value)
             submitted.append(self.client.submit(fn, *scattered, pure=False))
         index = {future.key: i for i, future in enumerate(submitted)}
-        with self.client.as_current():  # as_completed finds its client here, not as the process default
+        with (
+            self.client.as_current()
+        ):  # as_completed finds its client here, not as the process default
             for future in as_completed(submitted):
                 on_result(index[future.key], future.result())
 
@@ -357,7 +416,7 @@ def make_executor(spec: str) -> Executor:
     if spec == "local":
         return Executor()
     if spec.startswith("dask://"):
-        return DaskExecutor(spec[len("dask://"):])
+        return DaskExecutor(spec[len("dask://") :])
     raise ValueError(f"The executor must be 'local' or 'dask://HOST:PORT'. Got {spec!r} instead.")
 
 
@@ -402,7 +461,9 @@ def _policies(grid: Grid, out_dir: Path, executor: Executor) -> dict[str, AlphaV
         tmp.replace(path)
         policies[planner] = policy
 
-    executor.map_unordered(solve_planner, [(planner, grid.solver_time_limit) for planner, _ in missing], keep)
+    executor.map_unordered(
+        solve_planner, [(planner, grid.solver_time_limit) for planner, _ in missing], keep
+    )
     return policies
 
 
@@ -434,7 +495,9 @@ def run_sweep(
         if on_result is not None:
             on_result(row)
 
-    executor.map_unordered(run_task, [(task, policies[task.cell["planner"]]) for task in todo], record)
+    executor.map_unordered(
+        run_task, [(task, policies[task.cell["planner"]]) for task in todo], record
+    )
     return [done[task.key] for task in tasks]
 
 
@@ -465,12 +528,21 @@ def summarize_cells(grid: Grid, results: Iterable[dict[str, Any]]) -> list[dict[
     return out
 
 
-
 # --------------------------------------------------------------------------- the report
 
 #: The per-cell table's columns (after the swept factors).
-CELL_COLUMNS = ("seeds", "per_arm", "nlg_pomdp", "nlg_fixed", "d", "d_sd", "d_ci_low", "d_ci_high",
-                "power_at_14", "n_for_80")
+CELL_COLUMNS = (
+    "seeds",
+    "per_arm",
+    "nlg_pomdp",
+    "nlg_fixed",
+    "d",
+    "d_sd",
+    "d_ci_low",
+    "d_ci_high",
+    "power_at_14",
+    "n_for_80",
+)
 
 
 def cell_text(value: Any) -> str:
@@ -497,20 +569,37 @@ def write_sweep_report(grid: Grid, results: list[dict[str, Any]], out_dir: Path)
         with (out_dir / "results.csv").open("w", newline="") as f:
             writer = csv.DictWriter(f, list(results[0]))
             writer.writeheader()
-            writer.writerows({k: ("" if v is None else v) for k, v in row.items()} for row in results)
+            writer.writerows(
+                {k: ("" if v is None else v) for k, v in row.items()} for row in results
+            )
     figures = []
     for factor in grid.factors:
         if len({repr(cell[factor]) for cell in grid.cells}) > 1:
-            figures.append(plot_sweep_factor(cells, factor, [f for f in grid.factors if f != factor],
-                                             out_dir / f"sweep_{factor}.png"))
-    lines = ["# Design sweep", "",
-             (f"{len(grid.cells)} cell(s) x {len(grid.seeds)} seed(s) (seeds {', '.join(map(str, grid.seeds))}); "
-             "d is Cohen's d of nlg, POMDP minus fixed (positive: the POMDP arm learned more), "
-             "averaged over the seeds; 95% CI: the mean of the seeds' per-study intervals; "
-             f"power at the paper's {PAPER_PER_ARM} per arm and the n per arm for {POWER:.0%} power "
-             f"(two-sided, alpha {ALPHA}) to detect that |d|, in either direction."), "",
-             "Shared settings: " + ", ".join(f"{k} = {v}" for k, v in grid.cells[0].items() if k not in grid.factors)
-             if grid.cells else "", ""]
+            figures.append(
+                plot_sweep_factor(
+                    cells,
+                    factor,
+                    [f for f in grid.factors if f != factor],
+                    out_dir / f"sweep_{factor}.png",
+                )
+            )
+    lines = [
+        "# Design sweep",
+        "",
+        (
+            f"{len(grid.cells)} cell(s) x {len(grid.seeds)} seed(s) (seeds {', '.join(map(str, grid.seeds))}); "
+            "d is Cohen's d of nlg, POMDP minus fixed (positive: the POMDP arm learned more), "
+            "averaged over the seeds; 95% CI: the mean of the seeds' per-study intervals; "
+            f"power at the paper's {PAPER_PER_ARM} per arm and the n per arm for {POWER:.0%} power "
+            f"(two-sided, alpha {ALPHA}) to detect that |d|, in either direction."
+        ),
+        "",
+        "Shared settings: "
+        + ", ".join(f"{k} = {v}" for k, v in grid.cells[0].items() if k not in grid.factors)
+        if grid.cells
+        else "",
+        "",
+    ]
     header = [*columns]
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "|".join("---" for _ in header) + "|")

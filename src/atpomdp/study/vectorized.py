@@ -290,7 +290,9 @@ def _draw_children(
         knowledge=knowledge,
         engagement=engagement,
         attempt_kind=np.full(n, A0R, dtype=np.int64),
-        belief=rules.initial_beliefs(context.planner_params, pre_level, settings.initial_confidence),
+        belief=rules.initial_beliefs(
+            context.planner_params, pre_level, settings.initial_confidence
+        ),
         history=np.full((n, 64), np.inf),
         counts=zeros.copy(),
         next_help=zeros.copy(),
@@ -328,7 +330,9 @@ def _start_session(b: _Block, s: _Session) -> None:
     b.last_action = np.zeros(n, dtype=np.int64)
     b.active = np.ones(n, dtype=bool)
     s.recorder.add(_START, everyone, s.number, np.full(n, s.start_ms))
-    s.recorder.add(_PROBLEM, everyone, s.number, np.full(n, s.start_ms), index=b.problem_index.copy())
+    s.recorder.add(
+        _PROBLEM, everyone, s.number, np.full(n, s.start_ms), index=b.problem_index.copy()
+    )
 
 
 def _end(b: _Block, s: _Session, stop: np.ndarray, mid_problem: np.ndarray) -> None:
@@ -359,22 +363,35 @@ def _attempt(b: _Block, s: _Session, rows: np.ndarray) -> np.ndarray:
     b.elapsed[rows] += np.round(seconds * 1000.0).astype(np.int64)
     if int(b.counts[rows].max()) + 1 >= b.history.shape[1]:
         b.history = np.concatenate([b.history, np.full(b.history.shape, np.inf)], axis=1)
-    speed = rules.classify_speeds(b.history[rows], b.counts[rows], seconds, s.context.settings.speed)
+    speed = rules.classify_speeds(
+        b.history[rows], b.counts[rows], seconds, s.context.settings.speed
+    )
     b.history[rows] = rules.insert_times(b.history[rows], seconds)
     b.counts[rows] += 1
     b.attempts[rows] += 1
     b.right_attempts[rows] += correct
     now = s.start_ms + b.elapsed[rows]
     s.recorder.add(
-        _ATTEMPT, rows, s.number, now,
-        correct=correct, seconds=seconds, attempt=b.attempt[rows].copy(), speed=speed,
+        _ATTEMPT,
+        rows,
+        s.number,
+        now,
+        correct=correct,
+        seconds=seconds,
+        attempt=b.attempt[rows].copy(),
+        speed=speed,
     )
     observation = rules.observation_indices(correct, speed, len(s.context.planner_params.speed_obs))
     b.belief[rows] = rules.update_beliefs(
         s.context.planner_model, b.belief[rows], b.last_action[rows], observation
     )
     s.recorder.add(
-        _OBSERVATION, rows, s.number, now, observation=observation, action=b.last_action[rows].copy()
+        _OBSERVATION,
+        rows,
+        s.number,
+        now,
+        observation=observation,
+        action=b.last_action[rows].copy(),
     )
     b.next_help[rows] = rules.fixed_after_attempt(b.next_help[rows], correct)
     return correct
@@ -393,7 +410,11 @@ def _move_on(b: _Block, s: _Session, rows: np.ndarray, correct: np.ndarray) -> n
     b.attempt[moving] = 1
     b.last_action[moving] = HelpAction.NO_ACTION
     s.recorder.add(
-        _PROBLEM, moving, s.number, s.start_ms + b.elapsed[moving], index=b.problem_index[moving].copy()
+        _PROBLEM,
+        moving,
+        s.number,
+        s.start_ms + b.elapsed[moving],
+        index=b.problem_index[moving].copy(),
     )
     again = rows[~done]
     b.attempt[again] += 1
@@ -427,8 +448,13 @@ def _give_help(b: _Block, s: _Session, deciding: np.ndarray) -> None:
     alternative = np.where(in_pomdp, fixed_choice, pomdp_choice)
     now = s.start_ms + b.elapsed[deciding]
     s.recorder.add(
-        _DECISION, deciding, s.number, now,
-        action=action, alternative=alternative, attempt=b.attempt[deciding].copy(),
+        _DECISION,
+        deciding,
+        s.number,
+        now,
+        action=action,
+        alternative=alternative,
+        attempt=b.attempt[deciding].copy(),
     )
     s.recorder.add(_HELP, deciding, s.number, now, action=action)
     b.help_actions[deciding] += 1
@@ -686,15 +712,35 @@ def block_table(block: BlockResult, labels: tuple[list[str], list[str]]) -> pa.T
     attempt_row = kind == _ATTEMPT
     test_row = (kind == _PRE) | (kind == _POST)
     type_code = np.select(
-        [kind == _PRE, kind == _POST, kind == _START, shown, attempt_row & (r.get("correct", -1) == 1),
-         attempt_row, kind == _OBSERVATION, kind == _DECISION, kind == _HELP, kind == _END],
+        [
+            kind == _PRE,
+            kind == _POST,
+            kind == _START,
+            shown,
+            attempt_row & (r.get("correct", -1) == 1),
+            attempt_row,
+            kind == _OBSERVATION,
+            kind == _DECISION,
+            kind == _HELP,
+            kind == _END,
+        ],
         list(range(10)),
     )
-    type_names = [str(t) for t in (
-        EventType.PRETEST, EventType.POSTTEST, EventType.SESSION_START, EventType.PROBLEM_SHOWN,
-        EventType.ATTEMPT_RIGHT, EventType.ATTEMPT_WRONG, EventType.OBSERVATION, EventType.DECISION,
-        EventType.HELP_STARTED, EventType.SESSION_END,
-    )]
+    type_names = [
+        str(t)
+        for t in (
+            EventType.PRETEST,
+            EventType.POSTTEST,
+            EventType.SESSION_START,
+            EventType.PROBLEM_SHOWN,
+            EventType.ATTEMPT_RIGHT,
+            EventType.ATTEMPT_WRONG,
+            EventType.OBSERVATION,
+            EventType.DECISION,
+            EventType.HELP_STARTED,
+            EventType.SESSION_END,
+        )
+    ]
 
     def column(name: str, where: np.ndarray, kind_: pa.DataType) -> pa.Array:
         values = r[name] if name in r else np.zeros(n, dtype=np.int64)
@@ -706,17 +752,24 @@ def block_table(block: BlockResult, labels: tuple[list[str], list[str]]) -> pa.T
     fields: dict[str, pa.Array] = {}
     # Test points: the accuracy and strategy lists of the pre- and posttest rows.
     for name in ("accuracy", "strategy"):
-        points = np.where((kind == _PRE)[test_row, None], c[f"pre_{name}"][student[test_row]],
-                          c[f"post_{name}"][student[test_row]])
+        points = np.where(
+            (kind == _PRE)[test_row, None],
+            c[f"pre_{name}"][student[test_row]],
+            c[f"post_{name}"][student[test_row]],
+        )
         width = points.shape[1]
         offsets = np.concatenate([[0], np.cumsum(np.where(test_row, width, 0))]).astype(np.int32)
         fields[name] = pa.ListArray.from_arrays(
-            pa.array(offsets), pa.array(points.reshape(-1).astype(np.int64)), mask=pa.array(~test_row)
+            pa.array(offsets),
+            pa.array(points.reshape(-1).astype(np.int64)),
+            mask=pa.array(~test_row),
         )
     score = np.where(kind == _PRE, c["pre_score"][student], c["post_score"][student])
     fields["score"] = pa.array(np.where(test_row, score, 0.0), pa.float64(), mask=~test_row)
     start = kind == _START
-    fields["pretest_level"] = pa.array(np.where(start, c["pre_level"][student], 0), pa.int64(), mask=~start)
+    fields["pretest_level"] = pa.array(
+        np.where(start, c["pre_level"][student], 0), pa.int64(), mask=~start
+    )
     level = np.array([p.level for p in problems], dtype=np.int64)
     dividend = np.array([p.dividend for p in problems], dtype=np.int64)
     divisor = np.array([p.divisor for p in problems], dtype=np.int64)
@@ -728,18 +781,28 @@ def block_table(block: BlockResult, labels: tuple[list[str], list[str]]) -> pa.T
     decision = kind == _DECISION
     fields["attempt"] = column("attempt", attempt_row | decision, pa.int64())
     seconds = r["seconds"] if "seconds" in r else np.zeros(n)
-    fields["seconds"] = pa.array(np.where(attempt_row, seconds, 0.0), pa.float64(), mask=~attempt_row)
-    fields["speed"] = label(r.get("speed", np.zeros(n, dtype=np.int64)), attempt_row, list(_SPEED_LABELS))
+    fields["seconds"] = pa.array(
+        np.where(attempt_row, seconds, 0.0), pa.float64(), mask=~attempt_row
+    )
+    fields["speed"] = label(
+        r.get("speed", np.zeros(n, dtype=np.int64)), attempt_row, list(_SPEED_LABELS)
+    )
     observation = kind == _OBSERVATION
     observation_names = [f"{right}-{speed}" for right in correctness for speed in speeds]
-    fields["observation"] = label(r.get("observation", np.zeros(n, dtype=np.int64)), observation, observation_names)
+    fields["observation"] = label(
+        r.get("observation", np.zeros(n, dtype=np.int64)), observation, observation_names
+    )
     action_names = [a.label for a in HelpAction]
     acted = observation | decision | (kind == _HELP)
     fields["action"] = label(r.get("action", np.zeros(n, dtype=np.int64)), acted, action_names)
-    fields["alternative_action"] = label(r.get("alternative", np.zeros(n, dtype=np.int64)), decision, action_names)
+    fields["alternative_action"] = label(
+        r.get("alternative", np.zeros(n, dtype=np.int64)), decision, action_names
+    )
     end = kind == _END
     fields["reason"] = label(np.zeros(n, dtype=np.int64), end, ["time limit"])
-    fields["mid_problem"] = pa.array(np.where(end, r.get("mid_problem", 0), 0).astype(bool), mask=~end)
+    fields["mid_problem"] = pa.array(
+        np.where(end, r.get("mid_problem", 0), 0).astype(bool), mask=~end
+    )
     info = pa.StructArray.from_arrays(
         [fields.get(f.name, pa.nulls(n, f.type)) for f in OTHER_INFO], fields=list(OTHER_INFO)
     )
@@ -747,7 +810,9 @@ def block_table(block: BlockResult, labels: tuple[list[str], list[str]]) -> pa.T
     condition_code = np.array([conditions.index(x) for x in block.conditions], dtype=np.int32)
     return pa.Table.from_arrays(
         [
-            pa.DictionaryArray.from_arrays(pa.array(student.astype(np.int32)), pa.array(block.student_ids)),
+            pa.DictionaryArray.from_arrays(
+                pa.array(student.astype(np.int32)), pa.array(block.student_ids)
+            ),
             pa.DictionaryArray.from_arrays(pa.array(condition_code[student]), pa.array(conditions)),
             pa.array(r["session"].astype(np.int32)),
             pa.array(r["timestamp"]),
@@ -755,7 +820,9 @@ def block_table(block: BlockResult, labels: tuple[list[str], list[str]]) -> pa.T
                 pa.array(np.where(question >= 0, question, 0).astype(np.int32), mask=question < 0),
                 pa.array([p.problem_id for p in problems], pa.string()),
             ),
-            pa.DictionaryArray.from_arrays(pa.array(type_code.astype(np.int32)), pa.array(type_names)),
+            pa.DictionaryArray.from_arrays(
+                pa.array(type_code.astype(np.int32)), pa.array(type_names)
+            ),
             info,
         ],
         schema=SCHEMA,

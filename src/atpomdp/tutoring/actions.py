@@ -27,7 +27,9 @@ class HelpAction(IntEnum):
         try:
             return cls[label.upper().replace("-", "_")]
         except KeyError:
-            raise ValueError(f"unknown help action {label!r}; known: {', '.join(a.label for a in cls)}") from None
+            raise ValueError(
+                f"unknown help action {label!r}; known: {', '.join(a.label for a in cls)}"
+            ) from None
 
 
 #: What an utterance is part of, for a robot that says them differently: the greeting, a

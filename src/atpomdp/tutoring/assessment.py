@@ -56,7 +56,9 @@ class TestScore:
     @property
     def score(self) -> float:
         """:func:`~atpomdp.tutoring.rules.scores_from_points` for this one test."""
-        return float(rules.scores_from_points(np.array([self.accuracy]), np.array([self.strategy]))[0])
+        return float(
+            rules.scores_from_points(np.array([self.accuracy]), np.array([self.strategy]))[0]
+        )
 
     def to_dict(self) -> dict[str, object]:
         return {

@@ -63,7 +63,9 @@ DATA_FIELDS: dict[str, pa.DataType] = {
 }
 #: The field of ``other_info`` holding the JSON text of the keys without a typed field.
 EXTRA = "extra"
-OTHER_INFO = pa.struct([pa.field(k, t) for k, t in DATA_FIELDS.items()] + [pa.field(EXTRA, pa.string())])
+OTHER_INFO = pa.struct(
+    [pa.field(k, t) for k, t in DATA_FIELDS.items()] + [pa.field(EXTRA, pa.string())]
+)
 _LABEL = pa.dictionary(pa.int32(), pa.string())
 #: The Arrow schema of an event table (the CSV's columns, in its order).
 SCHEMA = pa.schema(
@@ -151,9 +153,20 @@ def table_to_events(table: pa.Table, origin: str = "<table>") -> Iterator[Event]
         for i in range(batch.num_rows):
             data = {name: fields[name][i] for name in names if fields[name][i] is not None}
             if extras[i]:
-                data.update(parse_json(extras[i], f"{origin}, row {first_row + i}, field 'other_info.extra'", EventTableError))
+                data.update(
+                    parse_json(
+                        extras[i],
+                        f"{origin}, row {first_row + i}, field 'other_info.extra'",
+                        EventTableError,
+                    )
+                )
             yield Event(
-                ids[i], conditions[i], sessions[i], times[i], EventType(types[i]), questions[i],
+                ids[i],
+                conditions[i],
+                sessions[i],
+                times[i],
+                EventType(types[i]),
+                questions[i],
                 {key: data[key] for key in sorted(data)},
             )
         first_row += batch.num_rows
@@ -167,7 +180,9 @@ def conform(table: pa.Table, origin: str) -> pa.Table:
         return table
     missing = [name for name in SCHEMA.names if name not in table.column_names]
     if missing:
-        raise EventTableError(f"{origin}: the event log has no column {', '.join(map(repr, missing))}.")
+        raise EventTableError(
+            f"{origin}: the event log has no column {', '.join(map(repr, missing))}."
+        )
     columns = []
     for field in SCHEMA:
         column = table.column(field.name)
@@ -182,15 +197,21 @@ def conform(table: pa.Table, origin: str) -> pa.Table:
         columns.append(column)
     out = pa.Table.from_arrays(columns, schema=SCHEMA)
     known = {str(t) for t in EventType}
-    found = set(out.column("type").unique().dictionary_decode().to_pylist()) if out.num_rows else set()
+    found = (
+        set(out.column("type").unique().dictionary_decode().to_pylist()) if out.num_rows else set()
+    )
     if found - known:
-        raise EventTableError(f"{origin}: column 'type' has unknown event types {sorted(found - known)}.")
+        raise EventTableError(
+            f"{origin}: column 'type' has unknown event types {sorted(found - known)}."
+        )
     return out
 
 
 def _conform_other_info(column: pa.ChunkedArray, origin: str) -> pa.ChunkedArray:
     if not pa.types.is_struct(column.type):
-        raise EventTableError(f"{origin}: column 'other_info' must be a struct. Got {column.type} instead.")
+        raise EventTableError(
+            f"{origin}: column 'other_info' must be a struct. Got {column.type} instead."
+        )
     chunks = []
     for chunk in column.chunks:
         present = {chunk.type.field(i).name for i in range(chunk.type.num_fields)}
@@ -198,7 +219,9 @@ def _conform_other_info(column: pa.ChunkedArray, origin: str) -> pa.ChunkedArray
             chunk.field(field.name) if field.name in present else pa.nulls(len(chunk), field.type)
             for field in OTHER_INFO
         ]
-        chunks.append(pa.StructArray.from_arrays(children, fields=list(OTHER_INFO), mask=chunk.is_null()))
+        chunks.append(
+            pa.StructArray.from_arrays(children, fields=list(OTHER_INFO), mask=chunk.is_null())
+        )
     return pa.chunked_array(chunks, type=OTHER_INFO)
 
 
@@ -222,7 +245,9 @@ class ParquetEventWriter:
     def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
 
@@ -234,8 +259,9 @@ def write_parquet(events: Iterable[Event] | pa.Table, path: str | Path) -> int:
         return writer.rows
 
 
-def read_parquet(path: str | Path, *, columns: Sequence[str] | None = None,
-                 fields: Sequence[str] = ()) -> pa.Table:
+def read_parquet(
+    path: str | Path, *, columns: Sequence[str] | None = None, fields: Sequence[str] = ()
+) -> pa.Table:
     """A Parquet event log as a table in :data:`SCHEMA`; or, given ``columns``, only those
     columns and the ``fields`` of ``other_info`` (as columns of their own, read without the
     rest of the file)."""
@@ -254,7 +280,6 @@ def labels(column: pa.ChunkedArray | pa.Array) -> tuple[np.ndarray, list[str]]:
     combined = column if pa.types.is_dictionary(column.type) else column.dictionary_encode()
     codes = combined.indices.to_numpy(zero_copy_only=False).astype(np.int64)
     return codes, combined.dictionary.to_pylist()
-
 
 
 # --------------------------------------------------------------------------- one log, one format
@@ -314,7 +339,9 @@ class EventLogWriter:
     def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
 

@@ -18,7 +18,15 @@ from typing import Any, BinaryIO, TextIO
 
 from atpomdp.readers import parse_json, shown
 
-CSV_COLUMNS = ("participant_id", "condition", "session", "timestamp", "question_id", "type", "other_info")
+CSV_COLUMNS = (
+    "participant_id",
+    "condition",
+    "session",
+    "timestamp",
+    "question_id",
+    "type",
+    "other_info",
+)
 
 
 class EventType(StrEnum):
@@ -132,14 +140,18 @@ def _lines(source: BinaryIO | TextIO, origin: str, counted: list[int]) -> Iterat
         counted[0] += 1
         where = f"{origin}, line {counted[0]}"
         if len(data) > MAX_LINE_CHARS:
-            raise EventLogError(f"{where}: longer than {MAX_LINE_CHARS} bytes; an event is a few kB.")
+            raise EventLogError(
+                f"{where}: longer than {MAX_LINE_CHARS} bytes; an event is a few kB."
+            )
         if isinstance(data, str):  # an already decoded source (a text export in memory)
             yield data.removeprefix("\ufeff") if counted[0] == 1 else data
             continue
         try:
             yield data.decode("utf-8-sig" if counted[0] == 1 else "utf-8")
         except UnicodeDecodeError as exc:
-            raise EventLogError(f"{where}: not UTF-8 text (byte {data[exc.start]:#04x} at column {exc.start + 1}).") from None
+            raise EventLogError(
+                f"{where}: not UTF-8 text (byte {data[exc.start]:#04x} at column {exc.start + 1})."
+            ) from None
 
 
 def _integer(value: object, where: str, bound: int) -> int:
@@ -151,7 +163,9 @@ def _integer(value: object, where: str, bound: int) -> int:
         if 0 < len(digits) <= _MAX_INT_DIGITS and digits.isascii() and digits.isdigit():
             number = int(text)
     if number is None or not -bound <= number < bound:
-        raise EventLogError(f"{where}: must be an integer in [{-bound}, {bound}). Got {shown(value)} instead.")
+        raise EventLogError(
+            f"{where}: must be an integer in [{-bound}, {bound}). Got {shown(value)} instead."
+        )
     return number
 
 
@@ -159,7 +173,9 @@ def _text_field(value: object, where: str, optional: bool = False) -> str | None
     if value is None and optional:
         return None
     if type(value) is not str or not (value or optional):
-        raise EventLogError(f"{where}: must be {'text' if optional else 'non-empty text'}. Got {shown(value)} instead.")
+        raise EventLogError(
+            f"{where}: must be {'text' if optional else 'non-empty text'}. Got {shown(value)} instead."
+        )
     return value or None
 
 
@@ -171,7 +187,12 @@ def _data(value: object, where: str) -> dict[str, Any]:
         raise EventLogError(f"{where}: must be a JSON object. Got {shown(value)} instead.")
     level: list[Any] = [value]
     for _ in range(MAX_DATA_DEPTH):
-        level = [v for item in level for v in (item.values() if type(item) is dict else item) if type(v) in (dict, list)]
+        level = [
+            v
+            for item in level
+            for v in (item.values() if type(item) is dict else item)
+            if type(v) in (dict, list)
+        ]
         if not level:
             return value
     raise EventLogError(f"{where}: nested more than {MAX_DATA_DEPTH} levels deep.")
@@ -180,7 +201,9 @@ def _data(value: object, where: str) -> dict[str, Any]:
 def _event(record: dict[str, Any], where: str, names: tuple[str, ...]) -> Event:
     """An event from one record's fields, named ``names`` (participant, condition, session,
     timestamp, question, type, data) in the file; each is checked, the error names the field."""
-    student, condition, session, timestamp, question, kind, data = (record.get(name) for name in names)
+    student, condition, session, timestamp, question, kind, data = (
+        record.get(name) for name in names
+    )
 
     def at(i: int) -> str:
         return f"{where}, field {names[i]!r}"
@@ -199,7 +222,15 @@ def _event(record: dict[str, Any], where: str, names: tuple[str, ...]) -> Event:
 
 
 _EVENT_TYPES = frozenset(str(t) for t in EventType)
-_JSONL_NAMES = ("student_id", "condition", "session_number", "timestamp_ms", "problem_id", "type", "data")
+_JSONL_NAMES = (
+    "student_id",
+    "condition",
+    "session_number",
+    "timestamp_ms",
+    "problem_id",
+    "type",
+    "data",
+)
 
 
 def read_csv(source: BinaryIO | TextIO, origin: str = "<csv>") -> Iterator[Event]:
@@ -211,11 +242,15 @@ def read_csv(source: BinaryIO | TextIO, origin: str = "<csv>") -> Iterator[Event
         header = reader.fieldnames
         missing = sorted(set(CSV_COLUMNS) - set(header or ()))
         if missing:
-            raise EventLogError(f"{origin}, line 1: missing columns {missing} (expected {', '.join(CSV_COLUMNS)}).")
+            raise EventLogError(
+                f"{origin}, line 1: missing columns {missing} (expected {', '.join(CSV_COLUMNS)})."
+            )
         for row in reader:
             where = f"{origin}, line {counted[0]}"
             if None in row or None in row.values():
-                raise EventLogError(f"{where}: {len(CSV_COLUMNS)} fields expected (as the header has).")
+                raise EventLogError(
+                    f"{where}: {len(CSV_COLUMNS)} fields expected (as the header has)."
+                )
             text = row["other_info"]
             data = parse_json(text, f"{where}, field 'other_info'", EventLogError) if text else None
             yield _event({**row, "other_info": data}, where, CSV_COLUMNS)
@@ -231,7 +266,9 @@ def read_jsonl(source: BinaryIO | TextIO, origin: str = "<jsonl>") -> Iterator[E
             where = f"{origin}, line {counted[0]}"
             record = parse_json(text, where, EventLogError)
             if type(record) is not dict:
-                raise EventLogError(f"{where}: must be a JSON object (one event). Got {shown(record)} instead.")
+                raise EventLogError(
+                    f"{where}: must be a JSON object (one event). Got {shown(record)} instead."
+                )
             yield _event(record, where, _JSONL_NAMES)
 
 

@@ -81,7 +81,9 @@ class FixedPolicy:
         self.next_help, self.break_given = int(next_help[0]), bool(break_given[0])
 
     def observe(self, correct: bool) -> None:
-        self.next_help = int(rules.fixed_after_attempt(np.array([self.next_help]), np.array([correct]))[0])
+        self.next_help = int(
+            rules.fixed_after_attempt(np.array([self.next_help]), np.array([correct]))[0]
+        )
 
     def start_session(self) -> None:
         self.break_given = False
@@ -122,7 +124,9 @@ class POMDPTutorPolicy:
             or (b < 0).any()
             or abs(b.sum() - 1.0) > 1e-9
         ):
-            raise ValueError(f"belief must be a distribution over {self.model.n_states} states; got {b}")
+            raise ValueError(
+                f"belief must be a distribution over {self.model.n_states} states; got {b}"
+            )
         self.belief = b
 
     def values(self) -> np.ndarray:

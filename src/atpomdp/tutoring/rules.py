@@ -109,12 +109,17 @@ RETRY_KIND = {2: A1, 3: A2}
 
 
 # --------------------------------------------------------------------------- the belief
-def initial_beliefs(params: ATPOMDPParams, pretest_levels: np.ndarray, confidence: float) -> np.ndarray:
+def initial_beliefs(
+    params: ATPOMDPParams, pretest_levels: np.ndarray, confidence: float
+) -> np.ndarray:
     """The first session's belief of each child, shape (n, S): ``confidence`` on the child's
     pretest knowledge level (engaged, A0r), the rest spread evenly over the other levels."""
     levels = np.asarray(pretest_levels, dtype=np.int64)
     starting = np.stack(
-        [deployed_initial_belief(params, level, confidence) for level in range(len(params.knowledge_states))]
+        [
+            deployed_initial_belief(params, level, confidence)
+            for level in range(len(params.knowledge_states))
+        ]
     )
     return starting[levels]
 
@@ -182,7 +187,9 @@ def update_beliefs(
             child = group[int(np.flatnonzero(~(total[:, 0] > 0))[0])]
             o = int(observations[child])
             raise ImpossibleObservationError(
-                beliefs[child], int(a), o,
+                beliefs[child],
+                int(a),
+                o,
                 f" ({model.observations[o]!r}, action {model.actions[int(a)]!r})",
             )
         out[group] = unnormalised / total
@@ -370,7 +377,9 @@ def scores_from_points(accuracy: np.ndarray, strategy: np.ndarray) -> np.ndarray
 
 def knowledge_levels(scores: np.ndarray) -> np.ndarray:
     """The knowledge level (0-3) each pretest score puts a child at, by :data:`LEVEL_BANDS`."""
-    return np.searchsorted(np.array(LEVEL_BANDS), np.asarray(scores, dtype=float), side="right").astype(np.int64)
+    return np.searchsorted(
+        np.array(LEVEL_BANDS), np.asarray(scores, dtype=float), side="right"
+    ).astype(np.int64)
 
 
 def learning_gains(pre: np.ndarray, post: np.ndarray) -> np.ndarray:

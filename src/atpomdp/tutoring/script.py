@@ -209,11 +209,18 @@ def wrong_answer(attempt: int, variant: int = 0, close: bool = False) -> list[Ut
     return [Utterance(_pick(lines, variant), THINK)]
 
 
-def out_of_tries(problem: DivisionProblem, variant: int = 0, moving_on: bool = True) -> list[Utterance]:
+def out_of_tries(
+    problem: DivisionProblem, variant: int = 0, moving_on: bool = True
+) -> list[Utterance]:
     """After the third wrong attempt: comfort, the right answer and how to get it, then (when
     another problem follows, ``moving_on``) that the tutor moves on."""
     quotient, remainder = problem.quotient, problem.remainder
-    numbers = {"dividend": problem.dividend, "divisor": problem.divisor, "quotient": quotient, "remainder": remainder}
+    numbers = {
+        "dividend": problem.dividend,
+        "divisor": problem.divisor,
+        "quotient": quotient,
+        "remainder": remainder,
+    }
     way = REMAINDER_WAY_LINE if remainder else EXACT_WAY_LINE
     lines = [
         Utterance(_pick(WRONG_THIRD_LINES, variant), NOD),

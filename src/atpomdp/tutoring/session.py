@@ -126,7 +126,9 @@ class SessionSettings:
 
     def __post_init__(self) -> None:
         if not self.session_minutes > 0:
-            raise ValueError(f"The 'session_minutes' setting must be positive. Got {self.session_minutes} instead.")
+            raise ValueError(
+                f"The 'session_minutes' setting must be positive. Got {self.session_minutes} instead."
+            )
         if not self.abandoned_after_seconds >= 0:
             raise ValueError(
                 f"The 'abandoned_after_seconds' setting must be >= 0. Got {self.abandoned_after_seconds} instead."
@@ -136,9 +138,13 @@ class SessionSettings:
                 f"The 'max_attempts' setting must be {rules.MAX_ATTEMPTS}: the AT-POMDP's attempt states model three. Got {self.max_attempts} instead."
             )
         if not 0.0 <= self.initial_confidence <= 1.0:
-            raise ValueError(f"The 'initial_confidence' setting must be in [0, 1]. Got {self.initial_confidence} instead.")
+            raise ValueError(
+                f"The 'initial_confidence' setting must be in [0, 1]. Got {self.initial_confidence} instead."
+            )
         if not 0.0 <= self.break_halfway_fraction <= 1.0:
-            raise ValueError(f"The 'break_halfway_fraction' setting must be in [0, 1]. Got {self.break_halfway_fraction} instead.")
+            raise ValueError(
+                f"The 'break_halfway_fraction' setting must be in [0, 1]. Got {self.break_halfway_fraction} instead."
+            )
 
     @property
     def session_ms(self) -> int:
@@ -216,7 +222,9 @@ class TutorEngine:
         active = None if state is None else state.get("active")
         if active is None:
             return False
-        return bool(rules.time_up(self.clock.now_ms() - int(active["started_ms"]), self.settings.session_ms))
+        return bool(
+            rules.time_up(self.clock.now_ms() - int(active["started_ms"]), self.settings.session_ms)
+        )
 
     def session_in_progress(self, student_id: str) -> TutorSession | None:
         """The student's session in progress as last committed, or ``None`` (no such student,
@@ -229,7 +237,9 @@ class TutorSession:
     """One child's tutoring session. Drive it with :meth:`submit_answer` and
     :meth:`submit_help_input`; read :meth:`view` for what the screen shows."""
 
-    def __init__(self, engine: TutorEngine, student: StudentRecord, state: dict[str, Any] | None) -> None:
+    def __init__(
+        self, engine: TutorEngine, student: StudentRecord, state: dict[str, Any] | None
+    ) -> None:
         self.engine = engine
         self.student = student
         self._pending: list[Event] = []
@@ -246,13 +256,19 @@ class TutorSession:
             self.speed = SpeedClassifier(settings=settings.speed)
             self.fixed = FixedPolicy(settings.break_halfway_fraction)
             self.pomdp.reset(
-                rules.initial_beliefs(engine.params, np.array([self.student.pretest_level]), settings.initial_confidence)[0]
+                rules.initial_beliefs(
+                    engine.params,
+                    np.array([self.student.pretest_level]),
+                    settings.initial_confidence,
+                )[0]
             )
             self.active: dict[str, Any] | None = None
             self.last_ended_ms: int | None = None
         else:
             if state.get("format") != STATE_FORMAT:
-                raise ValueError(f"student {self.student.student_id!r}: unknown state format {state.get('format')!r}")
+                raise ValueError(
+                    f"student {self.student.student_id!r}: unknown state format {state.get('format')!r}"
+                )
             self.sessions_completed = int(state["sessions_completed"])
             self.problem_index = int(state["problem_index"])
             self.speed = SpeedClassifier.from_state(state["speed"], settings.speed)
@@ -327,7 +343,9 @@ class TutorSession:
         return self.engine.clock.now_ms() - int(self.active["started_ms"])
 
     def _time_up(self) -> bool:
-        return self.active is None or bool(rules.time_up(self._elapsed_ms(), self.engine.settings.session_ms))
+        return self.active is None or bool(
+            rules.time_up(self._elapsed_ms(), self.engine.settings.session_ms)
+        )
 
     def time_left_s(self) -> float:
         if self.active is None:
@@ -387,7 +405,9 @@ class TutorSession:
         if self.active is None or not self._time_up():
             return None
         overdue_s = (self.engine.clock.now_ms() - self._deadline_ms()) / 1000.0
-        if abandoned or (self.phase == "help" and overdue_s >= self.engine.settings.abandoned_after_seconds):
+        if abandoned or (
+            self.phase == "help" and overdue_s >= self.engine.settings.abandoned_after_seconds
+        ):
             return self._guarded(lambda: self._end("time limit", at_ms=self._time_up_ms()))
         if self.phase == "answer":
             return self.end("time limit")
@@ -419,7 +439,9 @@ class TutorSession:
     # ------------------------------------------------------------------ internals
     def _event(self, type_: EventType, at_ms: int | None = None, **data: Any) -> None:
         timestamp_ms = self.engine.clock.now_ms() if at_ms is None else at_ms
-        if self.active is not None and type_ is not EventType.INVALID_INPUT:  # refused input moves nothing
+        if (
+            self.active is not None and type_ is not EventType.INVALID_INPUT
+        ):  # refused input moves nothing
             self.active["last_event_ms"] = timestamp_ms
         self._pending.append(
             Event(
@@ -435,7 +457,9 @@ class TutorSession:
 
     def _start(self) -> None:
         number = self.sessions_completed + 1
-        self.pomdp.reset(rules.carry_over_beliefs(self.pomdp.belief[None, :], self.engine.layout)[0])
+        self.pomdp.reset(
+            rules.carry_over_beliefs(self.pomdp.belief[None, :], self.engine.layout)[0]
+        )
         self.fixed.start_session()
         self.active = {
             "session_number": number,
@@ -446,7 +470,11 @@ class TutorSession:
             "help": None,
             "turn": 0,
         }
-        self._event(EventType.SESSION_START, belief=[float(x) for x in self.pomdp.belief], pretest_level=self.student.pretest_level)
+        self._event(
+            EventType.SESSION_START,
+            belief=[float(x) for x in self.pomdp.belief],
+            pretest_level=self.student.pretest_level,
+        )
         self._greeting = as_kind("greeting", script.greeting(number, variant=number))
         self._show_problem()
         self._commit()
@@ -459,7 +487,13 @@ class TutorSession:
             return []
         if not self._greeting:
             return self.resume_lines()
-        intro = script.introduce_question(problem.dividend, problem.divisor, problem.word_text, variant=self.problem_index, first=True)
+        intro = script.introduce_question(
+            problem.dividend,
+            problem.divisor,
+            problem.word_text,
+            variant=self.problem_index,
+            first=True,
+        )
         return self._greeting + as_kind("question", intro)
 
     def resume_lines(self) -> list[Utterance]:
@@ -469,18 +503,47 @@ class TutorSession:
             return []
         if self.phase == "help" and self.activity is not None:
             if self.activity.action is HelpAction.BREAK:
-                return [Utterance("Welcome back! Let's finish our game. Your turn!", script.WAVE, kind="game")]
-            return [Utterance("Welcome back! Let's keep going: fill in the next box.", script.WAVE, kind="help")]
+                return [
+                    Utterance(
+                        "Welcome back! Let's finish our game. Your turn!", script.WAVE, kind="game"
+                    )
+                ]
+            return [
+                Utterance(
+                    "Welcome back! Let's keep going: fill in the next box.",
+                    script.WAVE,
+                    kind="help",
+                )
+            ]
         again = script.same_question(problem.dividend, problem.divisor, problem.word_text)
-        return [Utterance("Welcome back! Let's carry on.", script.WAVE, kind="greeting"), *as_kind("question", again)]
+        return [
+            Utterance("Welcome back! Let's carry on.", script.WAVE, kind="greeting"),
+            *as_kind("question", again),
+        ]
 
     def _show_problem(self) -> list[Utterance]:
         assert self.active is not None
         problem = self.engine.bank.problem_for(self.student.difficulty_group, self.problem_index)
-        self.active.update(problem_id=problem.problem_id, attempt=1, last_action=HelpAction.NO_ACTION.label, help=None)
+        self.active.update(
+            problem_id=problem.problem_id,
+            attempt=1,
+            last_action=HelpAction.NO_ACTION.label,
+            help=None,
+        )
         self.activity = None
-        self._event(EventType.PROBLEM_SHOWN, index=self.problem_index, dividend=problem.dividend, divisor=problem.divisor, level=problem.level)
-        return as_kind("question", script.introduce_question(problem.dividend, problem.divisor, problem.word_text, variant=self.problem_index))
+        self._event(
+            EventType.PROBLEM_SHOWN,
+            index=self.problem_index,
+            dividend=problem.dividend,
+            divisor=problem.divisor,
+            level=problem.level,
+        )
+        return as_kind(
+            "question",
+            script.introduce_question(
+                problem.dividend, problem.divisor, problem.word_text, variant=self.problem_index
+            ),
+        )
 
     def _variant(self) -> int:
         assert self.active is not None
@@ -489,7 +552,9 @@ class TutorSession:
 
     def _require(self, phase: Phase) -> None:
         if self.active is None:
-            raise SessionEndedError(f"session {self.session_number} of {self.student.student_id!r} has ended")
+            raise SessionEndedError(
+                f"session {self.session_number} of {self.student.student_id!r} has ended"
+            )
         if self.phase != phase:
             raise WrongPhaseError(f"the session is in its {self.phase!r} phase, not {phase!r}")
 
@@ -497,7 +562,9 @@ class TutorSession:
         self._require("answer")
         assert self.active is not None
         if not (isinstance(seconds, (int, float)) and np.isfinite(seconds) and seconds >= 0):
-            raise ValueError(f"The 'seconds' of an attempt must be a finite number >= 0. Got {seconds!r} instead.")
+            raise ValueError(
+                f"The 'seconds' of an attempt must be a finite number >= 0. Got {seconds!r} instead."
+            )
         problem = self.problem
         assert problem is not None
         try:
@@ -508,20 +575,35 @@ class TutorSession:
         correct = answer.quotient == problem.quotient and answer.remainder == problem.remainder
         attempt = int(self.active["attempt"])
         if self.activity is not None:
-            self._event(EventType.HELP_FINISHED, action=self.activity.action.label, **self.activity.summary())
+            self._event(
+                EventType.HELP_FINISHED,
+                action=self.activity.action.label,
+                **self.activity.summary(),
+            )
             self.activity = None
             self.active["help"] = None
         speed = self.speed.record(float(seconds))
         self._event(
             EventType.ATTEMPT_RIGHT if correct else EventType.ATTEMPT_WRONG,
-            answer=str(answer), text=text[:200], seconds=float(seconds), attempt=attempt, speed=speed.label,
+            answer=str(answer),
+            text=text[:200],
+            seconds=float(seconds),
+            attempt=attempt,
+            speed=speed.label,
         )
         n_speeds = len(self.engine.params.speed_obs)
-        o = int(rules.observation_indices(np.array([correct]), np.array([speed.index]), n_speeds)[0])
+        o = int(
+            rules.observation_indices(np.array([correct]), np.array([speed.index]), n_speeds)[0]
+        )
         observation = self.engine.model.observations[o]
         last_action = HelpAction.from_label(self.active["last_action"])
         belief = self.pomdp.observe(last_action, observation)
-        self._event(EventType.OBSERVATION, observation=observation, action=last_action.label, belief=[float(x) for x in belief])
+        self._event(
+            EventType.OBSERVATION,
+            observation=observation,
+            action=last_action.label,
+            belief=[float(x) for x in belief],
+        )
         self.fixed.observe(correct)
         variant = self._variant()
         if rules.problem_done(correct, attempt):
@@ -530,7 +612,9 @@ class TutorSession:
             if correct:
                 utterances = as_kind("feedback", script.right_answer(variant))
             else:
-                utterances = as_kind("feedback", script.out_of_tries(problem, variant, moving_on=not time_up))
+                utterances = as_kind(
+                    "feedback", script.out_of_tries(problem, variant, moving_on=not time_up)
+                )
                 solution = {
                     "dividend": problem.dividend,
                     "divisor": problem.divisor,
@@ -540,10 +624,22 @@ class TutorSession:
             self.problem_index += 1
             self.active["attempt"] = 1
             if time_up:
-                return replace(self._finish_session(utterances, "time limit", correct, observation), solution=solution)
+                return replace(
+                    self._finish_session(utterances, "time limit", correct, observation),
+                    solution=solution,
+                )
             utterances += self._show_problem()
-            return Reply("right" if correct else "wrong", utterances, self.view(), correct, observation, solution=solution)
-        utterances = as_kind("feedback", script.wrong_answer(attempt, variant, close=is_close(answer, problem)))
+            return Reply(
+                "right" if correct else "wrong",
+                utterances,
+                self.view(),
+                correct,
+                observation,
+                solution=solution,
+            )
+        utterances = as_kind(
+            "feedback", script.wrong_answer(attempt, variant, close=is_close(answer, problem))
+        )
         self.active["attempt"] = attempt + 1
         if self._time_up():
             return self._finish_session(utterances, "time limit", correct, observation)
@@ -565,7 +661,9 @@ class TutorSession:
             action, alternative = pomdp_action, fixed_action
         else:
             action, alternative = fixed_action, pomdp_action
-        decision = Decision(action, alternative, [float(x) for x in self.pomdp.belief], [float(v) for v in values])
+        decision = Decision(
+            action, alternative, [float(x) for x in self.pomdp.belief], [float(v) for v in values]
+        )
         self._event(EventType.DECISION, attempt=context.attempt, **decision.to_dict())
         return decision
 
@@ -576,11 +674,17 @@ class TutorSession:
         utterances = as_kind("game" if action is HelpAction.BREAK else "help", activity.opening())
         self.activity = activity
         self.active["last_action"] = action.label
-        self.active["help"] = {"action": action.label, "state": activity.to_state(), "started_ms": self.engine.clock.now_ms()}
+        self.active["help"] = {
+            "action": action.label,
+            "state": activity.to_state(),
+            "started_ms": self.engine.clock.now_ms(),
+        }
         self._event(EventType.HELP_STARTED, action=action.label, view=activity.view())
         return utterances
 
-    def _make_activity(self, action: HelpAction, problem: DivisionProblem, variant: int) -> HelpActivity:
+    def _make_activity(
+        self, action: HelpAction, problem: DivisionProblem, variant: int
+    ) -> HelpActivity:
         if action is HelpAction.NO_ACTION:
             return NoAction(encourage=False, variant=variant)
         if action is HelpAction.THINK_ALOUD:
@@ -589,8 +693,12 @@ class TutorSession:
             return Hint(problem, variant=variant)
         if action is HelpAction.BREAK:
             seed = zlib.crc32(f"{self.student.student_id}/{self.session_number}/{variant}".encode())
-            return TicTacToeBreak(seed, blunder_probability=self.engine.settings.tictactoe_blunder_probability)
-        example = self.engine.bank.comparable_problem(problem, avoid_ids=(problem.problem_id,), rng_or_index=variant)
+            return TicTacToeBreak(
+                seed, blunder_probability=self.engine.settings.tictactoe_blunder_probability
+            )
+        example = self.engine.bank.comparable_problem(
+            problem, avoid_ids=(problem.problem_id,), rng_or_index=variant
+        )
         if action is HelpAction.WORKED_EXAMPLE:
             return WorkedExample(problem, example, variant=variant)
         return InteractiveTutorial(problem, example, variant=variant)
@@ -602,10 +710,23 @@ class TutorSession:
         try:
             feedback = activity.submit(value)
         except InvalidHelpInput as exc:
-            self._event(EventType.INVALID_INPUT, action=activity.action.label, text=str(value)[:200], message=str(exc))
+            self._event(
+                EventType.INVALID_INPUT,
+                action=activity.action.label,
+                text=str(value)[:200],
+                message=str(exc),
+            )
             return Reply("invalid", [Utterance(str(exc), kind="feedback")], self.view())
-        self._event(EventType.HELP_INPUT, action=activity.action.label, value=str(value)[:200], accepted=feedback.accepted, **feedback.data)
-        utterances = as_kind("game" if activity.action is HelpAction.BREAK else "help", list(feedback.utterances))
+        self._event(
+            EventType.HELP_INPUT,
+            action=activity.action.label,
+            value=str(value)[:200],
+            accepted=feedback.accepted,
+            **feedback.data,
+        )
+        utterances = as_kind(
+            "game" if activity.action is HelpAction.BREAK else "help", list(feedback.utterances)
+        )
         if activity.finished:
             summary = activity.summary()
             if activity.action is HelpAction.BREAK:
@@ -614,30 +735,54 @@ class TutorSession:
             self.activity = None
             self.active["help"] = None
             if self._time_up():  # the game or tutorial has had its end: now the goodbye
-                return replace(self._finish_session(utterances, "time limit", None, None), feedback=feedback)
+                return replace(
+                    self._finish_session(utterances, "time limit", None, None), feedback=feedback
+                )
             problem = self.problem
             assert problem is not None
             if activity.action is HelpAction.BREAK:
                 utterances += as_kind("game", script.back_from_break(self._variant()))
-            utterances += as_kind("question", script.same_question(problem.dividend, problem.divisor, problem.word_text))
+            utterances += as_kind(
+                "question",
+                script.same_question(problem.dividend, problem.divisor, problem.word_text),
+            )
         return Reply("help", utterances, self.view(), feedback=feedback)
 
     def _end(self, reason: str, at_ms: int | None = None) -> Reply:
         if self.active is None:
-            raise SessionEndedError(f"session {self.session_number} of {self.student.student_id!r} has ended")
+            raise SessionEndedError(
+                f"session {self.session_number} of {self.student.student_id!r} has ended"
+            )
         if self.activity is not None:
-            self._event(EventType.HELP_FINISHED, at_ms, action=self.activity.action.label, interrupted=True, **self.activity.summary())
+            self._event(
+                EventType.HELP_FINISHED,
+                at_ms,
+                action=self.activity.action.label,
+                interrupted=True,
+                **self.activity.summary(),
+            )
         return self._finish_session([], reason, None, None, at_ms)
 
     def _finish_session(
-        self, utterances: list[Utterance], reason: str, correct: bool | None, observation: str | None, at_ms: int | None = None
+        self,
+        utterances: list[Utterance],
+        reason: str,
+        correct: bool | None,
+        observation: str | None,
+        at_ms: int | None = None,
     ) -> Reply:
         assert self.active is not None
         number = int(self.active["session_number"])
         mid_problem = bool(rules.ends_mid_problem(int(self.active["attempt"])))
         if mid_problem:
             self.problem_index += 1  # an unfinished problem is not resumed next session
-        self._event(EventType.SESSION_END, at_ms, reason=reason, belief=[float(x) for x in self.pomdp.belief], mid_problem=mid_problem)
+        self._event(
+            EventType.SESSION_END,
+            at_ms,
+            reason=reason,
+            belief=[float(x) for x in self.pomdp.belief],
+            mid_problem=mid_problem,
+        )
         self.sessions_completed = number
         self.last_ended_ms = self._pending[-1].timestamp_ms
         self.active = None

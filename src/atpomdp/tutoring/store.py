@@ -35,7 +35,9 @@ class StudentRecord:
         if self.condition not in CONDITIONS:
             raise ValueError(f"condition must be 'pomdp' or 'fixed'; got {self.condition!r}")
         if self.difficulty_group not in DIFFICULTY_GROUPS:
-            raise ValueError(f"difficulty_group must be 'easy' or 'hard'; got {self.difficulty_group!r}")
+            raise ValueError(
+                f"difficulty_group must be 'easy' or 'hard'; got {self.difficulty_group!r}"
+            )
         if not 0 <= self.pretest_level <= 3:
             raise ValueError(f"pretest_level must be in 0..3; got {self.pretest_level}")
 
@@ -55,7 +57,9 @@ class TutorStore(Protocol):
         """The snapshot last committed for this student, or ``None``."""
         ...
 
-    def commit(self, student_id: str, state: dict[str, Any] | None, events: Sequence[Event]) -> None:
+    def commit(
+        self, student_id: str, state: dict[str, Any] | None, events: Sequence[Event]
+    ) -> None:
         """Atomically replace the student's snapshot (``None`` before any session) and append the events."""
         ...
 
@@ -91,7 +95,9 @@ class InMemoryStore:
         text = self._states.get(student_id)
         return None if text is None else json.loads(text)
 
-    def commit(self, student_id: str, state: dict[str, Any] | None, events: Sequence[Event]) -> None:
+    def commit(
+        self, student_id: str, state: dict[str, Any] | None, events: Sequence[Event]
+    ) -> None:
         if student_id not in self._students:
             raise UnknownStudentError(student_id)
         self._states[student_id] = json.dumps(state)

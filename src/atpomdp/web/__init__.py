@@ -39,4 +39,11 @@ def secure_page_headers(response: Response) -> Response:
     return response
 
 
-__all__ = ["PACKAGE_DIR", "PAGE_SECURITY_HEADERS", "STATIC_DIR", "TEMPLATE_DIR", "secure_page_headers", "templates"]
+__all__ = [
+    "PACKAGE_DIR",
+    "PAGE_SECURITY_HEADERS",
+    "STATIC_DIR",
+    "TEMPLATE_DIR",
+    "secure_page_headers",
+    "templates",
+]

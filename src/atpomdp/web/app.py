@@ -80,11 +80,16 @@ class RequestSizeLimit:
     async def _refuse(self, send: Send, got: str) -> None:
         detail = f"The request body may have at most {self.max_bytes} bytes. Got {got} instead."
         body = json.dumps({"detail": detail}).encode()
-        await send({
-            "type": "http.response.start",
-            "status": 413,
-            "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())],
-        })
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                ],
+            }
+        )
         await send({"type": "http.response.body", "body": body})
 
 
@@ -115,12 +120,16 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None)
         finally:
             await hub.close()
 
-    app = FastAPI(title="atpomdp tutor", lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None)
+    app = FastAPI(
+        title="atpomdp tutor", lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None
+    )
     app.state.settings = settings
     app.state.runtime = runtime
     app.state.hub = hub
     app.state.study = study
-    app.state.dashboard_auth = DashboardAuth(settings.secret(), secure_cookies=settings.secure_cookies)
+    app.state.dashboard_auth = DashboardAuth(
+        settings.secret(), secure_cookies=settings.secure_cookies
+    )
     app.state.join_failures = SlidingWindowLimiter(settings.join_failures_per_minute, 60.0)
     app.state.demo_starts = SlidingWindowLimiter(settings.demo_starts_per_minute, 60.0)
     app.state.join_lanes = SlowLanes()

@@ -177,7 +177,10 @@ class TokenDirectory:
         with self._scan_lock:  # a look-up arriving during a scan waits for its result
             with self._lock:
                 found = self._students.get((purpose, token))
-                if found is not None or time.monotonic() - self._last_scan < TOKEN_RESCAN_INTERVAL_S:
+                if (
+                    found is not None
+                    or time.monotonic() - self._last_scan < TOKEN_RESCAN_INTERVAL_S
+                ):
                     return found
             for student in self._store.list_students():
                 self._remember("tablet", student.student_id)
@@ -245,7 +248,12 @@ MESSAGE_TYPES = ("start", "answer", "help", "test_box", "test_answer", "test_ski
 
 #: What a tablet sends that acts on the child's session or test (a ping is answered at once).
 SessionInput = (
-    StartMessage | AnswerMessage | HelpMessage | TestBoxMessage | TestAnswerMessage | TestSkipMessage
+    StartMessage
+    | AnswerMessage
+    | HelpMessage
+    | TestBoxMessage
+    | TestAnswerMessage
+    | TestSkipMessage
 )
 TabletMessage = Annotated[SessionInput | PingMessage, Field(discriminator="type")]
 _tablet_messages: TypeAdapter[Any] = TypeAdapter(TabletMessage)
@@ -265,7 +273,9 @@ def parse_tablet_message(text: str | None, data: bytes | None, max_bytes: int) -
         raise BadMessage("bad_message", "Messages must be JSON text frames, not binary.")
     size = len(text.encode("utf-8", errors="replace"))
     if size > max_bytes:
-        raise BadMessage("too_large", f"A message may have at most {max_bytes} bytes. Got {size} instead.")
+        raise BadMessage(
+            "too_large", f"A message may have at most {max_bytes} bytes. Got {size} instead."
+        )
     try:
         return _tablet_messages.validate_json(text)
     except ValidationError as exc:
@@ -279,13 +289,19 @@ def describe_validation_error(exc: ValidationError) -> str:
         return f"The message is not valid JSON: {error['msg']}."
     if error["type"] in ("union_tag_invalid", "union_tag_not_found"):
         types = ", ".join(repr(name) for name in MESSAGE_TYPES)
-        return f"The 'type' of a message must be one of {types}. Got {error.get('input')!r} instead."
+        return (
+            f"The 'type' of a message must be one of {types}. Got {error.get('input')!r} instead."
+        )
     shown = repr(error.get("input"))
     if len(shown) > 60:
         shown = shown[:57] + "..."
     loc = [str(part) for part in error["loc"]]
     if len(loc) == 2:
-        where = f"{loc[1]!r} of an {loc[0]!r} message" if loc[0][0] in "aeiou" else f"{loc[1]!r} of a {loc[0]!r} message"
+        where = (
+            f"{loc[1]!r} of an {loc[0]!r} message"
+            if loc[0][0] in "aeiou"
+            else f"{loc[1]!r} of a {loc[0]!r} message"
+        )
     if error["type"] == "missing":
         return f"The {where} is missing."
     if error["type"] == "extra_forbidden":
@@ -332,7 +348,9 @@ class Connection:
             if message is None:
                 return
             try:
-                await self.websocket.send_text(json.dumps(message, separators=(",", ":"), allow_nan=False))
+                await self.websocket.send_text(
+                    json.dumps(message, separators=(",", ":"), allow_nan=False)
+                )
             except Exception:  # noqa: BLE001  (the socket went away: close it; the receive loop notices)
                 self._give_up()
                 return
@@ -379,7 +397,9 @@ class LiveStudent:
     position: str = ""
     position_since: float = field(default_factory=time.monotonic)
     last_view: dict[str, Any] | None = None
-    test: TestRun | None = None  # the test set for the child (the study service's pending test), as saved
+    test: TestRun | None = (
+        None  # the test set for the child (the study service's pending test), as saved
+    )
     test_version: int = 0
     speaking_robot: Connection | None = None  # the physical robot that sent ``attach`` last
     robot_silent: bool = False  # it let an utterance time out and has not reported since
@@ -468,7 +488,9 @@ class SessionHub:
         self.study = study
         self.tokens = TokenDirectory(settings.secret(), runtime.store)
         self.epoch = secrets.token_hex(4)
-        self._pool = ThreadPoolExecutor(max_workers=settings.worker_threads, thread_name_prefix="tutor-engine")
+        self._pool = ThreadPoolExecutor(
+            max_workers=settings.worker_threads, thread_name_prefix="tutor-engine"
+        )
         self._live: dict[str, LiveStudent] = {}
         self._ticker: asyncio.Task[None] | None = None
         self._closed = False
@@ -565,7 +587,9 @@ class SessionHub:
             run = live.test
             if run is not None and live.taking_test:
                 live.seq += 1
-                update = self._test_update(live, run, "test_resumed" if test_begun(run) else "test_pending", [])
+                update = self._test_update(
+                    live, run, "test_resumed" if test_begun(run) else "test_pending", []
+                )
                 for connection in list(live.tablets):
                     connection.send(update)
             elif had_test and (live.session is None or live.session.phase == "ended"):
@@ -622,7 +646,11 @@ class SessionHub:
                 live.speaking_robot = None
                 self._robot_finished(live, "detached")
                 # Logged even when the socket's handler is being cancelled (a server shutdown).
-                await asyncio.shield(self._log_robot_locked(live, EventType.ROBOT_DETACHED, robot=connection.robot_name))
+                await asyncio.shield(
+                    self._log_robot_locked(
+                        live, EventType.ROBOT_DETACHED, robot=connection.robot_name
+                    )
+                )
         await connection.close()
         if live is not None:
             await self._forget_if_unused(live)
@@ -643,14 +671,28 @@ class SessionHub:
             async with live.lock:
                 connection.robot_name = message.robot
                 live.speaking_robot, live.robot_silent = connection, False
-                connection.send(robot.AttachedMessage(robot=message.robot, timeout_s=self.settings.robot_speech_timeout_s).model_dump())
+                connection.send(
+                    robot.AttachedMessage(
+                        robot=message.robot, timeout_s=self.settings.robot_speech_timeout_s
+                    ).model_dump()
+                )
                 await self._log_robot(live, EventType.ROBOT_ATTACHED, robot=message.robot)
             return
         if connection is not live.speaking_robot:
-            connection.send(robot.error_message("not_attached", "Send {\"type\": \"attach\", \"robot\": NAME} before reporting speech; nothing was changed."))
+            connection.send(
+                robot.error_message(
+                    "not_attached",
+                    'Send {"type": "attach", "robot": NAME} before reporting speech; nothing was changed.',
+                )
+            )
             return
         if not any(message.utterance_id in ids for ids in live.said_ids):
-            connection.send(robot.error_message("unknown_utterance", f"No utterance {message.utterance_id!r} was sent to this robot recently; nothing was changed."))
+            connection.send(
+                robot.error_message(
+                    "unknown_utterance",
+                    f"No utterance {message.utterance_id!r} was sent to this robot recently; nothing was changed.",
+                )
+            )
             return
         live.robot_silent = False  # it is speaking again: the next say waits for it
         speech = live.speech
@@ -663,7 +705,9 @@ class SessionHub:
                 return
         self._wait_for_robot(live, speech)
 
-    async def tablet_message(self, connection: Connection, text: str | None, data: bytes | None) -> None:
+    async def tablet_message(
+        self, connection: Connection, text: str | None, data: bytes | None
+    ) -> None:
         """Handle one frame from a tablet; problems are answered with an error, changing nothing."""
         try:
             message = parse_tablet_message(text, data, self.settings.max_message_bytes)
@@ -682,22 +726,35 @@ class SessionHub:
             except UNAVAILABLE_ERRORS as exc:
                 # Nothing was committed, so nothing is acknowledged; the tablet waits and sends
                 # the same input again, and the session is reloaded from the database then.
-                log.warning("the database could not take an input of student %s: %s", live.student_id, exc)
+                log.warning(
+                    "the database could not take an input of student %s: %s", live.student_id, exc
+                )
                 live.session, live.loaded = None, False
-                connection.send({**_error("waiting", WAITING_MESSAGE), "retry_after_s": RETRY_AFTER_S})
+                connection.send(
+                    {**_error("waiting", WAITING_MESSAGE), "retry_after_s": RETRY_AFTER_S}
+                )
             except Exception:  # any failure is logged (log.exception) and reported to the tablet
                 # The engine restores its last committed state on a failure; reload it from the
                 # database next time in case the failure was the database itself.
                 log.exception("a tablet input of student %s failed", live.student_id)
                 live.session, live.loaded = None, False
-                connection.send(_error("server_error", "The tutor could not take this just now. Please try again."))
+                connection.send(
+                    _error(
+                        "server_error", "The tutor could not take this just now. Please try again."
+                    )
+                )
 
     # --- inputs -----------------------------------------------------------------------------
 
-    async def _handle(self, live: LiveStudent, connection: Connection, message: SessionInput) -> None:
+    async def _handle(
+        self, live: LiveStudent, connection: Connection, message: SessionInput
+    ) -> None:
         session = await self._load(live)
         if isinstance(message, (AnswerMessage, HelpMessage)) and live.speech is not None:
-            raise BadMessage("robot_speaking", "The robot is still speaking; answer once it has finished. Nothing was changed.")
+            raise BadMessage(
+                "robot_speaking",
+                "The robot is still speaking; answer once it has finished. Nothing was changed.",
+            )
         if isinstance(message, TEST_INPUTS):
             await self._test_input(live, connection, message)
             return
@@ -716,10 +773,15 @@ class SessionHub:
             await self._log_robot_at_start(live)
             return
         if session is None or session.phase == "ended":
-            raise BadMessage("no_session", "No session is running. Send {\"type\": \"start\"} to start one.")
+            raise BadMessage(
+                "no_session", 'No session is running. Send {"type": "start"} to start one.'
+            )
         if message.position != live.position:
             self._send_update(live, connection, "resumed", [], None)
-            raise BadMessage("stale", "The session has moved on since this was sent (another tablet?); nothing was changed.")
+            raise BadMessage(
+                "stale",
+                "The session has moved on since this was sent (another tablet?); nothing was changed.",
+            )
         try:
             if isinstance(message, AnswerMessage):
                 seconds = self._plausible_seconds(live, message.seconds)
@@ -754,18 +816,28 @@ class SessionHub:
         else:
             self._broadcast_test(live, run, "test_started", run.opening())
 
-    async def _test_input(self, live: LiveStudent, connection: Connection, message: TestBoxMessage | TestAnswerMessage | TestSkipMessage) -> None:
+    async def _test_input(
+        self,
+        live: LiveStudent,
+        connection: Connection,
+        message: TestBoxMessage | TestAnswerMessage | TestSkipMessage,
+    ) -> None:
         """One input to the test: checked on a copy of the run, saved, then told to every
         tablet; a refused input changes nothing."""
         run = live.test
         if run is None or not live.taking_test:
-            raise BadMessage("no_test", "No test is being taken on this tablet now; nothing was changed.")
+            raise BadMessage(
+                "no_test", "No test is being taken on this tablet now; nothing was changed."
+            )
         if run.finished:  # saved finished but not recorded (the recording failed): record it now
             await self._finish_test(live, run)
             raise BadMessage("stale", "The test is already finished; nothing was changed.")
         if message.position != live.position or message.question != run.question_index + 1:
             connection.send(self._test_update(live, run, "test_resumed", []))
-            raise BadMessage("stale", "The test has moved on since this was sent (another tablet?); nothing was changed.")
+            raise BadMessage(
+                "stale",
+                "The test has moved on since this was sent (another tablet?); nothing was changed.",
+            )
         updated = TestRun.from_state(run.to_state())
         try:
             if isinstance(message, TestBoxMessage):
@@ -779,7 +851,12 @@ class SessionHub:
         store, version = self.runtime.store, live.test_version
         try:
             live.test_version = await self._call(
-                lambda: store.put_pending_test(live.student_id, kind=updated.kind, state=updated.to_state(), expected_version=version)
+                lambda: store.put_pending_test(
+                    live.student_id,
+                    kind=updated.kind,
+                    state=updated.to_state(),
+                    expected_version=version,
+                )
             )
         except StalePendingTestError:  # withdrawn or set again from the dashboard meanwhile
             await self._reload_test(live)
@@ -787,14 +864,18 @@ class SessionHub:
                 connection.send(self._test_update(live, live.test, "test_resumed", []))
             else:
                 self._send_update(live, connection, "connected", [], None)
-            raise BadMessage("stale", "The test was changed from the dashboard; nothing was changed.") from None
+            raise BadMessage(
+                "stale", "The test was changed from the dashboard; nothing was changed."
+            ) from None
         live.test = updated
         self._moved_test(live, updated)
         if updated.finished:
             await self._finish_test(live, updated)
             return
         moved_on = updated.question_index != run.question_index
-        self._broadcast_test(live, updated, "test_input", updated.question_lines() if moved_on else [])
+        self._broadcast_test(
+            live, updated, "test_input", updated.question_lines() if moved_on else []
+        )
 
     async def _finish_test(self, live: LiveStudent, run: TestRun) -> None:
         """Record the finished test; after a pretest the first session starts at once."""
@@ -819,7 +900,9 @@ class SessionHub:
     async def _reload_test(self, live: LiveStudent) -> None:
         """Read the child's pending test again (the dashboard may have set or withdrawn one)."""
         store, student_id = self.runtime.store, live.student_id
-        live.test, live.test_version = self._pending_run(await self._call(lambda: store.get_pending_test(student_id)))
+        live.test, live.test_version = self._pending_run(
+            await self._call(lambda: store.get_pending_test(student_id))
+        )
         if live.test is not None and live.taking_test:
             self._moved_test(live, live.test)
 
@@ -829,7 +912,9 @@ class SessionHub:
         try:
             return TestRun.from_state(pending.state), pending.version
         except ValueError:  # a saved run this version cannot read: the researcher can withdraw it
-            log.exception("the pending %s of student %s cannot be read", pending.kind, pending.student_id)
+            log.exception(
+                "the pending %s of student %s cannot be read", pending.kind, pending.student_id
+            )
             return None, 0
 
     def _moved_test(self, live: LiveStudent, run: TestRun) -> None:
@@ -839,7 +924,9 @@ class SessionHub:
             live.position = position
             live.position_since = time.monotonic()
 
-    def _test_update(self, live: LiveStudent, run: TestRun, kind: str, utterances: list[Utterance]) -> dict[str, Any]:
+    def _test_update(
+        self, live: LiveStudent, run: TestRun, kind: str, utterances: list[Utterance]
+    ) -> dict[str, Any]:
         live.last_view = None
         return {
             "type": "update",
@@ -851,25 +938,37 @@ class SessionHub:
             "test": run.view(),
             "position": live.position,
             "session_active": False,
-            "sessions_completed": live.session.sessions_completed if live.session is not None else live.sessions_completed,
+            "sessions_completed": live.session.sessions_completed
+            if live.session is not None
+            else live.sessions_completed,
             "feedback": None,
         }
 
-    def _broadcast_test(self, live: LiveStudent, run: TestRun, kind: str, utterances: list[Utterance]) -> None:
+    def _broadcast_test(
+        self, live: LiveStudent, run: TestRun, kind: str, utterances: list[Utterance]
+    ) -> None:
         live.seq += 1
         update = self._test_update(live, run, kind, utterances)
         for connection in list(live.tablets):
             connection.send(update)
-        self._tell_robots(live, "started" if kind == "test_started" else "reply", update["utterances"])
+        self._tell_robots(
+            live, "started" if kind == "test_started" else "reply", update["utterances"]
+        )
 
-    def _tell_robots(self, live: LiveStudent, event: robot.SayCause, utterances: list[dict[str, Any]]) -> None:
+    def _tell_robots(
+        self, live: LiveStudent, event: robot.SayCause, utterances: list[dict[str, Any]]
+    ) -> None:
         """The robot channel hears what the robot says during a test (no state: no session runs)."""
         self._number_utterances(live, utterances)
         if not live.robots or not utterances:
             return
         say = robot.say_message(
-            seq=live.seq, event=event, kind=None, help_action=None,
-            utterances=utterances, timestamp_ms=self.runtime.engine.clock.now_ms(),
+            seq=live.seq,
+            event=event,
+            kind=None,
+            help_action=None,
+            utterances=utterances,
+            timestamp_ms=self.runtime.engine.clock.now_ms(),
         )
         for connection in list(live.robots):
             connection.send(say)
@@ -878,7 +977,10 @@ class SessionHub:
         limit = self.settings.max_attempt_seconds
         on_screen = time.monotonic() - live.position_since + SECONDS_SLACK
         if not 0 <= seconds <= limit:
-            raise BadMessage("implausible_seconds", f"The 'seconds' of an answer must be in 0..{limit:g}. Got {seconds!r} instead.")
+            raise BadMessage(
+                "implausible_seconds",
+                f"The 'seconds' of an answer must be in 0..{limit:g}. Got {seconds!r} instead.",
+            )
         if seconds > on_screen:
             raise BadMessage(
                 "implausible_seconds",
@@ -924,15 +1026,20 @@ class SessionHub:
 
     # --- sending ------------------------------------------------------------------------------
 
-    def _update(self, live: LiveStudent, event: str, utterances: list[Utterance], reply: Reply | None) -> dict[str, Any]:
+    def _update(
+        self, live: LiveStudent, event: str, utterances: list[Utterance], reply: Reply | None
+    ) -> dict[str, Any]:
         session = live.session
-        view = reply.view if reply is not None else (session.view() if session is not None else None)
+        view = (
+            reply.view if reply is not None else (session.view() if session is not None else None)
+        )
         active = view is not None and view["phase"] != "ended"
         live.last_view = view
         completed = session.sessions_completed if session is not None else live.sessions_completed
         ended_ms = session.last_ended_ms if session is not None else live.last_ended_ms
         just_ended = (
-            not active and ended_ms is not None
+            not active
+            and ended_ms is not None
             and self.runtime.engine.clock.now_ms() - ended_ms < GOODBYE_HOURS * 3_600_000
         )
         return {
@@ -947,15 +1054,28 @@ class SessionHub:
             "sessions_completed": completed,
             "just_ended": just_ended,
             "solution": None if reply is None else reply.solution,
-            "feedback": None if reply is None or reply.feedback is None else {
-                "accepted": reply.feedback.accepted, "finished": reply.feedback.finished, "data": reply.feedback.data,
+            "feedback": None
+            if reply is None or reply.feedback is None
+            else {
+                "accepted": reply.feedback.accepted,
+                "finished": reply.feedback.finished,
+                "data": reply.feedback.data,
             },
         }
 
-    def _send_update(self, live: LiveStudent, connection: Connection, event: str, utterances: list[Utterance], reply: Reply | None) -> None:
+    def _send_update(
+        self,
+        live: LiveStudent,
+        connection: Connection,
+        event: str,
+        utterances: list[Utterance],
+        reply: Reply | None,
+    ) -> None:
         connection.send(self._update(live, event, utterances, reply))
 
-    def _broadcast(self, live: LiveStudent, event: str, utterances: list[Utterance], reply: Reply | None) -> None:
+    def _broadcast(
+        self, live: LiveStudent, event: str, utterances: list[Utterance], reply: Reply | None
+    ) -> None:
         live.seq += 1
         update = self._update(live, event, utterances, reply)
         self._number_utterances(live, update["utterances"])
@@ -972,14 +1092,22 @@ class SessionHub:
         view = update["view"]
         help_view = (view or {}).get("help")
         say = robot.say_message(
-            seq=live.seq, event=event, kind=update["kind"],  # type: ignore[arg-type]
+            seq=live.seq,
+            event=event,  # type: ignore[arg-type]
+            kind=update["kind"],
             help_action=None if help_view is None else help_view["action"],
-            utterances=update["utterances"], timestamp_ms=self.runtime.engine.clock.now_ms(), awaited=awaited,
-            game_result=None if reply is None or reply.feedback is None else reply.feedback.data.get("result"),
+            utterances=update["utterances"],
+            timestamp_ms=self.runtime.engine.clock.now_ms(),
+            awaited=awaited,
+            game_result=None
+            if reply is None or reply.feedback is None
+            else reply.feedback.data.get("result"),
         )
         decision = None
         if reply is not None and reply.decision is not None:
-            decision = robot.decision_message(seq=live.seq, decision=reply.decision, layout=self.runtime.engine.layout)
+            decision = robot.decision_message(
+                seq=live.seq, decision=reply.decision, layout=self.runtime.engine.layout
+            )
         state = None if view is None else robot.state_message(seq=live.seq, view=view)
         for connection in list(live.robots):
             if decision is not None:
@@ -1004,10 +1132,13 @@ class SessionHub:
             speech.timer.cancel()
         loop = asyncio.get_running_loop()
         speech.timer = loop.call_later(
-            self.settings.robot_speech_timeout_s, lambda: loop.create_task(self._robot_timed_out(live, speech))
+            self.settings.robot_speech_timeout_s,
+            lambda: loop.create_task(self._robot_timed_out(live, speech)),
         )
 
-    def _robot_finished(self, live: LiveStudent, reason: Literal["spoken", "timeout", "detached", "superseded"]) -> None:
+    def _robot_finished(
+        self, live: LiveStudent, reason: Literal["spoken", "timeout", "detached", "superseded"]
+    ) -> None:
         """Stop waiting for the robot and let the child's tablets go on."""
         speech, live.speech = live.speech, None
         if speech is None:
@@ -1028,14 +1159,19 @@ class SessionHub:
             self._robot_finished(live, "timeout")
             robot_name = None if live.speaking_robot is None else live.speaking_robot.robot_name
             await self._log_robot(
-                live, EventType.ROBOT_TIMEOUT, robot=robot_name, utterance_id=first_unspoken,
+                live,
+                EventType.ROBOT_TIMEOUT,
+                robot=robot_name,
+                utterance_id=first_unspoken,
                 timeout_s=self.settings.robot_speech_timeout_s,
             )
 
     async def _log_robot_at_start(self, live: LiveStudent) -> None:
         """A session starts with a physical robot already attached: the log says so."""
         if live.speaking_robot is not None:
-            await self._log_robot(live, EventType.ROBOT_ATTACHED, robot=live.speaking_robot.robot_name)
+            await self._log_robot(
+                live, EventType.ROBOT_ATTACHED, robot=live.speaking_robot.robot_name
+            )
 
     async def _log_robot_locked(self, live: LiveStudent, type_: EventType, **data: Any) -> None:
         async with live.lock:
@@ -1082,7 +1218,10 @@ class SessionHub:
                     try:
                         await self._end_if_time_up(live)
                     except Exception:  # keep checking the others; the failure is logged
-                        log.exception("ending the session of student %s at its time limit failed", live.student_id)
+                        log.exception(
+                            "ending the session of student %s at its time limit failed",
+                            live.student_id,
+                        )
 
     async def _end_if_time_up(self, live: LiveStudent) -> None:
         async with live.lock:
@@ -1106,7 +1245,8 @@ class SessionHub:
             return [
                 student.student_id
                 for student in store.list_students()
-                if student.student_id not in connected and engine.past_time_limit(store.load_state(student.student_id))
+                if student.student_id not in connected
+                and engine.past_time_limit(store.load_state(student.student_id))
             ]
 
         due = await self._call(sweep)
@@ -1131,7 +1271,9 @@ class SessionHub:
 
 
 #: What a tablet is told while the database cannot take inputs, and how soon to try again.
-WAITING_MESSAGE = "Waiting for the tutor to be ready again. Your answer was not saved yet; it will be sent again."
+WAITING_MESSAGE = (
+    "Waiting for the tutor to be ready again. Your answer was not saved yet; it will be sent again."
+)
 RETRY_AFTER_S = 2.0
 
 

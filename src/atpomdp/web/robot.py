@@ -141,7 +141,13 @@ class PongMessage(_Message):
 
 
 RobotMessage = Annotated[
-    HelloMessage | SayMessage | StateMessage | DecisionMessage | AttachedMessage | ErrorMessage | PongMessage,
+    HelloMessage
+    | SayMessage
+    | StateMessage
+    | DecisionMessage
+    | AttachedMessage
+    | ErrorMessage
+    | PongMessage,
     Field(discriminator="type"),
 ]
 #: Validates any message the robot channel sends (used by the tests and by adapters in Python).
@@ -202,41 +208,67 @@ class BadRobotMessage(ValueError):
         self.code = code
 
 
-def parse_robot_input(text: str | None) -> RobotPing | RobotAttach | SpeechStarted | SpeechDone | GestureDone:
+def parse_robot_input(
+    text: str | None,
+) -> RobotPing | RobotAttach | SpeechStarted | SpeechDone | GestureDone:
     """The robot's message in a frame, validated; raises :class:`BadRobotMessage`."""
     if text is None:
         raise BadRobotMessage("bad_message", "Messages must be JSON text frames, not binary.")
     if len(text.encode("utf-8", errors="replace")) > MAX_ROBOT_FRAME_BYTES:
-        raise BadRobotMessage("too_large", f"A robot message may have at most {MAX_ROBOT_FRAME_BYTES} bytes.")
+        raise BadRobotMessage(
+            "too_large", f"A robot message may have at most {MAX_ROBOT_FRAME_BYTES} bytes."
+        )
     try:
         data = json.loads(text)
     except ValueError as exc:
         raise BadRobotMessage("bad_message", f"The message is not valid JSON: {exc}.") from None
     if isinstance(data, dict) and data.get("type") in TABLET_ONLY_TYPES:
         raise BadRobotMessage(
-            "read_only", f"The robot channel cannot act in the session: {data['type']!r} is the tablet's to send."
+            "read_only",
+            f"The robot channel cannot act in the session: {data['type']!r} is the tablet's to send.",
         )
     try:
         return _robot_inputs.validate_python(data)
     except ValidationError as exc:
         error = exc.errors(include_url=False)[0]
-        if error["type"] in ("union_tag_invalid", "union_tag_not_found", "model_type", "model_attributes_type"):
+        if error["type"] in (
+            "union_tag_invalid",
+            "union_tag_not_found",
+            "model_type",
+            "model_attributes_type",
+        ):
             types = ", ".join(repr(name) for name in ROBOT_INPUT_TYPES)
             got = data.get("type") if isinstance(data, dict) else data
-            raise BadRobotMessage("bad_message", f"The 'type' of a robot message must be one of {types}. Got {got!r} instead.") from None
+            raise BadRobotMessage(
+                "bad_message",
+                f"The 'type' of a robot message must be one of {types}. Got {got!r} instead.",
+            ) from None
         where = ".".join(str(part) for part in error["loc"][1:]) or "message"
         raise BadRobotMessage(
-            "bad_message", f"The {where!r} of a {error['loc'][0]!r} message is not valid: {error['msg']}."
+            "bad_message",
+            f"The {where!r} of a {error['loc'][0]!r} message is not valid: {error['msg']}.",
         ) from None
 
 
 def say_message(
-    *, seq: int, event: SayCause, kind: str | None, help_action: str | None,
-    utterances: list[dict[str, Any]], timestamp_ms: int, awaited: bool = False, game_result: str | None = None,
+    *,
+    seq: int,
+    event: SayCause,
+    kind: str | None,
+    help_action: str | None,
+    utterances: list[dict[str, Any]],
+    timestamp_ms: int,
+    awaited: bool = False,
+    game_result: str | None = None,
 ) -> dict[str, Any]:
     message = SayMessage(
-        seq=seq, event=event, kind=kind, help_action=help_action,
-        utterances=[RobotUtterance(**u) for u in utterances], timestamp_ms=timestamp_ms, awaited=awaited,
+        seq=seq,
+        event=event,
+        kind=kind,
+        help_action=help_action,
+        utterances=[RobotUtterance(**u) for u in utterances],
+        timestamp_ms=timestamp_ms,
+        awaited=awaited,
         game_result=game_result,
     )
     return message.model_dump(exclude_none=False)
@@ -244,12 +276,21 @@ def say_message(
 
 def decision_message(*, seq: int, decision: Decision, layout: StateLayout) -> dict[str, Any]:
     belief = np.asarray([decision.belief], dtype=float)  # (1, state)
-    knowledge, engaged = layout.knowledge_marginal(belief), layout.engagement_marginal(belief)[:, -1]
+    knowledge, engaged = (
+        layout.knowledge_marginal(belief),
+        layout.engagement_marginal(belief)[:, -1],
+    )
     values = {action.label: float(decision.action_values[int(action)]) for action in HelpAction}
     return DecisionMessage(
-        seq=seq, action=decision.action.label, value=values[decision.action.label], action_values=values,
+        seq=seq,
+        action=decision.action.label,
+        value=values[decision.action.label],
+        action_values=values,
         alternative_action=decision.alternative_action.label,
-        belief=BeliefSummary(knowledge=[float(x) for x in knowledge[0]], engaged=float(min(1.0, max(0.0, engaged[0])))),
+        belief=BeliefSummary(
+            knowledge=[float(x) for x in knowledge[0]],
+            engaged=float(min(1.0, max(0.0, engaged[0]))),
+        ),
     ).model_dump()
 
 
@@ -293,10 +334,14 @@ def robot_page(request: Request, session: str | None = None) -> Response:
     ``session`` (robot key) it asks for the child's join code."""
     hub = request.app.state.hub
     if session is not None and hub.tokens.student_for_robot_key(session) is None:
-        return _robot_form(request, "This robot link is not valid. Type the join code instead.", 404)
+        return _robot_form(
+            request, "This robot link is not valid. Type the join code instead.", 404
+        )
     if session is None:
         return _robot_form(request, None, 200)
-    response = templates.TemplateResponse(request, "robot.html", {"robot_key": session, **_speech(request)})
+    response = templates.TemplateResponse(
+        request, "robot.html", {"robot_key": session, **_speech(request)}
+    )
     return _private(response)
 
 
@@ -304,7 +349,7 @@ def robot_page(request: Request, session: str | None = None) -> Response:
 async def robot_join(request: Request, fields: FormFields) -> Response:
     """The robot screen for the child whose join code is typed (the same limits as the
     tablet's join form)."""
-    code = fields.get("code", "")[: JOIN_CODE_MAX]
+    code = fields.get("code", "")[:JOIN_CODE_MAX]
     attempt = await try_join_code(request, code)
     if attempt.student is None:
         return _robot_form(request, join_code_refusal(attempt), 429 if attempt.slowed else 404)
@@ -319,7 +364,9 @@ async def robot_socket(websocket: WebSocket, session: str) -> None:
     await websocket.accept()
     student_id = await run_in_threadpool(hub.tokens.student_for_robot_key, session)
     if student_id is None:
-        await websocket.send_json(error_message("unknown_session", "No session has this robot key."))
+        await websocket.send_json(
+            error_message("unknown_session", "No session has this robot key.")
+        )
         await websocket.close(code=CLOSE_UNKNOWN_KEY, reason="unknown robot key")
         return
     connection = await hub.attach_robot(websocket, student_id)
@@ -337,12 +384,18 @@ async def robot_socket(websocket: WebSocket, session: str) -> None:
 
 def _speech(request: Request) -> dict[str, Any]:
     settings = request.app.state.settings
-    return {"caption_ms_per_char": settings.caption_ms_per_char, "caption_min_ms": settings.caption_min_ms}
+    return {
+        "caption_ms_per_char": settings.caption_ms_per_char,
+        "caption_min_ms": settings.caption_min_ms,
+    }
 
 
 def _robot_form(request: Request, error: str | None, status: int) -> Response:
     response = templates.TemplateResponse(
-        request, "robot.html", {"robot_key": None, "error": error, **_speech(request)}, status_code=status
+        request,
+        "robot.html",
+        {"robot_key": None, "error": error, **_speech(request)},
+        status_code=status,
     )
     return _private(response)
 

@@ -143,7 +143,9 @@ class Settings(BaseSettings):
             )
         for name, path in (("ssl_certfile", self.ssl_certfile), ("ssl_keyfile", self.ssl_keyfile)):
             if path is not None and not path.is_file():
-                raise ValueError(f"The '{name}' setting must name a readable file. Got {str(path)!r}, which is not one.")
+                raise ValueError(
+                    f"The '{name}' setting must name a readable file. Got {str(path)!r}, which is not one."
+                )
         return self
 
     @field_validator("secret_key")
@@ -182,7 +184,11 @@ class Settings(BaseSettings):
 
     def default_secret_key_file(self) -> Path:
         url = make_url(self.database_url)
-        if url.get_backend_name() == "sqlite" and url.database and not url.database.startswith("file:"):
+        if (
+            url.get_backend_name() == "sqlite"
+            and url.database
+            and not url.database.startswith("file:")
+        ):
             database = Path(url.database)
             return database.with_name(database.name + ".secret")
         return Path(SERVER_SECRET_FILE).resolve()
@@ -198,7 +204,9 @@ class Settings(BaseSettings):
     def secret(self) -> str:
         """The secret key's text; call on settings returned by :meth:`with_secret_key`."""
         if self.secret_key is None:
-            raise RuntimeError("The secret key has not been resolved; use Settings.with_secret_key() first.")
+            raise RuntimeError(
+                "The secret key has not been resolved; use Settings.with_secret_key() first."
+            )
         return self.secret_key.get_secret_value()
 
 

@@ -34,7 +34,9 @@ def _page(request: Request, name: str, context: dict[str, Any], status_code: int
         "caption_ms_per_char": settings.caption_ms_per_char,
         "caption_min_ms": settings.caption_min_ms,
     }
-    response = templates.TemplateResponse(request, name, {**base, **context}, status_code=status_code)
+    response = templates.TemplateResponse(
+        request, name, {**base, **context}, status_code=status_code
+    )
     return secure_page_headers(response)
 
 
@@ -47,18 +49,24 @@ def start_page(request: Request) -> Response:
 def start_demo(request: Request, settings: SettingsDep, study: StudyDep, hub: HubDep) -> Response:
     """Create a throw-away demo student and open their tablet (a few per address a minute)."""
     if not settings.allow_demo:
-        return _page(request, "index.html", {"error": "Demo sessions are switched off on this server."}, 403)
+        return _page(
+            request, "index.html", {"error": "Demo sessions are switched off on this server."}, 403
+        )
     starts: SlidingWindowLimiter = request.app.state.demo_starts
     client = client_address(request)
     wait = starts.retry_after(client)
     if wait is not None:
-        message = "Many demos were started from here just now. Please wait a minute, then try again."
+        message = (
+            "Many demos were started from here just now. Please wait a minute, then try again."
+        )
         page = _page(request, "index.html", {"error": message}, 429)
         page.headers["Retry-After"] = str(math.ceil(wait))
         return page
     starts.record(client)
     student = study.create_demo_student()
-    return RedirectResponse(f"/tablet/{hub.tokens.tablet_token(student.student_id)}", status_code=303)
+    return RedirectResponse(
+        f"/tablet/{hub.tokens.tablet_token(student.student_id)}", status_code=303
+    )
 
 
 @router.get("/join", response_class=HTMLResponse)
@@ -74,12 +82,18 @@ async def join(request: Request, fields: FormFields, hub: HubDep) -> Response:
         message = "A join code has 6 letters and digits. Type the code you were given."
         return _page(request, "join.html", {"code": "", "error": message}, 422)
     if not code.strip():
-        return _page(request, "join.html", {"code": code, "error": "Type the join code you were given."}, 422)
+        return _page(
+            request, "join.html", {"code": code, "error": "Type the join code you were given."}, 422
+        )
     attempt = await try_join_code(request, code)
     if attempt.student is None:
         status = 429 if attempt.slowed else 404
-        return _page(request, "join.html", {"code": code, "error": join_code_refusal(attempt)}, status)
-    return RedirectResponse(f"/tablet/{hub.tokens.tablet_token(attempt.student.student_id)}", status_code=303)
+        return _page(
+            request, "join.html", {"code": code, "error": join_code_refusal(attempt)}, status
+        )
+    return RedirectResponse(
+        f"/tablet/{hub.tokens.tablet_token(attempt.student.student_id)}", status_code=303
+    )
 
 
 @router.get("/tablet/{token}", response_class=HTMLResponse)
@@ -106,7 +120,9 @@ async def tablet_socket(websocket: WebSocket, token: str) -> None:
     await websocket.accept()
     student_id = await run_in_threadpool(hub.tokens.student_for_tablet, token)
     if student_id is None:
-        await websocket.send_json({"type": "error", "code": "unknown_token", "message": "This tablet link is not valid."})
+        await websocket.send_json(
+            {"type": "error", "code": "unknown_token", "message": "This tablet link is not valid."}
+        )
         await websocket.close(code=CLOSE_UNKNOWN_TOKEN, reason="unknown tablet token")
         return
     connection = await hub.attach_tablet(websocket, student_id)

@@ -33,9 +33,14 @@ VOICE_OFF = "try { window.localStorage.setItem('atpomdp.voice', 'off'); } catch 
 def browser() -> Iterator[Browser]:
     """One browser per test module (Playwright's sync API allows one instance at a time)."""
     if not CHROMIUM.is_file():
-        pytest.fail(f"The browser tests need Debian's chromium at {CHROMIUM} (apt-get install chromium).", pytrace=False)
+        pytest.fail(
+            f"The browser tests need Debian's chromium at {CHROMIUM} (apt-get install chromium).",
+            pytrace=False,
+        )
     with sync_playwright() as playwright:
-        launched = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True)
+        launched = playwright.chromium.launch(
+            executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True
+        )
         yield launched
         launched.close()
 
@@ -47,7 +52,9 @@ def page(browser: Browser) -> Iterator[Page]:
     opened = context.new_page()
     errors: list[str] = []
     opened.on("pageerror", lambda error: errors.append(str(error)))
-    opened.on("console", lambda message: errors.append(message.text) if message.type == "error" else None)
+    opened.on(
+        "console", lambda message: errors.append(message.text) if message.type == "error" else None
+    )
     yield opened
     context.close()
     assert errors == [], f"the page reported errors: {errors}"
@@ -78,7 +85,9 @@ def assert_accessible(axe: Axe) -> Callable[[Page, str], None]:
 
     def check(page: Page, where: str) -> None:
         results = axe.run(page)
-        bad: list[dict[str, Any]] = [v for v in results.response["violations"] if v.get("impact") in ("serious", "critical")]
+        bad: list[dict[str, Any]] = [
+            v for v in results.response["violations"] if v.get("impact") in ("serious", "critical")
+        ]
         summary = [(v["id"], v["impact"], [n["target"] for n in v["nodes"]][:3]) for v in bad]
         assert bad == [], f"accessibility violations on {where}: {summary}"
 

@@ -82,7 +82,9 @@ def only_student(rig: Any) -> str:
 # --- the tests -------------------------------------------------------------------------------------
 
 
-def test_a_demo_child_answers_wrong_then_right_with_the_keyboard_only(make_rig, sqlite_db_url, thread_server, page: Page, shoot, assert_accessible) -> None:
+def test_a_demo_child_answers_wrong_then_right_with_the_keyboard_only(
+    make_rig, sqlite_db_url, thread_server, page: Page, shoot, assert_accessible
+) -> None:
     rig = make_rig(sqlite_db_url, allow_demo=True, **FAST_CAPTIONS)
     with thread_server(rig.app) as server:
         page.goto(server.url + "/")
@@ -97,7 +99,9 @@ def test_a_demo_child_answers_wrong_then_right_with_the_keyboard_only(make_rig, 
         assert_accessible(page, "the tablet before the session")
         page.keyboard.press("Enter")
 
-        assert all(controls_while_speaking(page)), "answer controls must be disabled while the robot speaks"
+        assert all(controls_while_speaking(page)), (
+            "answer controls must be disabled while the robot speaks"
+        )
         answerable(page)
         expect(page.locator("#answer-input")).to_be_focused()
         problem = shown_problem(page)
@@ -114,7 +118,8 @@ def test_a_demo_child_answers_wrong_then_right_with_the_keyboard_only(make_rig, 
         page.keyboard.press("Enter")
         page.wait_for_function(
             "(lines) => lines.includes(document.getElementById('caption').textContent)",
-            arg=[text for text, _ in RIGHT_ANSWER_LINES], timeout=10_000,
+            arg=[text for text, _ in RIGHT_ANSWER_LINES],
+            timeout=10_000,
         )
         expect(page.locator("#attempt-info")).to_have_text("Try 1 of 3", timeout=10_000)
         answerable(page)
@@ -124,7 +129,9 @@ def test_a_demo_child_answers_wrong_then_right_with_the_keyboard_only(make_rig, 
     assert all(0 < e.data["seconds"] < 30 for e in logged)
 
 
-def test_a_child_with_a_join_code_gets_every_kind_of_help_by_touch(make_rig, sqlite_db_url, thread_server, page: Page, shoot, assert_accessible) -> None:
+def test_a_child_with_a_join_code_gets_every_kind_of_help_by_touch(
+    make_rig, sqlite_db_url, thread_server, page: Page, shoot, assert_accessible
+) -> None:
     rig = make_rig(sqlite_db_url, **FAST_CAPTIONS)
     rig.add_student("p07", join_code="TABLET", difficulty_group="hard")
     with thread_server(rig.app) as server:
@@ -145,11 +152,15 @@ def test_a_child_with_a_join_code_gets_every_kind_of_help_by_touch(make_rig, sql
         answerable(page)
         filled = page.locator("#help-content .box--filled")
         expect(filled).to_have_count(len(boxes))
-        assert [filled.nth(i).inner_text().replace("\n", "") for i in range(len(boxes))] == [str(b.value) for b in boxes]
+        assert [filled.nth(i).inner_text().replace("\n", "") for i in range(len(boxes))] == [
+            str(b.value) for b in boxes
+        ]
         shoot(page, "worked-example")
         tap(page, wrong(problem))
         expect(page.locator("#help-content .help-title")).to_have_text("Hint", timeout=10_000)
-        expect(page.locator("#help-content .box")).to_have_count(len(long_division_layout(*problem).boxes))
+        expect(page.locator("#help-content .box")).to_have_count(
+            len(long_division_layout(*problem).boxes)
+        )
         answerable(page)
         tap(page, right(problem))
         expect(page.locator("#attempt-info")).to_have_text("Try 1 of 3", timeout=10_000)
@@ -159,8 +170,13 @@ def test_a_child_with_a_join_code_gets_every_kind_of_help_by_touch(make_rig, sql
         problem = shown_problem(page)
         rig.policy.force(HelpAction.INTERACTIVE_TUTORIAL, HelpAction.BREAK)
         tap(page, wrong(problem))
-        expect(page.locator("#help-content .help-title")).to_contain_text("solve one together", timeout=10_000)
-        example = tuple(int(n) for n in re.findall(r"\d+", page.locator("#help-content .help-title").inner_text()))
+        expect(page.locator("#help-content .help-title")).to_contain_text(
+            "solve one together", timeout=10_000
+        )
+        example = tuple(
+            int(n)
+            for n in re.findall(r"\d+", page.locator("#help-content .help-title").inner_text())
+        )
         values = {b.box_id: b.value for b in long_division_layout(*example).boxes}
         box_input = page.locator("#box-input")
         expect(box_input).to_be_enabled(timeout=10_000)
@@ -168,21 +184,26 @@ def test_a_child_with_a_join_code_gets_every_kind_of_help_by_touch(make_rig, sql
         shoot(page, "tutorial")
         first = page.locator(".box--current").get_attribute("data-box")
         tap(page, str(values[first] + 1))
-        expect(page.locator(".box--current")).to_have_attribute("data-box", first)  # a wrong entry stays
+        expect(page.locator(".box--current")).to_have_attribute(
+            "data-box", first
+        )  # a wrong entry stays
         expect(box_input).to_be_enabled(timeout=10_000)
         while page.locator(".box--current").count():
             current = page.locator(".box--current").get_attribute("data-box")
             tap(page, str(values[current]))
             page.wait_for_function(
                 "(id) => !document.querySelector('.box--current') || document.querySelector('.box--current').dataset.box !== id",
-                arg=current, timeout=10_000,
+                arg=current,
+                timeout=10_000,
             )
             if page.locator(".box--current").count():
                 expect(page.locator("#box-input")).to_be_enabled(timeout=10_000)
         expect(page.locator("#help-content .help-title")).to_contain_text("All done")
         answerable(page)
         tap(page, wrong(problem))
-        expect(page.locator("#help-content .help-title")).to_have_text("Tic-tac-toe break", timeout=10_000)
+        expect(page.locator("#help-content .help-title")).to_have_text(
+            "Tic-tac-toe break", timeout=10_000
+        )
         expect(page.locator(".ttt-cell")).to_have_count(9)
         assert_accessible(page, "the tic-tac-toe board")
         while not page.locator(".ttt-result").count():
@@ -206,23 +227,40 @@ def test_a_child_with_a_join_code_gets_every_kind_of_help_by_touch(make_rig, sql
         problem = shown_problem(page)
         rig.policy.force(HelpAction.THINK_ALOUD, HelpAction.NO_ACTION)
         tap(page, wrong(problem))
-        expect(page.locator("#help-content .help-title")).to_have_text("Think out loud", timeout=10_000)
+        expect(page.locator("#help-content .help-title")).to_have_text(
+            "Think out loud", timeout=10_000
+        )
         expect(page.locator("#help-content .help-text")).to_contain_text(str(problem[1]))
         answerable(page)
         tap(page, wrong(problem))
-        expect(page.locator("#help-content .help-text")).to_have_text("Have another go! You can do it.", timeout=10_000)
+        expect(page.locator("#help-content .help-text")).to_have_text(
+            "Have another go! You can do it.", timeout=10_000
+        )
         answerable(page)
         shoot(page, "no-action")
 
     events = rig.store.events("p07")
     started = [e.data["action"] for e in events if e.type is EventType.HELP_STARTED]
-    assert started == ["worked-example", "hint", "interactive-tutorial", "break", "think-aloud", "no-action"]
-    tutorial = next(e for e in events if e.type is EventType.HELP_FINISHED and e.data["action"] == "interactive-tutorial")
+    assert started == [
+        "worked-example",
+        "hint",
+        "interactive-tutorial",
+        "break",
+        "think-aloud",
+        "no-action",
+    ]
+    tutorial = next(
+        e
+        for e in events
+        if e.type is EventType.HELP_FINISHED and e.data["action"] == "interactive-tutorial"
+    )
     assert tutorial.data["finished"] is True and tutorial.data["total_wrong_tries"] == 1
     assert any(e.type is EventType.BREAK_RESULT for e in events)
 
 
-def test_reload_and_a_dropped_connection_resume_then_the_session_ends_with_a_goodbye(make_rig, sqlite_db_url, thread_server, page: Page, shoot, assert_accessible) -> None:
+def test_reload_and_a_dropped_connection_resume_then_the_session_ends_with_a_goodbye(
+    make_rig, sqlite_db_url, thread_server, page: Page, shoot, assert_accessible
+) -> None:
     clock = ManualClock(1_800_000_000_000)
     rig = make_rig(sqlite_db_url, clock=clock, session_minutes=2.0, **FAST_CAPTIONS)
     token = rig.add_student("r01", join_code="ROBOTS")
@@ -241,9 +279,13 @@ def test_reload_and_a_dropped_connection_resume_then_the_session_ends_with_a_goo
         expect(robot_page.locator("#caption")).not_to_be_empty(timeout=10_000)
         rig.policy.force(HelpAction.THINK_ALOUD)
         tap(page, wrong(problem))
-        expect(page.locator("#help-content .help-title")).to_have_text("Think out loud", timeout=10_000)
+        expect(page.locator("#help-content .help-title")).to_have_text(
+            "Think out loud", timeout=10_000
+        )
         prompt = page.locator("#help-content .help-text").inner_text()
-        expect(robot_page.locator("#caption")).to_have_text(prompt, timeout=10_000)  # the robot said it too
+        expect(robot_page.locator("#caption")).to_have_text(
+            prompt, timeout=10_000
+        )  # the robot said it too
         answerable(page)
         shoot(robot_page, "robot-page")
 
@@ -271,19 +313,25 @@ def test_reload_and_a_dropped_connection_resume_then_the_session_ends_with_a_goo
         goodbye = {line for pair in GOODBYE_LINES for line in pair}
         page.wait_for_function(
             "(lines) => lines.includes(document.getElementById('caption').textContent)",
-            arg=sorted(line.format(session=1) for line in goodbye), timeout=10_000,
+            arg=sorted(line.format(session=1) for line in goodbye),
+            timeout=10_000,
         )
         assert_accessible(page, "the goodbye")
         shoot(page, "goodbye")
     finally:
         server.__exit__(None, None, None)
     logged = attempts(rig, "r01")
-    assert [(e.type, e.data["attempt"]) for e in logged] == [(EventType.ATTEMPT_WRONG, 1), (EventType.ATTEMPT_RIGHT, 2)]
+    assert [(e.type, e.data["attempt"]) for e in logged] == [
+        (EventType.ATTEMPT_WRONG, 1),
+        (EventType.ATTEMPT_RIGHT, 2),
+    ]
     ends = [e for e in rig.store.events("r01") if e.type is EventType.SESSION_END]
     assert [e.data["reason"] for e in ends] == ["time limit"]
 
 
-def test_while_the_database_cannot_store_the_tablet_waits_then_sends_the_answer_again(make_rig, sqlite_db_url, thread_server, page: Page, shoot) -> None:
+def test_while_the_database_cannot_store_the_tablet_waits_then_sends_the_answer_again(
+    make_rig, sqlite_db_url, thread_server, page: Page, shoot
+) -> None:
     from sqlalchemy.exc import OperationalError
 
     rig = make_rig(sqlite_db_url, **FAST_CAPTIONS)
@@ -315,10 +363,14 @@ def test_while_the_database_cannot_store_the_tablet_waits_then_sends_the_answer_
         expect(page.locator("#connection")).to_have_text("Connected", timeout=15_000)
         answerable(page)  # the next question: the answer was taken when the database came back
         assert shown_problem(page) != problem
-    assert [e.type for e in attempts(rig, "p09")] == [EventType.ATTEMPT_RIGHT]  # sent again, counted once
+    assert [e.type for e in attempts(rig, "p09")] == [
+        EventType.ATTEMPT_RIGHT
+    ]  # sent again, counted once
 
 
-def test_a_tablet_whose_answer_gets_no_reply_keeps_input_off_and_reconnects(make_rig, sqlite_db_url, thread_server, page: Page) -> None:
+def test_a_tablet_whose_answer_gets_no_reply_keeps_input_off_and_reconnects(
+    make_rig, sqlite_db_url, thread_server, page: Page
+) -> None:
     """The server's replies stop arriving on an open socket (a proxy or a sleeping radio ate
     them): the answer controls stay off while the tablet waits, and after its 15-s no-reply
     limit (run on the browser's own clock, fast-forwarded) it opens a new socket and carries on
@@ -345,11 +397,15 @@ def test_a_tablet_whose_answer_gets_no_reply_keeps_input_off_and_reconnects(make
         tap(page, wrong(problem))
         expect(page.locator("#answer-input")).to_be_disabled()
         page.clock.fast_forward(10_000)
-        expect(page.locator("#answer-input")).to_be_disabled()  # still waiting: nothing to type into
+        expect(
+            page.locator("#answer-input")
+        ).to_be_disabled()  # still waiting: nothing to type into
         assert len(sockets) == 1
         withheld["replies"] = False
         page.clock.fast_forward(6_000)  # past the no-reply limit
-        expect(page.locator("#attempt-info")).to_have_text("Try 2 of 3", timeout=10_000)  # the server's word
+        expect(page.locator("#attempt-info")).to_have_text(
+            "Try 2 of 3", timeout=10_000
+        )  # the server's word
         answerable(page)
         assert len(sockets) == 2
     assert [e.type for e in attempts(rig, "p11")] == [EventType.ATTEMPT_WRONG]

@@ -187,8 +187,12 @@ def log_in(page, url: str, password: str = PASSWORD) -> None:
 def test_researcher_sees_their_logins_ends_another_and_changes_the_password(
     server, browser: Browser, assert_accessible, shoot
 ) -> None:
-    office = browser.new_context(user_agent="Office computer", viewport={"width": 1280, "height": 900})
-    laptop = browser.new_context(user_agent="Laptop left at school", viewport={"width": 1280, "height": 900})
+    office = browser.new_context(
+        user_agent="Office computer", viewport={"width": 1280, "height": 900}
+    )
+    laptop = browser.new_context(
+        user_agent="Laptop left at school", viewport={"width": 1280, "height": 900}
+    )
     page, other = office.new_page(), laptop.new_page()
     log_in(page, server.url)
     log_in(other, server.url)

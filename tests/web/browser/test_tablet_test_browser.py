@@ -61,9 +61,15 @@ def test_a_child_takes_the_pretest_by_keyboard_and_the_first_session_starts_from
         page.keyboard.press("Enter")
         caption = page.locator("#caption")
         for number, question in enumerate(TEST_QUESTIONS, start=1):
-            expect(page.locator("#test-progress")).to_have_text(f"Question {number} of 8", timeout=10_000)
-            expect(page.locator("#test-box-q0")).to_be_focused(timeout=15_000)  # after the robot has read it
-            expect(caption).to_have_text(f"Question {number} of 8: what is {question.dividend} divided by {question.divisor}?")
+            expect(page.locator("#test-progress")).to_have_text(
+                f"Question {number} of 8", timeout=10_000
+            )
+            expect(page.locator("#test-box-q0")).to_be_focused(
+                timeout=15_000
+            )  # after the robot has read it
+            expect(caption).to_have_text(
+                f"Question {number} of 8: what is {question.dividend} divided by {question.divisor}?"
+            )
             if number == 3:
                 tab_to(page, "test-skip")
                 page.keyboard.press("Enter")
@@ -74,9 +80,13 @@ def test_a_child_takes_the_pretest_by_keyboard_and_the_first_session_starts_from
                 expect(page.locator("#test-box-p0")).to_be_focused()
                 saved_on_server(rig, "k01", {"q0": "1"})
                 page.reload()
-                expect(page.locator("#test-progress")).to_have_text("Question 4 of 8", timeout=10_000)
+                expect(page.locator("#test-progress")).to_have_text(
+                    "Question 4 of 8", timeout=10_000
+                )
                 expect(page.locator("#test-box-q0")).to_have_value("1")
-                expect(page.locator("#test-box-p0")).to_be_focused(timeout=15_000)  # the first empty box
+                expect(page.locator("#test-box-p0")).to_be_focused(
+                    timeout=15_000
+                )  # the first empty box
             boxes = long_division_layout(question.dividend, question.divisor).boxes
             for box in boxes:
                 if number == 4 and box.box_id == "q0":

@@ -18,7 +18,16 @@ FAST_CAPTIONS = {"caption_ms_per_char": 2.0, "caption_min_ms": 120}
 #: (width, height): landscape tablets, portrait tablets, a 7" tablet, a laptop.
 VIEWPORTS = [(1024, 768), (1180, 820), (768, 1024), (800, 1280), (600, 960), (1366, 768)]
 ANSWERING = ["#caption", "#expression", "#attempt-info", "#answer-input", ".key", "#enter-key"]
-TESTING = ["#caption", "#test-progress", "#test-expression", "#test-working .box", "#test-answer-input", "#test-next", "#test-skip", ".key"]
+TESTING = [
+    "#caption",
+    "#test-progress",
+    "#test-expression",
+    "#test-working .box",
+    "#test-answer-input",
+    "#test-next",
+    "#test-skip",
+    ".key",
+]
 #: What the help panel shows that the child needs, by screen.
 HELP_CONTENT = {
     "think-aloud": ["#help-content .help-title", "#help-content .help-text"],
@@ -75,7 +84,9 @@ def check_every_viewport(page: Page, shoot: Any, screen: str, needed: list[str])
         shoot(page, f"{screen}-{width}x{height}")
         where = f"{screen} at {width}x{height}"
         if found["scrollWidth"] > found["innerWidth"]:
-            problems.append(f"{where}: scrolls sideways ({found['scrollWidth']} > {found['innerWidth']})")
+            problems.append(
+                f"{where}: scrolls sideways ({found['scrollWidth']} > {found['innerWidth']})"
+            )
         for kind in ("missing", "outside", "small", "tiny"):
             if found[kind]:
                 problems.append(f"{where}: {kind} {found[kind][:6]}")
@@ -84,7 +95,9 @@ def check_every_viewport(page: Page, shoot: Any, screen: str, needed: list[str])
 
 
 def shown_problem(page: Page) -> tuple[int, int]:
-    dividend, divisor = (int(n) for n in re.findall(r"\d+", page.locator("#expression").inner_text()))
+    dividend, divisor = (
+        int(n) for n in re.findall(r"\d+", page.locator("#expression").inner_text())
+    )
     return dividend, divisor
 
 
@@ -108,7 +121,9 @@ def title(page: Page, text: str) -> None:
     expect(page.locator("#help-content .help-title")).to_contain_text(text, timeout=10_000)
 
 
-def test_every_screen_fits_every_tablet_viewport(make_rig, sqlite_db_url: str, thread_server, page: Page, shoot) -> None:
+def test_every_screen_fits_every_tablet_viewport(
+    make_rig, sqlite_db_url: str, thread_server, page: Page, shoot
+) -> None:
     rig: Any = make_rig(sqlite_db_url, **FAST_CAPTIONS)
     token = rig.add_student("v01", join_code="VIEWS", difficulty_group="easy")
     tester = rig.add_student("v02", join_code="TESTS", difficulty_group="easy")
@@ -124,13 +139,19 @@ def test_every_screen_fits_every_tablet_viewport(make_rig, sqlite_db_url: str, t
         rig.policy.force(HelpAction.THINK_ALOUD, HelpAction.WORKED_EXAMPLE)
         answer(page, wrong(page))
         title(page, "Think out loud")
-        problems += check_every_viewport(page, shoot, "think-aloud", ANSWERING + HELP_CONTENT["think-aloud"])
+        problems += check_every_viewport(
+            page, shoot, "think-aloud", ANSWERING + HELP_CONTENT["think-aloud"]
+        )
         answer(page, wrong(page))
         title(page, "Watch")
-        problems += check_every_viewport(page, shoot, "worked-example", ANSWERING + HELP_CONTENT["worked-example"])
+        problems += check_every_viewport(
+            page, shoot, "worked-example", ANSWERING + HELP_CONTENT["worked-example"]
+        )
         answer(page, wrong(page))  # the last try: the answer is shown before the next problem
         title(page, "The answer")
-        problems += check_every_viewport(page, shoot, "answer-shown", ANSWERING + HELP_CONTENT["worked-example"])
+        problems += check_every_viewport(
+            page, shoot, "answer-shown", ANSWERING + HELP_CONTENT["worked-example"]
+        )
 
         # Problem 2: a hint on the boxes, then tic-tac-toe.
         rig.policy.force(HelpAction.HINT, HelpAction.BREAK)
@@ -140,7 +161,9 @@ def test_every_screen_fits_every_tablet_viewport(make_rig, sqlite_db_url: str, t
         answer(page, wrong(page))
         title(page, "Tic-tac-toe")
         expect(page.locator(".ttt-cell:not([disabled])").first).to_be_visible(timeout=10_000)
-        problems += check_every_viewport(page, shoot, "tic-tac-toe", HELP_CONTENT["tic-tac-toe"] + ["#caption"])
+        problems += check_every_viewport(
+            page, shoot, "tic-tac-toe", HELP_CONTENT["tic-tac-toe"] + ["#caption"]
+        )
         while not page.locator(".ttt-result").count():
             page.wait_for_function(
                 "() => document.querySelector('.ttt-result') || document.querySelector('.ttt-cell:not([disabled])')",
@@ -158,7 +181,9 @@ def test_every_screen_fits_every_tablet_viewport(make_rig, sqlite_db_url: str, t
         answer(page, wrong(page))
         title(page, "solve one together")
         expect(page.locator("#box-input")).to_be_enabled(timeout=10_000)
-        problems += check_every_viewport(page, shoot, "tutorial", ["#caption", ".key", "#enter-key"] + HELP_CONTENT["tutorial"])
+        problems += check_every_viewport(
+            page, shoot, "tutorial", ["#caption", ".key", "#enter-key"] + HELP_CONTENT["tutorial"]
+        )
 
         # The pretest on another tablet: one "next box" and one "next question".
         page.goto(f"{server.url}/tablet/{tester}")

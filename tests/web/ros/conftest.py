@@ -63,7 +63,14 @@ class Tablet:
 
     def answer_wrong(self, update: dict[str, Any]) -> None:
         problem = update["view"]["problem"]
-        self.send({"type": "answer", "text": str(problem["dividend"] // problem["divisor"] + 1), "seconds": 0.1, "position": update["position"]})
+        self.send(
+            {
+                "type": "answer",
+                "text": str(problem["dividend"] // problem["divisor"] + 1),
+                "seconds": 0.1,
+                "position": update["position"],
+            }
+        )
 
 
 def wait_until(condition: Any, timeout_s: float, what: str) -> None:
@@ -82,5 +89,3 @@ def processes() -> Iterator[list[subprocess.Popen[str]]]:
         if process.poll() is None:
             process.kill()
             process.wait(timeout=10)
-
-

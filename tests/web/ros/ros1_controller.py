@@ -34,7 +34,10 @@ def generated(name, text):
 
 def main():
     speak_s = float(sys.argv[1])
-    tablet_cls, control_cls = generated("TabletMsg", TABLET_MSG), generated("ControlMsg", CONTROL_MSG)
+    tablet_cls, control_cls = (
+        generated("TabletMsg", TABLET_MSG),
+        generated("ControlMsg", CONTROL_MSG),
+    )
     rospy.init_node("robot_controller", anonymous=True, disable_signals=True)
     speech = rospy.Publisher("robot_speech_msg", String, queue_size=50)
     lesson = rospy.Publisher("robot_lesson_msg", String, queue_size=50)
@@ -64,7 +67,10 @@ def main():
 
     def on_decision(message):
         log("model_decision_msg", message)
-        if "QUESTION" in message.nextStep and message.nextStep not in ("QUESTION-REPEAT", "QUESTION-FIRST"):
+        if "QUESTION" in message.nextStep and message.nextStep not in (
+            "QUESTION-REPEAT",
+            "QUESTION-FIRST",
+        ):
             question["text"] = message.robotSpeech
         elif message.robotSpeech:
             say(speech, message.robotSpeech)
@@ -81,11 +87,19 @@ def main():
     rospy.Subscriber("model_decision_msg", control_cls, on_decision)
     rospy.Subscriber("tablet_lesson_msg", tablet_cls, on_lesson)
     rospy.Subscriber("tablet_inactivity_msg", tablet_cls, on_inactivity)
-    print(json.dumps({"md5": {"TabletMsg": tablet_cls._md5sum, "ControlMsg": control_cls._md5sum}}), flush=True)
+    print(
+        json.dumps({"md5": {"TabletMsg": tablet_cls._md5sum, "ControlMsg": control_cls._md5sum}}),
+        flush=True,
+    )
     while True:
         time.sleep(0.2)
         names = {topic for topic, _ in rospy.get_published_topics()}
-        if {"/tablet_msg", "/model_decision_msg", "/tablet_lesson_msg", "/tablet_inactivity_msg"} <= names:
+        if {
+            "/tablet_msg",
+            "/model_decision_msg",
+            "/tablet_lesson_msg",
+            "/tablet_inactivity_msg",
+        } <= names:
             break
     time.sleep(1.0)  # the subscribers' connections to the adapter's publishers
     print("READY", flush=True)

@@ -26,8 +26,21 @@ Rig = Any
 CONTROLLER = Path(__file__).with_name("ros1_controller.py")
 SYSTEM_PYTHON = "/usr/bin/python3"
 # The original definitions, field by field (type, name), in order.
-TABLET_FIELDS = [("string", "msgType"), ("int64", "questionNumOrPart"), ("string", "questionType"), ("string", "robotSpeech"), ("string", "otherInfo")]
-CONTROL_FIELDS = [("string", "nextStep"), ("int64", "questionNum"), ("int64", "questionLevel"), ("string", "questionType"), ("string", "robotSpeech"), ("string", "otherInfo")]
+TABLET_FIELDS = [
+    ("string", "msgType"),
+    ("int64", "questionNumOrPart"),
+    ("string", "questionType"),
+    ("string", "robotSpeech"),
+    ("string", "otherInfo"),
+]
+CONTROL_FIELDS = [
+    ("string", "nextStep"),
+    ("int64", "questionNum"),
+    ("int64", "questionLevel"),
+    ("string", "questionType"),
+    ("string", "robotSpeech"),
+    ("string", "otherInfo"),
+]
 
 
 def ros1_md5(fields: list[tuple[str, str]]) -> str:
@@ -53,50 +66,114 @@ def test_the_adapters_messages_have_the_original_md5_sums() -> None:
     import atpomdp.robot
 
     here = Path(atpomdp.robot.__file__).parent
-    out = subprocess.run([SYSTEM_PYTHON, "-c", script, str(here)], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [SYSTEM_PYTHON, "-c", script, str(here)], capture_output=True, text=True, check=True
+    )
     md5 = json.loads(out.stdout)
     assert md5 == {"TabletMsg": ros1_md5(TABLET_FIELDS), "ControlMsg": ros1_md5(CONTROL_FIELDS)}
-    assert [line.split() for line in (here / "nao_tutoring_behaviors/msg/TabletMsg.msg").read_text().splitlines()] == [list(f) for f in TABLET_FIELDS]
+    assert [
+        line.split()
+        for line in (here / "nao_tutoring_behaviors/msg/TabletMsg.msg").read_text().splitlines()
+    ] == [list(f) for f in TABLET_FIELDS]
 
 
-def test_a_whole_session_over_the_original_ros1_graph(make_rig, sqlite_db_url: str, thread_server: Any, processes: list[subprocess.Popen[str]], tmp_path: Path) -> None:
+def test_a_whole_session_over_the_original_ros1_graph(
+    make_rig,
+    sqlite_db_url: str,
+    thread_server: Any,
+    processes: list[subprocess.Popen[str]],
+    tmp_path: Path,
+) -> None:
     clock = ManualClock()
     rig = make_rig(sqlite_db_url, clock=clock, robot_speech_timeout_s=20.0)
     rig.add_student("kid", difficulty_group="easy")
     port = free_port()
-    env = {**os.environ, "ROS_MASTER_URI": f"http://127.0.0.1:{port}", "ROS_HOSTNAME": "127.0.0.1", "ROS_LOG_DIR": str(tmp_path / "roslog"), "ROS_HOME": str(tmp_path / "roshome")}
-    master = subprocess.Popen(["rosmaster", "--core", "-p", str(port)], env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "master.log").open("w"), text=True)
+    env = {
+        **os.environ,
+        "ROS_MASTER_URI": f"http://127.0.0.1:{port}",
+        "ROS_HOSTNAME": "127.0.0.1",
+        "ROS_LOG_DIR": str(tmp_path / "roslog"),
+        "ROS_HOME": str(tmp_path / "roshome"),
+    }
+    master = subprocess.Popen(
+        ["rosmaster", "--core", "-p", str(port)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=(tmp_path / "master.log").open("w"),
+        text=True,
+    )
     processes.append(master)
-    controller = subprocess.Popen([SYSTEM_PYTHON, str(CONTROLLER), "0.02"], env=env, stdout=subprocess.PIPE, stderr=(tmp_path / "controller.log").open("w"), text=True)
+    controller = subprocess.Popen(
+        [SYSTEM_PYTHON, str(CONTROLLER), "0.02"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=(tmp_path / "controller.log").open("w"),
+        text=True,
+    )
     processes.append(controller)
     heard = LineReader(controller)
     with thread_server(rig.app) as server:
         hub = rig.app.state.hub
         key = capability_token(rig.settings.secret(), "robot", "kid")
         adapter = subprocess.Popen(
-            [sys.executable, "-m", "atpomdp.cli.main", "robot", "ros1", "--server", server.url, "--key", key, "--system-python", SYSTEM_PYTHON],
-            env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "adapter.log").open("w"), text=True,
+            [
+                sys.executable,
+                "-m",
+                "atpomdp.cli.main",
+                "robot",
+                "ros1",
+                "--server",
+                server.url,
+                "--key",
+                key,
+                "--system-python",
+                SYSTEM_PYTHON,
+            ],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=(tmp_path / "adapter.log").open("w"),
+            text=True,
         )
         processes.append(adapter)
-        heard.wait_for(lambda lines: "READY" in lines, 40, "the controller connected to the adapter's topics")
-        wait_until(lambda: any(i.robot == "attached" for i in hub.live_sessions()), 30, "the adapter attached")
-        tablet = Tablet(f"{server.ws_url}/ws/tablet/{capability_token(rig.settings.secret(), 'tablet', 'kid')}")
+        heard.wait_for(
+            lambda lines: "READY" in lines, 40, "the controller connected to the adapter's topics"
+        )
+        wait_until(
+            lambda: any(i.robot == "attached" for i in hub.live_sessions()),
+            30,
+            "the adapter attached",
+        )
+        tablet = Tablet(
+            f"{server.ws_url}/ws/tablet/{capability_token(rig.settings.secret(), 'tablet', 'kid')}"
+        )
         tablet.next("update")
 
         def step(message: dict[str, Any]) -> dict[str, Any]:
             """Send an input; the reply is said by the robot (through the DONE handshakes)."""
-            tablet.send({**message, "position": update["position"]} if "type" in message and message["type"] != "start" else message)
+            tablet.send(
+                {**message, "position": update["position"]}
+                if "type" in message and message["type"] != "start"
+                else message
+            )
             reply = tablet.next("update", "error")
             assert reply["type"] == "update", reply
             if reply["utterances"]:
                 assert reply["robot_speaks"] is True
-                assert tablet.next("robot_done", timeout_s=30) == {"type": "robot_done", "seq": reply["seq"], "reason": "spoken"}
+                assert tablet.next("robot_done", timeout_s=30) == {
+                    "type": "robot_done",
+                    "seq": reply["seq"],
+                    "reason": "spoken",
+                }
             return reply
 
         def answer(right: bool) -> dict[str, Any]:
             problem = update["view"]["problem"]
             quotient, remainder = divmod(problem["dividend"], problem["divisor"])
-            text = (f"{quotient} R {remainder}" if remainder else str(quotient)) if right else str(quotient + 1)
+            text = (
+                (f"{quotient} R {remainder}" if remainder else str(quotient))
+                if right
+                else str(quotient + 1)
+            )
             return step({"type": "answer", "text": text, "seconds": 0.1})
 
         update = step({"type": "start"})
@@ -113,33 +190,73 @@ def test_a_whole_session_over_the_original_ros1_graph(make_rig, sqlite_db_url: s
         rig.policy.force(HelpAction.INTERACTIVE_TUTORIAL)
         update = answer(right=False)
         example = update["view"]["help"]["view"]["example"]
-        values = {box.box_id: box.value for box in long_division_layout(example["dividend"], example["divisor"]).boxes}
+        values = {
+            box.box_id: box.value
+            for box in long_division_layout(example["dividend"], example["divisor"]).boxes
+        }
         while update["view"]["phase"] == "help":
-            update = step({"type": "help", "value": str(values[update["view"]["help"]["view"]["current_box"]])})
+            update = step(
+                {
+                    "type": "help",
+                    "value": str(values[update["view"]["help"]["view"]["current_box"]]),
+                }
+            )
         update = answer(right=True)
         rig.policy.force(HelpAction.BREAK)
         update = answer(right=False)
         while update["view"]["phase"] == "help":
-            update = step({"type": "help", "value": str(update["view"]["help"]["view"]["legal_moves"][0])})
+            update = step(
+                {"type": "help", "value": str(update["view"]["help"]["view"]["legal_moves"][0])}
+            )
         clock.offset_ms = 60 * 60 * 1000  # the session's time is up: it ends with a goodbye
         ended = tablet.next("update", timeout_s=20)
         assert ended["event"] == "ended" and ended["robot_speaks"] is True
-        heard.wait_for(lambda lines: any('"END"' in line for line in lines), 20, "the goodbye reached the controller")
+        heard.wait_for(
+            lambda lines: any('"END"' in line for line in lines),
+            20,
+            "the goodbye reached the controller",
+        )
         tablet.socket.close()
 
     messages = [json.loads(line) for line in heard.lines if line.startswith("{")]
-    assert messages[0] == {"md5": {"TabletMsg": ros1_md5(TABLET_FIELDS), "ControlMsg": ros1_md5(CONTROL_FIELDS)}}
-    steps = [(m["topic"], m["fields"].get("msgType") or m["fields"].get("nextStep")) for m in messages[1:]]
+    assert messages[0] == {
+        "md5": {"TabletMsg": ros1_md5(TABLET_FIELDS), "ControlMsg": ros1_md5(CONTROL_FIELDS)}
+    }
+    steps = [
+        (m["topic"], m["fields"].get("msgType") or m["fields"].get("nextStep"))
+        for m in messages[1:]
+    ]
     names = [name for _, name in steps]
     assert steps[:2] == [("tablet_msg", "START"), ("model_decision_msg", "QUESTION-FIRST")]
     assert names[2:6] == ["IA", "SHOWHINT", "IA", "THINKALOUD"]
-    for expected in ["QUESTION-NEXT", "SHOWING-QUESTION", "SHOWEXAMPLE", "EXAMPLE", "CA", "QUESTION-REPEAT", "SHOWSTRUCTURE", "TUTORIAL", "TUTORIAL-DONE", "TICTACTOE"]:
+    for expected in [
+        "QUESTION-NEXT",
+        "SHOWING-QUESTION",
+        "SHOWEXAMPLE",
+        "EXAMPLE",
+        "CA",
+        "QUESTION-REPEAT",
+        "SHOWSTRUCTURE",
+        "TUTORIAL",
+        "TUTORIAL-DONE",
+        "TICTACTOE",
+    ]:
         assert expected in names, expected
     assert ("tablet_inactivity_msg", "TICTACTOE") in steps
     assert any(re.fullmatch(r"TICTACTOE-(WIN|LOSS|DRAW)", name) for name in names)
     assert steps[-1] == ("tablet_msg", "END")
-    assert names.index("SHOWEXAMPLE") < names.index("EXAMPLE") < names.index("SHOWSTRUCTURE") < names.index("TUTORIAL-DONE") < names.index("TICTACTOE")
+    assert (
+        names.index("SHOWEXAMPLE")
+        < names.index("EXAMPLE")
+        < names.index("SHOWSTRUCTURE")
+        < names.index("TUTORIAL-DONE")
+        < names.index("TICTACTOE")
+    )
     start = messages[1]["fields"]
     assert start["questionType"] == "1" and start["robotSpeech"]
-    ids = [i for m in messages[1:] for i in json.loads(m["fields"]["otherInfo"] or "{}").get("utterance_ids", [])]
+    ids = [
+        i
+        for m in messages[1:]
+        for i in json.loads(m["fields"]["otherInfo"] or "{}").get("utterance_ids", [])
+    ]
     assert len(ids) == len(set(ids))  # every utterance went out once

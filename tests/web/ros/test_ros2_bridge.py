@@ -54,28 +54,53 @@ def test_a_ros2_robot_says_every_utterance_in_order_and_the_tablet_waits_for_it(
         hub = rig.app.state.hub
 
         def robot_status() -> str:
-            return next((info.robot for info in hub.live_sessions() if info.student_id == "kid"), "none")
+            return next(
+                (info.robot for info in hub.live_sessions() if info.student_id == "kid"), "none"
+            )
 
         def start_bridge() -> subprocess.Popen[str]:
             bridge = subprocess.Popen(
-                [sys.executable, "-m", "atpomdp.cli.main", "robot", "ros2", "--server", server.url, "--key", key,
-                 "--namespace", namespace, "--robot-name", "test-nao"],
-                env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "bridge.log").open("a"), text=True,
+                [
+                    sys.executable,
+                    "-m",
+                    "atpomdp.cli.main",
+                    "robot",
+                    "ros2",
+                    "--server",
+                    server.url,
+                    "--key",
+                    key,
+                    "--namespace",
+                    namespace,
+                    "--robot-name",
+                    "test-nao",
+                ],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=(tmp_path / "bridge.log").open("a"),
+                text=True,
             )
             processes.append(bridge)
             return bridge
 
         robot = subprocess.Popen(
             [sys.executable, str(ROBOT_SCRIPT), namespace, str(SPEAK_S)],
-            env=env, stdout=subprocess.PIPE, stderr=(tmp_path / "robot.log").open("a"), text=True,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=(tmp_path / "robot.log").open("a"),
+            text=True,
         )
         processes.append(robot)
         heard = LineReader(robot)
-        tablet = Tablet(f"{server.ws_url}/ws/tablet/{capability_token(rig.settings.secret(), 'tablet', 'kid')}")
+        tablet = Tablet(
+            f"{server.ws_url}/ws/tablet/{capability_token(rig.settings.secret(), 'tablet', 'kid')}"
+        )
         tablet.next("update")
         bridge = start_bridge()
         wait_until(lambda: robot_status() == "attached", 30, "the bridge attached")
-        heard.wait_for(lambda lines: lines.count("READY") == 1, 30, "the robot matched the bridge's topics")
+        heard.wait_for(
+            lambda lines: lines.count("READY") == 1, 30, "the robot matched the bridge's topics"
+        )
 
         awaited: list[dict[str, Any]] = []  # the tablet's updates said by the physical robot
 
@@ -109,7 +134,9 @@ def test_a_ros2_robot_says_every_utterance_in_order_and_the_tablet_waits_for_it(
 
         start_bridge()
         wait_until(lambda: robot_status() == "attached", 30, "the restarted bridge attached")
-        heard.wait_for(lambda lines: lines.count("READY") == 2, 30, "the robot matched the new bridge")
+        heard.wait_for(
+            lambda lines: lines.count("READY") == 2, 30, "the robot matched the new bridge"
+        )
         rig.policy.force(HelpAction.WORKED_EXAMPLE)
         tablet.answer_wrong(update)  # the problem's last attempt: the next problem comes
         update = tablet.next("update")
@@ -126,5 +153,11 @@ def test_a_ros2_robot_says_every_utterance_in_order_and_the_tablet_waits_for_it(
     assert heard_before_restart == sum(len(u["utterances"]) for u in awaited[:2])
     texts = {u["id"]: u["text"] for update in awaited for u in update["utterances"]}
     assert all(u["text"] == texts[u["id"]] and u["kind"] for u in heard.utterances())
-    kinds = [event.type for event in rig.store.events("kid") if event.type.name.startswith("ROBOT_")]
-    assert kinds[:3] == [EventType.ROBOT_ATTACHED, EventType.ROBOT_DETACHED, EventType.ROBOT_ATTACHED]
+    kinds = [
+        event.type for event in rig.store.events("kid") if event.type.name.startswith("ROBOT_")
+    ]
+    assert kinds[:3] == [
+        EventType.ROBOT_ATTACHED,
+        EventType.ROBOT_DETACHED,
+        EventType.ROBOT_ATTACHED,
+    ]

@@ -113,8 +113,13 @@ class UpperBound:
         """V̄ at each row of ``beliefs`` (K, S) -> (K,)."""
         beliefs = np.ascontiguousarray(beliefs, dtype=float)
         return sawtooth(
-            self._support_index, self._support_value, self._support_size, self._delta, self.m,
-            self.corner, beliefs,
+            self._support_index,
+            self._support_value,
+            self._support_size,
+            self._delta,
+            self.m,
+            self.corner,
+            beliefs,
         )
 
     def add(self, belief: np.ndarray, value: float) -> bool:
@@ -153,15 +158,22 @@ class UpperBound:
             keep[i] = False
             others = np.flatnonzero(keep)
             implied = sawtooth(
-                self._support_index[others], self._support_value[others], self._support_size[others],
-                self._delta[others], len(others), self.corner, self._points[i : i + 1],
+                self._support_index[others],
+                self._support_value[others],
+                self._support_size[others],
+                self._delta[others],
+                len(others),
+                self.corner,
+                self._points[i : i + 1],
             )[0]
             if implied > values[i] + 1e-12:
                 keep[i] = True
         self._compact(np.flatnonzero(keep))
 
     def _refresh_deltas(self) -> None:
-        self._delta[: self.m] = np.minimum(self._value[: self.m] - self._points[: self.m] @ self.corner, 0.0)
+        self._delta[: self.m] = np.minimum(
+            self._value[: self.m] - self._points[: self.m] @ self.corner, 0.0
+        )
 
     def _compact(self, keep: np.ndarray) -> None:
         for name in _POINT_ARRAYS:

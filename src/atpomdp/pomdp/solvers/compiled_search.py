@@ -38,8 +38,15 @@ _TOL = 1e-12
 class CompiledSearch:
     """Bounds and trials for one model, in flat arrays; grown from Python when nearly full."""
 
-    def __init__(self, model: SparsePOMDP, blocks: BlockedModel, initial_alphas: np.ndarray,
-                 initial_actions: np.ndarray, corner: np.ndarray, capacity: int = 0) -> None:
+    def __init__(
+        self,
+        model: SparsePOMDP,
+        blocks: BlockedModel,
+        initial_alphas: np.ndarray,
+        initial_actions: np.ndarray,
+        corner: np.ndarray,
+        capacity: int = 0,
+    ) -> None:
         self.model = model
         self.blocks = blocks
         self.gamma = float(model.discount)
@@ -131,8 +138,17 @@ class CompiledSearch:
         x, b = self.split(belief)
         return (
             float(_lower_value(self.alpha[x], self.n_alpha[x], b)),
-            float(_upper_value(self.support_index[x], self.support_value[x], self.support_size[x],
-                               self.delta[x], self.n_point[x], self.corner[x], b)),
+            float(
+                _upper_value(
+                    self.support_index[x],
+                    self.support_value[x],
+                    self.support_size[x],
+                    self.delta[x],
+                    self.n_point[x],
+                    self.corner[x],
+                    b,
+                )
+            ),
         )
 
     @property
@@ -159,7 +175,9 @@ class CompiledSearch:
         """Bytes held by the search's arrays."""
         return int(sum(v.nbytes for v in vars(self).values() if isinstance(v, np.ndarray)))
 
-    def trial(self, belief: np.ndarray, epsilon: float, max_depth: int, follow_lower: bool = False) -> int:
+    def trial(
+        self, belief: np.ndarray, epsilon: float, max_depth: int, follow_lower: bool = False
+    ) -> int:
         self.reserve(min(max_depth + 2, 64))
         if self.path_block.shape[0] < max_depth + 2:
             self.path_block = np.zeros(max_depth + 2, dtype=np.int64)
@@ -174,13 +192,31 @@ class CompiledSearch:
 
     def _arrays(self) -> tuple[Any, ...]:
         return (
-            self.rewards, self.pair_lo, self.pair_hi, self.pair_action, self.pair_target,
-            self.step_ptr, self.step_col, self.step_val,
-            self.alpha, self.alpha_action, self.n_alpha,
-            self.corner, self.support_index, self.support_value, self.support_size,
-            self.point_value, self.delta, self.n_point,
-            self.scratch_belief, self.scratch_support, self.scratch_count, self.mark,
-            self.path_block, self.path_belief, self.n_actions,
+            self.rewards,
+            self.pair_lo,
+            self.pair_hi,
+            self.pair_action,
+            self.pair_target,
+            self.step_ptr,
+            self.step_col,
+            self.step_val,
+            self.alpha,
+            self.alpha_action,
+            self.n_alpha,
+            self.corner,
+            self.support_index,
+            self.support_value,
+            self.support_size,
+            self.point_value,
+            self.delta,
+            self.n_point,
+            self.scratch_belief,
+            self.scratch_support,
+            self.scratch_count,
+            self.mark,
+            self.path_block,
+            self.path_belief,
+            self.n_actions,
         )
 
     def simulate(self, episodes: int, horizon: int, seed: int) -> np.ndarray:
@@ -202,10 +238,24 @@ class CompiledSearch:
             for c, group in enumerate(groups):
                 class_of[a, group] = c
         returns: np.ndarray = _simulate(
-            self._arrays(), self.gamma, T.indptr.astype(np.int64), T.indices.astype(np.int64), T.data,
-            O.indptr.astype(np.int64), O.indices.astype(np.int64), O.data, np.ascontiguousarray(model.R_as),
-            np.cumsum(model.b0), x0, start, class_of, self.pair_of,
-            terminal, int(episodes), int(horizon), int(seed),
+            self._arrays(),
+            self.gamma,
+            T.indptr.astype(np.int64),
+            T.indices.astype(np.int64),
+            T.data,
+            O.indptr.astype(np.int64),
+            O.indices.astype(np.int64),
+            O.data,
+            np.ascontiguousarray(model.R_as),
+            np.cumsum(model.b0),
+            x0,
+            start,
+            class_of,
+            self.pair_of,
+            terminal,
+            int(episodes),
+            int(horizon),
+            int(seed),
         )
         return returns
 
@@ -232,8 +282,16 @@ class CompiledSearch:
         m = int(self.n_point[x])
         if m < 2:
             return
-        keep = _implied_points(self.support_index[x], self.support_value[x], self.support_size[x],
-                               self.delta[x], self.point_value[x], m, self.corner[x], self.width)
+        keep = _implied_points(
+            self.support_index[x],
+            self.support_value[x],
+            self.support_size[x],
+            self.delta[x],
+            self.point_value[x],
+            m,
+            self.corner[x],
+            self.width,
+        )
         idx = np.flatnonzero(keep)
         for name in _POINT_ARRAYS:
             array = getattr(self, name)
@@ -241,7 +299,13 @@ class CompiledSearch:
         self.n_point[x] = len(idx)
 
     def policy_vectors(self) -> tuple[np.ndarray, np.ndarray]:
-        floor = min(float(self.alpha[x, : self.n_alpha[x], : self.size[x]].min()) for x in range(self.blocks.n_blocks)) - 1.0
+        floor = (
+            min(
+                float(self.alpha[x, : self.n_alpha[x], : self.size[x]].min())
+                for x in range(self.blocks.n_blocks)
+            )
+            - 1.0
+        )
         rows, acts = [], []
         for x, xs in enumerate(self.blocks.states):
             n = int(self.n_alpha[x])
@@ -273,9 +337,16 @@ def _lower_value(alpha: np.ndarray, n: int, b: np.ndarray) -> float:  # pragma: 
 
 
 @njit(cache=True, nogil=True)
-def _implied_points(support_index: np.ndarray, support_value: np.ndarray, support_size: np.ndarray,
-                    delta: np.ndarray, value: np.ndarray, m: int, corner: np.ndarray,
-                    width: int) -> np.ndarray:  # pragma: no cover
+def _implied_points(
+    support_index: np.ndarray,
+    support_value: np.ndarray,
+    support_size: np.ndarray,
+    delta: np.ndarray,
+    value: np.ndarray,
+    m: int,
+    corner: np.ndarray,
+    width: int,
+) -> np.ndarray:  # pragma: no cover
     """Which of m points to keep: visiting them from the highest value down, a point is
     dropped when the points still kept (and the corners) already bound it as tightly."""
     live = delta[:m].copy()  # a dropped point gets delta 0, which removes it from the sawtooth
@@ -297,15 +368,45 @@ def _implied_points(support_index: np.ndarray, support_value: np.ndarray, suppor
 
 
 @njit(cache=True, nogil=True)
-def _expand(x: int, b: np.ndarray, gamma: float, arrays: tuple[Any, ...], upper_out: np.ndarray,
-            lower_out: np.ndarray, prob_out: np.ndarray,
-            best_out: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+def _expand(
+    x: int,
+    b: np.ndarray,
+    gamma: float,
+    arrays: tuple[Any, ...],
+    upper_out: np.ndarray,
+    lower_out: np.ndarray,
+    prob_out: np.ndarray,
+    best_out: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
     """Lower and upper Q(b, a); per pair of block x: probability, successor belief (in the
     scratch array), its lower value and best vector, and (for candidate actions) upper value."""
-    (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
-     alpha, alpha_action, n_alpha, corner, support_index, support_value, support_size,
-     point_value, delta, n_point, scratch, support, count, mark, path_block, path_belief,
-     n_actions) = arrays
+    (
+        rewards,
+        pair_lo,
+        pair_hi,
+        pair_action,
+        pair_target,
+        step_ptr,
+        step_col,
+        step_val,
+        alpha,
+        alpha_action,
+        n_alpha,
+        corner,
+        support_index,
+        support_value,
+        support_size,
+        point_value,
+        delta,
+        n_point,
+        scratch,
+        support,
+        count,
+        mark,
+        path_block,
+        path_belief,
+        n_actions,
+    ) = arrays
     width = b.shape[0]
     immediate = np.zeros(n_actions)
     for a in range(n_actions):
@@ -381,19 +482,51 @@ def _expand(x: int, b: np.ndarray, gamma: float, arrays: tuple[Any, ...], upper_
         upper_out[k] = np.nan
         if q_base[a] >= top and prob_out[k] > 0.0:
             y = pair_target[p]
-            u = _upper_value(support_index[y], support_value[y], support_size[y], delta[y], n_point[y],
-                             corner[y], scratch[k])
+            u = _upper_value(
+                support_index[y],
+                support_value[y],
+                support_size[y],
+                delta[y],
+                n_point[y],
+                corner[y],
+                scratch[k],
+            )
             upper_out[k] = u
             q_upper[a] += gamma * prob_out[k] * u
     return q_lower, q_upper
 
 
 @njit(cache=True, nogil=True)
-def _backup(x: int, b: np.ndarray, gamma: float, arrays: tuple[Any, ...]) -> None:  # pragma: no cover - compiled
-    (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
-     alpha, alpha_action, n_alpha, corner, support_index, support_value, support_size,
-     point_value, delta, n_point, scratch, support, count, mark, path_block, path_belief,
-     n_actions) = arrays
+def _backup(
+    x: int, b: np.ndarray, gamma: float, arrays: tuple[Any, ...]
+) -> None:  # pragma: no cover - compiled
+    (
+        rewards,
+        pair_lo,
+        pair_hi,
+        pair_action,
+        pair_target,
+        step_ptr,
+        step_col,
+        step_val,
+        alpha,
+        alpha_action,
+        n_alpha,
+        corner,
+        support_index,
+        support_value,
+        support_size,
+        point_value,
+        delta,
+        n_point,
+        scratch,
+        support,
+        count,
+        mark,
+        path_block,
+        path_belief,
+        n_actions,
+    ) = arrays
     n_pairs = pair_hi[x] - pair_lo[x]
     upper_out = np.empty(n_pairs)
     lower_out = np.empty(n_pairs)
@@ -405,7 +538,9 @@ def _backup(x: int, b: np.ndarray, gamma: float, arrays: tuple[Any, ...]) -> Non
     value = -np.inf
     for a in range(n_actions):
         value = max(value, q_upper[a])
-    current = _upper_value(support_index[x], support_value[x], support_size[x], delta[x], n_point[x], corner[x], b)
+    current = _upper_value(
+        support_index[x], support_value[x], support_size[x], delta[x], n_point[x], corner[x], b
+    )
     if value < current - _TOL:
         k = 0
         last = 0
@@ -439,7 +574,10 @@ def _backup(x: int, b: np.ndarray, gamma: float, arrays: tuple[Any, ...]) -> Non
     for a in range(n_actions):
         if q_lower[a] > q_lower[a_best]:
             a_best = a
-    if q_lower[a_best] > _lower_value(alpha[x], n_alpha[x], b) + _TOL and n_alpha[x] < alpha.shape[1]:
+    if (
+        q_lower[a_best] > _lower_value(alpha[x], n_alpha[x], b) + _TOL
+        and n_alpha[x] < alpha.shape[1]
+    ):
         i = n_alpha[x]
         for s in range(width):
             alpha[x, i, s] = rewards[x, a_best, s]
@@ -459,12 +597,42 @@ def _backup(x: int, b: np.ndarray, gamma: float, arrays: tuple[Any, ...]) -> Non
 
 
 @njit(cache=True, nogil=True)
-def _trial(x0: int, b0: np.ndarray, epsilon: float, max_depth: int, follow_lower: bool, gamma: float,
-           arrays: tuple[Any, ...]) -> int:  # pragma: no cover - compiled
-    (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
-     alpha, alpha_action, n_alpha, corner, support_index, support_value, support_size,
-     point_value, delta, n_point, scratch, support, count, mark, path_block, path_belief,
-     n_actions) = arrays
+def _trial(
+    x0: int,
+    b0: np.ndarray,
+    epsilon: float,
+    max_depth: int,
+    follow_lower: bool,
+    gamma: float,
+    arrays: tuple[Any, ...],
+) -> int:  # pragma: no cover - compiled
+    (
+        rewards,
+        pair_lo,
+        pair_hi,
+        pair_action,
+        pair_target,
+        step_ptr,
+        step_col,
+        step_val,
+        alpha,
+        alpha_action,
+        n_alpha,
+        corner,
+        support_index,
+        support_value,
+        support_size,
+        point_value,
+        delta,
+        n_point,
+        scratch,
+        support,
+        count,
+        mark,
+        path_block,
+        path_belief,
+        n_actions,
+    ) = arrays
     width = b0.shape[0]
     path_block[0] = x0
     for s in range(width):
@@ -511,17 +679,55 @@ def _trial(x0: int, b0: np.ndarray, epsilon: float, max_depth: int, follow_lower
 
 
 @njit(cache=True, nogil=True)
-def _simulate(arrays: tuple[Any, ...], gamma: float, T_ptr: np.ndarray, T_col: np.ndarray,
-              T_val: np.ndarray, O_ptr: np.ndarray, O_col: np.ndarray, O_val: np.ndarray,
-              R_as: np.ndarray, b0_cum: np.ndarray, x0: int, start: np.ndarray, class_of: np.ndarray,
-              pair_of: np.ndarray, terminal: np.ndarray, episodes: int, horizon: int,
-              seed: int) -> np.ndarray:  # pragma: no cover
+def _simulate(
+    arrays: tuple[Any, ...],
+    gamma: float,
+    T_ptr: np.ndarray,
+    T_col: np.ndarray,
+    T_val: np.ndarray,
+    O_ptr: np.ndarray,
+    O_col: np.ndarray,
+    O_val: np.ndarray,
+    R_as: np.ndarray,
+    b0_cum: np.ndarray,
+    x0: int,
+    start: np.ndarray,
+    class_of: np.ndarray,
+    pair_of: np.ndarray,
+    terminal: np.ndarray,
+    episodes: int,
+    horizon: int,
+    seed: int,
+) -> np.ndarray:  # pragma: no cover
     """Discounted returns (E,) of the max-vector policy: the true state moves by the model's
     T and O (stacked CSR, row a*S + s), the belief by the block steps it was solved with."""
-    (rewards, pair_lo, pair_hi, pair_action, pair_target, step_ptr, step_col, step_val,
-     alpha, alpha_action, n_alpha, corner, support_index, support_value, support_size,
-     point_value, delta, n_point, scratch, support, count, mark, path_block, path_belief,
-     n_actions) = arrays
+    (
+        rewards,
+        pair_lo,
+        pair_hi,
+        pair_action,
+        pair_target,
+        step_ptr,
+        step_col,
+        step_val,
+        alpha,
+        alpha_action,
+        n_alpha,
+        corner,
+        support_index,
+        support_value,
+        support_size,
+        point_value,
+        delta,
+        n_point,
+        scratch,
+        support,
+        count,
+        mark,
+        path_block,
+        path_belief,
+        n_actions,
+    ) = arrays
     np.random.seed(seed)
     n_states = b0_cum.shape[0]
     width = scratch.shape[1]
@@ -534,7 +740,9 @@ def _simulate(arrays: tuple[Any, ...], gamma: float, T_ptr: np.ndarray, T_col: n
     nxt_value = np.zeros(width)
     slot = np.zeros(width, dtype=np.int64)
     for e in range(episodes):
-        s = min(np.searchsorted(b0_cum, np.random.random() * b0_cum[-1], side="right"), n_states - 1)
+        s = min(
+            np.searchsorted(b0_cum, np.random.random() * b0_cum[-1], side="right"), n_states - 1
+        )
         x = x0
         b[:] = start
         n = len(start_support)
@@ -611,12 +819,28 @@ def warm_up() -> float:
 
     start = time.perf_counter()
     one = np.ones((1, 1))
-    sawtooth(np.zeros((1, 1), dtype=np.int64), one, np.ones(1, dtype=np.int64), -np.ones(1), 1, np.ones(1), one)
+    sawtooth(
+        np.zeros((1, 1), dtype=np.int64),
+        one,
+        np.ones(1, dtype=np.int64),
+        -np.ones(1),
+        1,
+        np.ones(1),
+        one,
+    )
     step_bounds(np.ones(1), np.ones((1, 1, 1)), one, np.ones(1))
     undominated(one, 1, 1)
-    tiny = SparsePOMDP(T=(sp.csr_matrix(one),), O=(sp.csr_matrix(one),), R_as=np.zeros((1, 1)), b0=np.ones(1), discount=0.5)
+    tiny = SparsePOMDP(
+        T=(sp.csr_matrix(one),),
+        O=(sp.csr_matrix(one),),
+        R_as=np.zeros((1, 1)),
+        b0=np.ones(1),
+        discount=0.5,
+    )
     blocks = BlockedModel.from_model(tiny)
-    search = CompiledSearch(tiny, blocks, np.zeros((1, 1)), np.zeros((1, 1), dtype=np.int64), np.ones(1), capacity=4)
+    search = CompiledSearch(
+        tiny, blocks, np.zeros((1, 1)), np.zeros((1, 1), dtype=np.int64), np.ones(1), capacity=4
+    )
     search.trial(tiny.b0, 1.0, 2, False)
     search.backup(tiny.b0)
     search.bounds(tiny.b0)

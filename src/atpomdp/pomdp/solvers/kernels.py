@@ -31,7 +31,9 @@ def undominated(alpha: np.ndarray, n: int, size: int) -> np.ndarray:  # pragma: 
     return keep
 
 
-def sawtooth_reference(points: np.ndarray, delta: np.ndarray, corner: np.ndarray, beliefs: np.ndarray) -> np.ndarray:
+def sawtooth_reference(
+    points: np.ndarray, delta: np.ndarray, corner: np.ndarray, beliefs: np.ndarray
+) -> np.ndarray:
     """Sawtooth values, plain numpy: points (M, S), delta (M,), corner (S,), beliefs (K, S) -> (K,)."""
     base: np.ndarray = beliefs @ corner
     if len(points) == 0:
@@ -89,7 +91,9 @@ def sawtooth(
     """:func:`sawtooth_value` at each row of ``beliefs`` (K, S) -> (K,)."""
     out = np.empty(beliefs.shape[0])
     for k in range(beliefs.shape[0]):
-        out[k] = sawtooth_value(support_index, support_value, support_size, delta, m, corner, beliefs[k])
+        out[k] = sawtooth_value(
+            support_index, support_value, support_size, delta, m, corner, beliefs[k]
+        )
     return out
 
 
@@ -111,7 +115,9 @@ def step_bounds_reference(
 @njit(cache=True, nogil=True)
 def step_bounds(
     belief: np.ndarray, step: np.ndarray, alphas: np.ndarray, corner: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+) -> tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+]:  # pragma: no cover - compiled
     """Compiled :func:`step_bounds_reference`; skips zero entries of the belief."""
     n_pairs, n_from, n_to = step.shape
     n_alphas = alphas.shape[0]

@@ -200,8 +200,12 @@ class MDPOperators:
         rows = per_state * self.n_states + np.arange(self.n_states)
         reward = self.R_as[per_state, np.arange(self.n_states)]
         if self._dense_T is not None:
-            return np.linalg.solve(np.eye(self.n_states) - self.discount * self._dense_T[rows], reward)
-        system = sp.identity(self.n_states, format="csc") - self.discount * self.stacked_T[rows].tocsc()
+            return np.linalg.solve(
+                np.eye(self.n_states) - self.discount * self._dense_T[rows], reward
+            )
+        system = (
+            sp.identity(self.n_states, format="csc") - self.discount * self.stacked_T[rows].tocsc()
+        )
         return np.asarray(spla.spsolve(system, reward))
 
     def mdp_upper(self, max_rounds: int = 100) -> np.ndarray:
@@ -210,7 +214,11 @@ class MDPOperators:
         policy = self.R_as.argmax(axis=0)
         for _ in range(max_rounds):
             q = self.mdp(np.broadcast_to(self.evaluate(policy), (self.n_actions, self.n_states)))
-            improved = np.where(q.max(axis=0) > q[policy, np.arange(self.n_states)] + 1e-12, q.argmax(axis=0), policy)
+            improved = np.where(
+                q.max(axis=0) > q[policy, np.arange(self.n_states)] + 1e-12,
+                q.argmax(axis=0),
+                policy,
+            )
             if np.array_equal(improved, policy):
                 break
             policy = improved
@@ -255,7 +263,9 @@ def _mdp_fixed_point(
     operators: MDPOperators, tol: float, max_iter: int, deadline: float | None = None
 ) -> FixedPoint:
     start = np.full((operators.n_actions, operators.n_states), _reward_extreme(operators, np.max))
-    return _iterate(operators.mdp, start, operators.discount, tol, max_iter, "MDP value iteration", deadline)
+    return _iterate(
+        operators.mdp, start, operators.discount, tol, max_iter, "MDP value iteration", deadline
+    )
 
 
 def _fib_fixed_point(
@@ -263,14 +273,30 @@ def _fib_fixed_point(
 ) -> FixedPoint:
     # Starting from (nearly) the QMDP vectors, an upper bound with H(q) <= q, keeps every FIB
     # iterate between V* and QMDP, and converges faster than the constant start.
-    return _iterate(operators.fib, operators.mdp_upper(), operators.discount, tol, max_iter, "FIB iteration", deadline)
+    return _iterate(
+        operators.fib,
+        operators.mdp_upper(),
+        operators.discount,
+        tol,
+        max_iter,
+        "FIB iteration",
+        deadline,
+    )
 
 
 def _blind_fixed_point(
     operators: MDPOperators, tol: float, max_iter: int, deadline: float | None = None
 ) -> FixedPoint:
     start = np.full((operators.n_actions, operators.n_states), _reward_extreme(operators, np.min))
-    return _iterate(operators.blind, start, operators.discount, tol, max_iter, "blind-policy iteration", deadline)
+    return _iterate(
+        operators.blind,
+        start,
+        operators.discount,
+        tol,
+        max_iter,
+        "blind-policy iteration",
+        deadline,
+    )
 
 
 def _reward_extreme(operators: MDPOperators, extreme: Callable[[np.ndarray], float]) -> float:

@@ -77,8 +77,13 @@ class SolveOutcome:
                 "(per-block vectors) instead of full-length vectors"
             )
         alphas, actions = self.search.policy_vectors()
-        return AlphaVectorPolicy(alphas, actions, actions=self.model.actions, states=self.model.states,
-                                 metadata=self.metadata)
+        return AlphaVectorPolicy(
+            alphas,
+            actions,
+            actions=self.model.actions,
+            states=self.model.states,
+            metadata=self.metadata,
+        )
 
     def simulate(self, episodes: int, horizon: int, seed: int = 0) -> np.ndarray:
         """Discounted returns of ``episodes`` Monte-Carlo episodes of the policy (compiled
@@ -86,7 +91,9 @@ class SolveOutcome:
         from atpomdp.pomdp.solvers.compiled_search import CompiledSearch
 
         if not isinstance(self.search, CompiledSearch):
-            raise TypeError("simulation runs on the compiled search; solve with implementation='compiled'")
+            raise TypeError(
+                "simulation runs on the compiled search; solve with implementation='compiled'"
+            )
         return self.search.simulate(episodes, horizon, seed)
 
 
@@ -158,7 +165,9 @@ class PointBasedSolver:
         while snap.gap > self.target_gap and snap.seconds < self.time_limit:
             epsilon = max(self.target_gap, self.gap_fraction * snap.gap)
             search.trial(
-                b0, epsilon, self.max_depth,
+                b0,
+                epsilon,
+                self.max_depth,
                 follow_lower=self.lower_trial_every > 0 and trials % self.lower_trial_every == 1,
             )
             trials += 1
@@ -196,9 +205,12 @@ def build_search(
     start = time.perf_counter() if start is None else start
     blocks = BlockedModel.from_model(model)
     scale = max(1.0, float(np.abs(model.R_as).max()) / (1.0 - model.discount))
-    corner = fib_vectors(model, tol=min(1e-10 * scale, 0.01 * target_gap),
-                         deadline=start + FIB_SHARE * time_limit).max(axis=0)
-    initial, initial_actions = block_policy_vectors(model, blocks, deadline=start + BLOCK_POLICY_SHARE * time_limit)
+    corner = fib_vectors(
+        model, tol=min(1e-10 * scale, 0.01 * target_gap), deadline=start + FIB_SHARE * time_limit
+    ).max(axis=0)
+    initial, initial_actions = block_policy_vectors(
+        model, blocks, deadline=start + BLOCK_POLICY_SHARE * time_limit
+    )
     if implementation == "reference":
         from atpomdp.pomdp.solvers.reference_search import ReferenceSearch
 

@@ -23,14 +23,21 @@ class ReferenceSearch:
     A belief is handled as (block x, vector over x's states); see :mod:`.structure`.
     """
 
-    def __init__(self, model: SparsePOMDP, blocks: BlockedModel, initial: np.ndarray,
-                 initial_actions: np.ndarray, corner: np.ndarray) -> None:
+    def __init__(
+        self,
+        model: SparsePOMDP,
+        blocks: BlockedModel,
+        initial: np.ndarray,
+        initial_actions: np.ndarray,
+        corner: np.ndarray,
+    ) -> None:
         self.model = model
         self.gamma = model.discount
         self.blocks = blocks
         self._steps = [[tr.step for tr in row] for row in blocks.transitions]  # dense, per block
         self.lower = [
-            LowerBound(initial[:, xs], initial_actions[:, x]) for x, xs in enumerate(self.blocks.states)
+            LowerBound(initial[:, xs], initial_actions[:, x])
+            for x, xs in enumerate(self.blocks.states)
         ]
         self.upper = [UpperBound(corner[xs]) for xs in self.blocks.states]
         self._lower_pruned_at = [b.n for b in self.lower]
@@ -48,7 +55,9 @@ class ReferenceSearch:
     def bounds(self, belief: np.ndarray) -> tuple[float, float]:
         """Proven (lower, upper) at a full-length belief lying in one block."""
         x, b = self.blocks.split(belief)
-        return float(self.lower[x].values(b[None, :])[0]), float(self.upper[x].values(b[None, :])[0])
+        return float(self.lower[x].values(b[None, :])[0]), float(
+            self.upper[x].values(b[None, :])[0]
+        )
 
     def expand(self, x: int, b: np.ndarray) -> _Expansion:
         """Successors of (x, b) under every action and observation class, with both bounds."""
@@ -63,7 +72,17 @@ class ReferenceSearch:
             np.add.at(q_lower, tr.pairs[:, 0], self.gamma * score)
             np.add.at(q_base, tr.pairs[:, 0], self.gamma * base)
             with np.errstate(divide="ignore", invalid="ignore"):
-                steps.append(_Step(tr, step, G / prob[:, None], prob, best, score / prob, np.full(len(prob), np.nan)))
+                steps.append(
+                    _Step(
+                        tr,
+                        step,
+                        G / prob[:, None],
+                        prob,
+                        best,
+                        score / prob,
+                        np.full(len(prob), np.nan),
+                    )
+                )
         # an action whose linear (corner) bound is below the best lower Q-value cannot be
         # optimal: its linear bound stands, and the sawtooth is evaluated only for the others
         candidates = q_base >= q_lower.max()
@@ -73,7 +92,11 @@ class ReferenceSearch:
             use = candidates[st.transition.pairs[:, 0]] & (st.probability > 0)
             if use.any():
                 st.upper[use] = self.upper[st.transition.target].values(st.beliefs[use])
-                np.add.at(q_upper, st.transition.pairs[use, 0], self.gamma * st.probability[use] * st.upper[use])
+                np.add.at(
+                    q_upper,
+                    st.transition.pairs[use, 0],
+                    self.gamma * st.probability[use] * st.upper[use],
+                )
         return _Expansion(q_lower, q_upper, steps)
 
     def backup(self, belief: np.ndarray) -> None:
@@ -92,7 +115,9 @@ class ReferenceSearch:
                     alpha += self.gamma * np.einsum("pst,pt->s", st.step[mine], chosen)
             self.lower[x].add(alpha, a)
 
-    def trial(self, b0: np.ndarray, epsilon: float, max_depth: int, follow_lower: bool = False) -> None:
+    def trial(
+        self, b0: np.ndarray, epsilon: float, max_depth: int, follow_lower: bool = False
+    ) -> None:
         """One HSVI trial from b0; with ``follow_lower`` it takes the lower bound's greedy
         action instead of the upper bound's, refining the beliefs the current policy visits."""
         x, b = self.blocks.split(b0)

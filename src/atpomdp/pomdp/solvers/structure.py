@@ -25,7 +25,9 @@ from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.sparse import SparsePOMDP, as_sparse
 
 
-def observation_classes(model: TabularPOMDP | SparsePOMDP, atol: float = 1e-15) -> list[list[list[int]]]:
+def observation_classes(
+    model: TabularPOMDP | SparsePOMDP, atol: float = 1e-15
+) -> list[list[list[int]]]:
     """For each action, the observations grouped into classes with proportional columns.
 
     A column that is zero everywhere is a class of its own (that observation never occurs).
@@ -42,8 +44,11 @@ def observation_classes(model: TabularPOMDP | SparsePOMDP, atol: float = 1e-15) 
             total = values.sum()
             key = (tuple(rows.tolist()), values / total) if total > 0 else None
             for group, ref in zip(classes, keys):
-                if key is not None and ref is not None and ref[0] == key[0] and np.allclose(
-                    key[1] * total, ref[1] * total, rtol=0.0, atol=atol
+                if (
+                    key is not None
+                    and ref is not None
+                    and ref[0] == key[0]
+                    and np.allclose(key[1] * total, ref[1] * total, rtol=0.0, atol=atol)
                 ):
                     group.append(o)
                     break
@@ -58,8 +63,12 @@ def merged_steps(model: SparsePOMDP, classes: list[list[list[int]]]) -> list[lis
     """``step[a][c][s, s'] = T[a][s, s'] * sum_{o in class c} O[a][s', o]``, CSR (S, S)."""
     out: list[list[sp.csr_matrix]] = []
     for a, groups in enumerate(classes):
-        weights = np.stack([np.asarray(model.O[a][:, group].sum(axis=1)).ravel() for group in groups], axis=1)
-        row = [sp.csr_matrix(model.T[a].multiply(weights[:, c][None, :])) for c in range(len(groups))]
+        weights = np.stack(
+            [np.asarray(model.O[a][:, group].sum(axis=1)).ravel() for group in groups], axis=1
+        )
+        row = [
+            sp.csr_matrix(model.T[a].multiply(weights[:, c][None, :])) for c in range(len(groups))
+        ]
         for m in row:
             m.eliminate_zeros()  # multiply keeps the zeros it makes, which are not steps
         out.append(row)
@@ -98,7 +107,8 @@ def observable_blocks(
         rows.append(np.arange(n))
         cols.append(labels)
         graph = sp.coo_matrix(
-            (np.ones(sum(len(r) for r in rows)), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)
+            (np.ones(sum(len(r) for r in rows)), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(n, n),
         )
         _, component = connected_components(graph, directed=False)
         # canonical label: the smallest state of each component
@@ -177,7 +187,9 @@ class BlockedModel:
         for xs in states:
             position[xs] = np.arange(len(xs))
         rewards = [np.ascontiguousarray(sparse.R_as[:, xs]) for xs in states]
-        grouped: list[dict[int, list[tuple[int, int, sp.csr_matrix]]]] = [{} for _ in range(n_blocks)]
+        grouped: list[dict[int, list[tuple[int, int, sp.csr_matrix]]]] = [
+            {} for _ in range(n_blocks)
+        ]
         for a, row in enumerate(steps):
             for c, step in enumerate(row):
                 coo = step.tocoo()
@@ -215,6 +227,8 @@ class BlockedModel:
         """(block, belief over the block's states) of a belief lying in one block."""
         blocks = np.unique(self.block_of[belief > 0])
         if len(blocks) != 1:
-            raise ValueError(f"belief spans blocks {blocks.tolist()}; it must lie in one observable block")
+            raise ValueError(
+                f"belief spans blocks {blocks.tolist()}; it must lie in one observable block"
+            )
         x = int(blocks[0])
         return x, np.ascontiguousarray(belief[self.states[x]])

@@ -107,7 +107,9 @@ class _GeneratedPool:
         if level in LISTABLE_LEVELS:
             members = level_members(level)
             order = np.random.default_rng([seed, level]).permutation(len(members))
-            self._order = np.array([i for i in order if members[int(i)] not in TEST_NUMBERS], dtype=np.int64)
+            self._order = np.array(
+                [i for i in order if members[int(i)] not in TEST_NUMBERS], dtype=np.int64
+            )
 
     def _numbers(self, position: int) -> tuple[int, int]:
         if self._order is not None:
@@ -149,7 +151,9 @@ class _GeneratedPool:
 class ProblemBank:
     """Division problems by level, served to the difficulty groups in a fixed order."""
 
-    def __init__(self, problems: Iterable[DivisionProblem], source: str = "the problem bank") -> None:
+    def __init__(
+        self, problems: Iterable[DivisionProblem], source: str = "the problem bank"
+    ) -> None:
         """``source`` names where the problems come from in the warning about test questions."""
         by_level: dict[int, list[DivisionProblem]] = {}
         seen: set[str] = set()
@@ -176,7 +180,9 @@ class ProblemBank:
                 stacklevel=2,
             )
         if not by_level:
-            raise ValueError(f"{source} needs at least one problem that is not a pretest/posttest question.")
+            raise ValueError(
+                f"{source} needs at least one problem that is not a pretest/posttest question."
+            )
         self._pools: dict[int, _Pool] = {
             level: _ListedPool(ps) for level, ps in sorted(by_level.items())
         }
@@ -451,7 +457,9 @@ def _record_error(path: Path, where: str, error: ValidationError) -> ProblemFile
 
 
 def _read_csv_rows(path: Path) -> list[tuple[str, dict[str, Any]]]:
-    reader = csv.DictReader(io.StringIO(read_text(path, ProblemFileError, "problem file"), newline=""))
+    reader = csv.DictReader(
+        io.StringIO(read_text(path, ProblemFileError, "problem file"), newline="")
+    )
     try:
         header = [name.strip() for name in (reader.fieldnames or [])]
         if not header:
@@ -477,11 +485,15 @@ def _read_csv_rows(path: Path) -> list[tuple[str, dict[str, Any]]]:
             )
         return rows
     except csv.Error as exc:  # a field over csv.field_size_limit(), a stray NUL...
-        raise ProblemFileError(f"{path}, line {reader.line_num + 1}: not valid CSV ({exc}).") from None
+        raise ProblemFileError(
+            f"{path}, line {reader.line_num + 1}: not valid CSV ({exc})."
+        ) from None
 
 
 def _read_json_rows(path: Path) -> list[tuple[str, dict[str, Any]]]:
-    data = parse_json(read_text(path, ProblemFileError, "problem file"), str(path), ProblemFileError)
+    data = parse_json(
+        read_text(path, ProblemFileError, "problem file"), str(path), ProblemFileError
+    )
     if isinstance(data, dict) and set(data) == {"problems"}:
         data = data["problems"]
     if not isinstance(data, list):

@@ -86,4 +86,6 @@ def check_example_arguments(owner: str, problem: object, example: object, varian
             f"Got {example.expression} for both."
         )
     if isinstance(variant, bool) or not isinstance(variant, int) or variant < 0:
-        raise ValueError(f"The 'variant' of {owner} must be a non-negative integer. Got {variant!r} instead.")
+        raise ValueError(
+            f"The 'variant' of {owner} must be a non-negative integer. Got {variant!r} instead."
+        )

@@ -81,7 +81,9 @@ def _conclusion(example: DivisionProblem, variant: int, problem: DivisionProblem
     """The last line: the example's answer, then what the child does next, which is to answer
     their own problem in the answer box (the example's boxes are not theirs to fill)."""
     d, v, answer = example.dividend, example.divisor, spoken_answer(example)
-    yours = "your problem" if problem is None else f"{problem.dividend} divided by {problem.divisor}"
+    yours = (
+        "your problem" if problem is None else f"{problem.dividend} divided by {problem.divisor}"
+    )
     options = (
         f"So {d} divided by {v} is {answer}. Now use the same steps for {yours}, and type your answer!",
         f"That's it: {d} divided by {v} is {answer}. Your turn: work out {yours} the same way and type your answer.",
@@ -89,7 +91,9 @@ def _conclusion(example: DivisionProblem, variant: int, problem: DivisionProblem
     return pick(options, variant)
 
 
-def narrate(example: DivisionProblem, variant: int = 0, problem: DivisionProblem | None = None) -> list[NarrationStep]:
+def narrate(
+    example: DivisionProblem, variant: int = 0, problem: DivisionProblem | None = None
+) -> list[NarrationStep]:
     """The narration of ``example``: an introduction, one step per box, and the answer, with
     what to do next on ``problem`` (the child's own)."""
     layout = example.layout()
