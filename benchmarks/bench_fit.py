@@ -1,4 +1,5 @@
-"""Parameter recovery and fitting speed: ``python -m benchmarks fit`` (``--quick``: 200 and 1,000 children).
+"""Parameter recovery and fitting speed: ``python -m benchmarks fit`` (``--quick``: 200 and 1,000
+children).
 
 Children are drawn from known parameters with the model's own T and O
 (:func:`~atpomdp.fitting.simulate.simulate_model_children`: 5 sessions of 20 attempts, help
@@ -133,7 +134,8 @@ def main(quick: bool = False, console: Console | None = None) -> None:
     if speed_seconds is not None:
         verdict = "within" if speed_seconds < SPEED_TARGET_S else "OVER"
         console.print(
-            f"1,000 children x 5 sessions fitted (with intervals) in {speed_seconds:.1f} s: {verdict} the {SPEED_TARGET_S:.0f} s target"
+            f"1,000 children x 5 sessions fitted (with intervals) in {speed_seconds:.1f} s: "
+            f"{verdict} the {SPEED_TARGET_S:.0f} s target"
         )
 
     events = simulate_model_children(variant, 1_000, np.random.default_rng(3))

@@ -64,7 +64,8 @@ def main(
     console.print(table)
     per_byte = ", ".join(t.name for t in every if t.time_per_byte_s)
     console.print(
-        f"budget per input: {TIME_BUDGET_S:g} s (plus {PER_BYTE_S * 1e6:g} µs per byte for: {per_byte}) "
+        f"budget per input: {TIME_BUDGET_S:g} s (plus {PER_BYTE_S * 1e6:g} µs per byte for: "
+        f"{per_byte}) "
         f"and {MEMORY_BUDGET_BYTES // 2**20} MB traced by tracemalloc"
     )
     for name, what, shown in failures:

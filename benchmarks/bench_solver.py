@@ -118,7 +118,8 @@ def main(
         "--suite",
         choices=("shipped", "classic"),
         default="shipped",
-        help="shipped: the package's problems and the AT-POMDP presets; classic: the field's files in --models",
+        help="shipped: the package's problems and the AT-POMDP presets; classic: the field's "
+        "files in --models",
     )
     parser.add_argument(
         "--models", type=Path, help="folder with the classic benchmark files and their README"
@@ -189,7 +190,8 @@ def main(
                 progress.advance(task)
 
     table = Table(
-        title=f"point-based solver: proven bounds at b0, Monte Carlo ({args.episodes:,} episodes) of each policy, baseline {args.baseline}"
+        title=f"point-based solver: proven bounds at b0, Monte Carlo ({args.episodes:,} episodes) "
+        f"of each policy, baseline {args.baseline}"
     )
     for column in (
         "model",

@@ -218,7 +218,8 @@ def end_to_end(
     )
     console.print(table)
     console.print(
-        f"wall times from {TIME} -v; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+        f"wall times from {TIME} -v; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} "
+        "cores "
         "while measuring (other work on the machine slows every part)"
     )
     if baseline == "none":
@@ -253,8 +254,11 @@ def end_to_end(
     console.print(table)
     ours, theirs = rows[0][1], rows[1][1]
     console.print(
-        f"baseline / this revision, both commands: {(theirs[0].wall + theirs[1].wall) / (ours[0].wall + ours[1].wall):.1f}x "
-        f"the time, {max(theirs[0].peak_mb, theirs[1].peak_mb) / max(ours[0].peak_mb, ours[1].peak_mb):.1f}x the memory"
+        "baseline / this revision, both commands: "
+        f"{(theirs[0].wall + theirs[1].wall) / (ours[0].wall + ours[1].wall):.1f}x "
+        "the time, "
+        f"{max(theirs[0].peak_mb, theirs[1].peak_mb) / max(ours[0].peak_mb, ours[1].peak_mb):.1f}x "
+        "the memory"
     )
 
 

@@ -417,8 +417,10 @@ def paced(
 
     table = Table(
         title=(
-            f"paced tablets: think {pacing.answer_think_s[0]:g}-{pacing.answer_think_s[1]:g} s before each answer, "
-            f"{pacing.help_think_s[0]:g}-{pacing.help_think_s[1]:g} s before each help input, {pacing.stop_after_s:g} s per run"
+            f"paced tablets: think {pacing.answer_think_s[0]:g}-{pacing.answer_think_s[1]:g} s "
+            "before each answer, "
+            f"{pacing.help_think_s[0]:g}-{pacing.help_think_s[1]:g} s before each help input, "
+            f"{pacing.stop_after_s:g} s per run"
         )
     )
     for column in (
@@ -549,7 +551,8 @@ def benchmark(
     tablet_counts = tablets or tablet_counts
     seconds = session_seconds if session_seconds is not None else (5.0 if quick else 20.0)
     table = Table(
-        title=f"web server under load: whole sessions of {seconds:g} s, answers as fast as replies come"
+        title=f"web server under load: whole sessions of {seconds:g} s, answers as fast as "
+        "replies come"
     )
     for column in (
         "tablets",
@@ -575,7 +578,8 @@ def benchmark(
     )
     console.print(table)
     console.print(
-        f"database: {backend}; one server process; latency is answer sent -> robot's reply received, on loopback"
+        f"database: {backend}; one server process; latency is answer sent -> robot's reply "
+        "received, on loopback"
     )
 
 

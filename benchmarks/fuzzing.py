@@ -77,7 +77,8 @@ class Target:
 
 @dataclass
 class CampaignResult:
-    """Counts of one campaign; ``failures`` keeps a few failing inputs (shortened) with what happened."""
+    """Counts of one campaign; ``failures`` keeps a few failing inputs (shortened) with what
+    happened."""
 
     target: str
     inputs: int = 0
@@ -379,8 +380,10 @@ def _event_logs() -> tuple[bytes, bytes, bytes]:
 
 
 _GRIDS = (
-    b"seeds: 2\nbase:\n  per_arm: 20\n  sessions: 2\naxes:\n  learning_rate: [0.5, 1.0, 2]\n  variation: [0.0, 0.15]\n",
-    b"seeds: [0, 3, 7]\nbase: {planner: paper, students: variant, minutes: 10}\naxes: {difficulty: [by-pretest]}\n"
+    b"seeds: 2\nbase:\n  per_arm: 20\n  sessions: 2\naxes:\n  learning_rate: [0.5, 1.0, 2]\n  "
+    b"variation: [0.0, 0.15]\n",
+    b"seeds: [0, 3, 7]\nbase: {planner: paper, students: variant, minutes: 10}\naxes: "
+    b"{difficulty: [by-pretest]}\n"
     b"solver_time_limit: 30\n",
     b"# the paper's design\nseeds: 1\naxes:\n  per_arm: [14, 50]\n",
 )

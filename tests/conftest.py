@@ -79,7 +79,8 @@ def _admin_engine(url: URL) -> Engine:
 
 @pytest.fixture(scope="session")
 def postgresql_database() -> Iterator[URL]:
-    """A database of its own for this test run (parallel runs never share tables), dropped at the end."""
+    """A database of its own for this test run (parallel runs never share tables), dropped at the
+    end."""
     maintenance = make_url(os.environ.get(POSTGRES_URL_VARIABLE, DEFAULT_POSTGRES_URL))
     shown = maintenance.render_as_string(hide_password=True)
     name = f"atpomdp_test_{uuid.uuid4().hex[:16]}"

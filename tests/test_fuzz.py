@@ -1,5 +1,6 @@
 """A bounded fuzz campaign per parser, driven by hypothesis: every input is a valid result or
-the parser's own error, within its memory budget and (generously) its time budget. Hypothesis draws the seed and the
+the parser's own error, within its memory budget and (generously) its time budget. Hypothesis draws
+the seed and the
 random choices of the mutations (so a failure shrinks to few, small edits), and also raw bytes.
 The longer campaign, with the table, is ``python -m benchmarks fuzz``."""
 

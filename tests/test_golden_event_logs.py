@@ -165,7 +165,8 @@ def _terminal_session(
         result = runner.invoke(app, args, input="\n".join(TERMINAL_SCRIPT) + "\nquit\n")
         assert result.exit_code == 0, result.output
     events = SqlStore(make_engine(default_sqlite_url(db))).events(student)
-    # The terminal's clock starts at the wall-clock time: timestamps relative to the session's start.
+    # The terminal's clock starts at the wall-clock time: timestamps relative to the session's
+    # start.
     starts = {e.session_number: e.timestamp_ms for e in events if e.type is EventType.SESSION_START}
     assert sorted(starts) == [1, 2]
     return [golden_line(e, e.timestamp_ms - starts[e.session_number]) for e in events]

@@ -70,7 +70,7 @@ FACTORED_POMDPX = """<pomdpx>
     <Parameter type="TBL"><Entry><Instance>flip</Instance><ValueTable>-1</ValueTable></Entry></Parameter></Func>
 </RewardFunction>
 </pomdpx>
-"""
+"""  # noqa: E501 (one table per line, as such files are written)
 
 
 # -- sparse storage ----------------------------------------------------------------------
@@ -149,7 +149,8 @@ def test_pomdpx_factored_tables_flatten_into_products() -> None:
     np.testing.assert_allclose(T[flip, 3], [0, 0, 0.5, 0.5, 0, 0])  # s1|tails: the coin flips
     O = model.to_tabular().O
     np.testing.assert_allclose(O[right, 2], [0, 0, 0.8, 0.2, 0, 0])  # where = 1, glint from heads
-    # a reward on the next state is taken in expectation: flipping at s2 lands on heads half the time
+    # a reward on the next state is taken in expectation: flipping at s2 lands on heads half the
+    # time
     np.testing.assert_allclose(model.R_as[flip], [-1, -1, -1, -1, 1.5, 1.5])
     np.testing.assert_allclose(model.R_as[right], [0, 0, 5, 0, 5, 0])
 
@@ -176,8 +177,10 @@ def test_pomdpx_factored_tables_flatten_into_products() -> None:
         ("<ValueTable>-1</ValueTable>", "<ValueTable>one</ValueTable>", "bad number 'one'"),
         ("</RewardFunction>", "</RewardFunctio>", "not well-formed XML"),
         (
-            '<Parent>act tiger_0</Parent>\n    <Parameter type="TBL">\n      <Entry><Instance>listen - -',
-            '<Parent>act tiger_9</Parent>\n    <Parameter type="TBL">\n      <Entry><Instance>listen - -',
+            '<Parent>act tiger_0</Parent>\n    <Parameter type="TBL">\n      '
+            "<Entry><Instance>listen - -",
+            '<Parent>act tiger_9</Parent>\n    <Parameter type="TBL">\n      '
+            "<Entry><Instance>listen - -",
             "unknown or misplaced variable 'tiger_9'",
         ),
     ],

@@ -196,7 +196,8 @@ def test_one_log_in_the_chosen_format_and_the_summary_is_the_reports_sample(
     # the same events whatever the format; the Parquet log opens in DuckDB by itself
     assert list(table_to_events(read_parquet(logs["parquet"]))) == read_events(logs["jsonl"])
     attempts = duckdb.sql(
-        f"SELECT count(*), min(other_info.seconds) FROM '{logs['parquet']}' WHERE type LIKE 'attempt_%'"
+        f"SELECT count(*), min(other_info.seconds) FROM '{logs['parquet']}' WHERE type LIKE "
+        "'attempt_%'"
     ).fetchall()[0]
     assert attempts[0] == sum(
         e.type.value.startswith("attempt_") for e in read_events(logs["jsonl"])

@@ -196,8 +196,8 @@ def test_case_summaries_in_the_report(written: Path):
     assert "### P2 (pomdp; highest attempt accuracy)" in text
     assert "Attempt accuracy of the whole sample:" in text
     assert (
-        "Received 3 help actions: 2 interactive-tutorial, 1 break. The fixed policy would have chosen: 3 think-aloud."
-        in text
+        "Received 3 help actions: 2 interactive-tutorial, 1 break. The fixed policy would have "
+        "chosen: 3 think-aloud." in text
     )
 
 
@@ -210,8 +210,8 @@ def test_a_report_with_an_arm_of_one_says_what_was_not_computed(tmp_path: Path):
     path = write_report(events, tmp_path)
     text = path.read_text()
     assert (
-        "not computed: fixed n = 1, pomdp n = 2: The first sample of the Student t-test needs at least 2 values"
-        in text
+        "not computed: fixed n = 1, pomdp n = 2: The first sample of the Student t-test needs at "
+        "least 2 values" in text
     )
     assert "Power analysis not computed" in text
     assert "nan" not in text.lower()

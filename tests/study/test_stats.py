@@ -186,7 +186,8 @@ def test_cohen_d_interval_inverts_the_noncentral_t():
     scale = math.sqrt(n_a * n_b / (n_a + n_b))
     t, df = result.statistic, n_a + n_b - 2
     assert result.d_ci_method == "noncentral t"
-    # scipy.stats.nct.cdf(t, df, d * sqrt(n_a n_b / (n_a + n_b))) is .975 at the low end, .025 at the high end
+    # scipy.stats.nct.cdf(t, df, d * sqrt(n_a n_b / (n_a + n_b))) is .975 at the low end, .025 at
+    # the high end
     assert scipy.stats.nct.cdf(t, df, result.d_ci_low * scale) == pytest.approx(0.975, abs=1e-7)
     assert scipy.stats.nct.cdf(t, df, result.d_ci_high * scale) == pytest.approx(0.025, abs=1e-7)
 

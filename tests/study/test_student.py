@@ -1,4 +1,5 @@
-"""Simulated students: the child's model, per-child variation, answers, times, tests and help inputs."""
+"""Simulated students: the child's model, per-child variation, answers, times, tests and help
+inputs."""
 
 from __future__ import annotations
 

@@ -164,7 +164,8 @@ def test_comparable_problem_falls_back_to_a_looser_shape() -> None:
 
 
 def test_comparable_problem_for_problems_outside_their_level() -> None:
-    # A teacher may label 156 / 12 as level 3; the comparable keeps a two-digit divisor and the shape.
+    # A teacher may label 156 / 12 as level 3; the comparable keeps a two-digit divisor and the
+    # shape.
     problem = DivisionProblem("t1", 156, 12, 3)
     other = comparable_problem(problem, (), 0)
     assert 10 <= other.divisor <= 12 and other.level == 3
@@ -251,7 +252,8 @@ def test_json_file_loads(tmp_path: Path) -> None:
         ("bad.csv", "id,dividend,divisor,level\na,56,7,1\na,57,3,4\n", "line 3", "'id'"),
         (
             "bad.json",
-            '[{"id": "a", "dividend": 56, "divisor": 7, "level": 1}, {"id": "b", "dividend": -2, "divisor": 7, "level": 1}]',
+            '[{"id": "a", "dividend": 56, "divisor": 7, "level": 1}, {"id": "b", "dividend": -2, '
+            '"divisor": 7, "level": 1}]',
             "problem 2",
             "'dividend'",
         ),

@@ -123,8 +123,10 @@ def test_a_parquet_log_is_written_in_pieces_and_opens_in_duckdb(tmp_path: Path) 
     other = tmp_path / "other.parquet"
     duckdb.sql(
         f"COPY (SELECT participant_id::VARCHAR AS participant_id, condition::VARCHAR AS condition, "
-        f"session::BIGINT AS session, timestamp, question_id::VARCHAR AS question_id, type::VARCHAR AS type, "
-        f"{{'seconds': other_info.seconds, 'attempt': other_info.attempt, 'speed': other_info.speed}} AS other_info "
+        "session::BIGINT AS session, timestamp, question_id::VARCHAR AS question_id, "
+        "type::VARCHAR AS type, "
+        "{'seconds': other_info.seconds, 'attempt': other_info.attempt, 'speed': "
+        "other_info.speed} AS other_info "
         f"FROM '{path}') TO '{other}' (FORMAT parquet)"
     )
     assert list(table_to_events(read_parquet(other))) == log

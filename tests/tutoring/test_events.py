@@ -101,7 +101,8 @@ def test_bad_rows_name_the_line() -> None:
         list(
             read_jsonl(
                 io.StringIO(
-                    '{"student_id": "a", "condition": "pomdp", "session_number": 1, "timestamp_ms": 1, "type": "observation"}\n{"type": "nope"}\n'
+                    '{"student_id": "a", "condition": "pomdp", "session_number": 1, '
+                    '"timestamp_ms": 1, "type": "observation"}\n{"type": "nope"}\n'
                 ),
                 origin="log.jsonl",
             )

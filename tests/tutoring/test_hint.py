@@ -35,7 +35,8 @@ def test_structure_hint_shows_the_current_problem_empty() -> None:
     # The suggestion starts where the division starts: 12 goes into 15, not into 1.
     assert (
         hint.text
-        == "Let's use the long-division boxes. Start on the left: how many times does 12 go into 15?"
+        == "Let's use the long-division boxes. Start on the left: how many times does 12 go into "
+        "15?"
     )
     assert [u.text for u in hint.opening()] == [hint.text]
 

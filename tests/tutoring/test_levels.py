@@ -1,4 +1,5 @@
-"""Difficulty levels: hand-checked examples, an independent restatement, generators, word problems."""
+"""Difficulty levels: hand-checked examples, an independent restatement, generators, word
+problems."""
 
 from __future__ import annotations
 

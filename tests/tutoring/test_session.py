@@ -271,7 +271,8 @@ CHILD = textwrap.dedent(
     sql = make_engine(url); upgrade(sql); store = SqlStore(sql)
     store.add_student(StudentRecord("crash", pretest_level=1))
     clock = ManualClock(5_000)
-    engine = TutorEngine(params=params, model=model, policy=LookaheadPolicy(model, AlphaVectorPolicy.load(policy_path)), store=store, clock=clock)
+    policy = LookaheadPolicy(model, AlphaVectorPolicy.load(policy_path))
+    engine = TutorEngine(params=params, model=model, policy=policy, store=store, clock=clock)
     session = engine.open_session("crash")
     for i, (text, seconds) in enumerate(answers):
         clock.advance(seconds)

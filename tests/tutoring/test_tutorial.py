@@ -84,7 +84,8 @@ def test_second_wrong_entry_makes_the_robot_fill_the_box() -> None:
     feedback = tutorial.submit("1")
     assert not feedback.accepted and feedback.data["filled_by"] == "robot"
     assert feedback.utterances[0].text == (
-        "Let me fill this one in. 4 doesn't go into 1, so we start with 13. 4 goes into 13 3 times, so the digit on top is 3."
+        "Let me fill this one in. 4 doesn't go into 1, so we start with 13. 4 goes into 13 3 "
+        "times, so the digit on top is 3."
     )
     assert tutorial.current_box.box_id == "p0" and tutorial.robot_filled == ["q0"]
     assert tutorial.view()["layout"]["boxes"][0]["value"] == 3

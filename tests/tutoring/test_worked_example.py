@@ -50,7 +50,8 @@ def test_narration_of_612_by_6() -> None:
     assert texts[5] == "6 doesn't go into 1, so I write 0 on top."
     assert (
         texts[-1]
-        == "So 612 divided by 6 is 102. Now use the same steps for your problem, and type your answer!"
+        == "So 612 divided by 6 is 102. Now use the same steps for your problem, and type your "
+        "answer!"
     )
     # The closing line says what the child does next: answer their own problem.
     mine = DivisionProblem("mine", 834, 6, 3)

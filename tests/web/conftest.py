@@ -266,7 +266,8 @@ class ServeProcess:
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
                 raise RuntimeError(
-                    f"atpomdp serve exited with {self.process.returncode}:\n{self.log_path.read_text()}"
+                    "atpomdp serve exited with "
+                    f"{self.process.returncode}:\n{self.log_path.read_text()}"
                 )
             try:
                 if httpx.get(self.url + "/healthz", timeout=1.0).status_code == 200:

@@ -59,7 +59,11 @@ def log_in(client: TestClient, rig: Rig) -> str:
     )
     assert reply.status_code == 303
     page = client.get("/dashboard")
-    return re.search(r'name="csrf_token" value="([^"]+)"', page.text).group(1)  # type: ignore[union-attr]
+    return re.search(
+        r'name="csrf_token" '
+        r'value="([^"]+)"',
+        page.text,
+    ).group(1)  # type: ignore[union-attr]
 
 
 def set_test(client: TestClient, csrf: str, student_id: str, test: str, **extra: str) -> Any:
@@ -175,7 +179,8 @@ def test_a_pretest_set_on_the_dashboard_is_taken_on_the_tablet_and_the_first_ses
                     )
                     said = [u["text"] for u in update["utterances"]]
                     assert said == [
-                        f"Question {number + 1} of 8: what is {TEST_QUESTIONS[number].dividend} divided by {TEST_QUESTIONS[number].divisor}?"
+                        f"Question {number + 1} of 8: what is {TEST_QUESTIONS[number].dividend} "
+                        f"divided by {TEST_QUESTIONS[number].divisor}?"
                     ]
             # The last answer ends the test; the first session starts at once.
             assert update["event"] == "started" and update["session_active"] is True
@@ -369,7 +374,8 @@ def test_another_students_tablet_cannot_act_in_a_childs_test(rig: Rig, client: T
     their_saved = rig.store.get_pending_test("theirs")
     with client.websocket_connect(f"/ws/tablet/{mine}") as ws:
         assert ws.receive_json()["test"]["entries"] == {}  # my own test, not theirs
-        # Their position and question, sent on my tablet: it can only act on my test, and is stale there.
+        # Their position and question, sent on my tablet: it can only act on my test, and is stale
+        # there.
         reply = send(ws, their_update, "test_box", box="p0", value="56")
         assert reply["type"] == "update" and reply["test"]["entries"] == {}
         assert ws.receive_json()["code"] == "stale"

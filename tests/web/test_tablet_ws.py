@@ -480,7 +480,8 @@ def test_error_messages_name_the_field_and_the_value(rig: Rig, client: TestClien
         too_large = ws.receive_json()
     assert (
         wrong_type["message"]
-        == "The 'seconds' of an 'answer' message is not valid: Input should be a valid number. Got 'soon' instead."
+        == "The 'seconds' of an 'answer' message is not valid: Input should be a valid number. "
+        "Got 'soon' instead."
     )
     assert (
         unknown["message"].startswith("The 'type' of a message must be one of")

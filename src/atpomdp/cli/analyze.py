@@ -19,7 +19,8 @@ def analyze(
         str,
         typer.Argument(
             metavar="LOGS_OR_DB",
-            help="events.parquet / events.csv / events.jsonl, a folder holding one, a SQLite file (.db, .sqlite) or a database URL.",
+            help="events.parquet / events.csv / events.jsonl, a folder holding one, a SQLite file "
+            "(.db, .sqlite) or a database URL.",
         ),
     ],
     out: Annotated[
@@ -62,7 +63,8 @@ def summary_table(analysis: StudyAnalysis) -> Table:
             str(sum(s.condition == arm for s in analysis.sample)),
             "—"
             if summary is None
-            else f"{format_unit(summary.mean)} ({'—' if summary.sd is None else format_unit(summary.sd)})",
+            else f"{format_unit(summary.mean)} "
+            f"({'—' if summary.sd is None else format_unit(summary.sd)})",
             str(totals.get(arm, 0)),
             "—" if share is None else f"{100 * share:.1f}%",
         )

@@ -29,7 +29,8 @@ MAX_SESSION_MINUTES = 24 * 60.0
 
 
 def positive(upper: float = math.inf) -> Callable[[float | None], float | None]:
-    """A typer callback accepting a finite number in (0, ``upper``] (``nan`` and ``inf`` are not)."""
+    """A typer callback accepting a finite number in (0, ``upper``] (``nan`` and ``inf`` are
+    not)."""
 
     def check(value: float | None) -> float | None:
         if value is not None and not (math.isfinite(value) and 0 < value <= upper):

@@ -75,7 +75,8 @@ def demo(
         meta = policy.metadata
         console.print(
             f"policy {'loaded from cache' if cached else 'solved'}: value at b0 in "
-            f"[{meta['lower_bound']:.4f}, {meta['upper_bound']:.4f}], {len(policy.alphas)} alpha vectors"
+            f"[{meta['lower_bound']:.4f}, {meta['upper_bound']:.4f}], {len(policy.alphas)} alpha "
+            "vectors"
         )
     layout = StateLayout.of(p)
     belief = np.array(model.b0, dtype=float)
@@ -99,7 +100,8 @@ def demo(
             break
         if text not in model.observations:
             console.print(
-                f"[yellow]'{text}' is not an observation; type one of {', '.join(model.observations)} or done[/]"
+                f"[yellow]'{text}' is not an observation; type one of "
+                f"{', '.join(model.observations)} or done[/]"
             )
             continue
         try:

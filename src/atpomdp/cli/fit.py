@@ -27,7 +27,8 @@ class IntervalKind(StrEnum):
 def fit(
     events: str = typer.Argument(
         ...,
-        help="Event log: .csv/.jsonl, a directory with events.jsonl/csv, a SQLite file or a database URL (as `study analyze` reads).",
+        help="Event log: .csv/.jsonl, a directory with events.jsonl/csv, a SQLite file or a "
+        "database URL (as `study analyze` reads).",
     ),
     out: Path = typer.Option(
         ..., "--out", help="Parameter JSON to write (the original format; --params accepts it)."
@@ -58,7 +59,8 @@ def fit(
     initial: str = typer.Option(
         "fit",
         "--initial",
-        help="fit (where children start is estimated) or deployed (the tutor's initial belief, held).",
+        help="fit (where children start is estimated) or deployed (the tutor's initial belief, "
+        "held).",
     ),
     report: Path = typer.Option(
         None, "--report", help="Directory for fit-report.md/.json (default: beside --out)."
@@ -90,7 +92,8 @@ def fit(
         unknown = [f for f in free_fields if f not in FITTABLE_FIELDS]
         if unknown or not free_fields:
             raise fail(
-                f"--free: fields must be among {', '.join(FITTABLE_FIELDS)}; got {', '.join(unknown) or 'none'}"
+                f"--free: fields must be among {', '.join(FITTABLE_FIELDS)}; got "
+                f"{', '.join(unknown) or 'none'}"
             )
     if initial not in ("fit", "deployed"):
         raise fail(f"--initial: must be 'fit' or 'deployed'; got {initial!r}")

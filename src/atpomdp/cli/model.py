@@ -64,5 +64,6 @@ def export(
     else:
         write_npz(model, out)
     console.print(
-        f"wrote {out} ({model.n_states} states, {model.n_actions} actions, {model.n_observations} observations)"
+        f"wrote {out} ({model.n_states} states, {model.n_actions} actions, {model.n_observations} "
+        "observations)"
     )

@@ -13,7 +13,10 @@ app = typer.Typer(
 )
 
 SERVER_HELP = "The tutor's address, e.g. http://127.0.0.1:8000 (or ws://, https://, wss://)."
-KEY_HELP = "The session's robot key (the tablet's 'Show the robot on another screen' link, or /robot with the join code)."
+KEY_HELP = (
+    "The session's robot key (the tablet's 'Show the robot on another screen' link, or /robot "
+    "with the join code)."
+)
 
 
 @app.command("ros2")
@@ -28,7 +31,8 @@ def ros2(
         0.0,
         "--estimate-ms-per-char",
         min=0.0,
-        help="Report each utterance spoken after this many ms per character, for a TTS driver that publishes nothing when done (0: wait for NS/speech_done).",
+        help="Report each utterance spoken after this many ms per character, for a TTS driver "
+        "that publishes nothing when done (0: wait for NS/speech_done).",
     ),
     ros_args: str = typer.Option(
         "", "--ros-args", help='ROS arguments for the node, e.g. "-r /tutor/speech:=/speech".'
@@ -74,7 +78,8 @@ def ros1(
     system_python: str = typer.Option(
         "/usr/bin/python3",
         "--system-python",
-        help="The Python 3 that has Debian's ROS 1 packages (python3-rospy, python3-genpy, ros-std-msgs).",
+        help="The Python 3 that has Debian's ROS 1 packages (python3-rospy, python3-genpy, "
+        "ros-std-msgs).",
     ),
 ) -> None:
     """Speak the original system's ROS 1 graph (nao_tutoring_behaviors) for its robot controller.

@@ -29,7 +29,8 @@ def serve(
     db: str | None = typer.Option(
         None,
         "--db",
-        help="Database URL (postgresql+psycopg://...) or SQLite file (env ATPOMDP_DB, default atpomdp.db).",
+        help="Database URL (postgresql+psycopg://...) or SQLite file (env ATPOMDP_DB, default "
+        "atpomdp.db).",
     ),
     params: str | None = typer.Option(
         None,
@@ -39,7 +40,8 @@ def serve(
     policy_file: Path | None = typer.Option(
         None,
         "--policy",
-        help="A saved policy (.json or .alpha); solved and cached if omitted (env ATPOMDP_POLICY_FILE).",
+        help="A saved policy (.json or .alpha); solved and cached if omitted (env "
+        "ATPOMDP_POLICY_FILE).",
     ),
     session_minutes: float | None = typer.Option(
         None,
@@ -56,7 +58,8 @@ def serve(
     ssl_certfile: Path | None = typer.Option(
         None,
         "--ssl-certfile",
-        help="TLS certificate (PEM) to serve HTTPS/WSS itself; needs --ssl-keyfile (env ATPOMDP_SSL_CERTFILE).",
+        help="TLS certificate (PEM) to serve HTTPS/WSS itself; needs --ssl-keyfile (env "
+        "ATPOMDP_SSL_CERTFILE).",
     ),
     ssl_keyfile: Path | None = typer.Option(
         None, "--ssl-keyfile", help="The certificate's private key (PEM) (env ATPOMDP_SSL_KEYFILE)."
@@ -64,7 +67,8 @@ def serve(
     allow_demo: bool | None = typer.Option(
         None,
         "--demo/--no-demo",
-        help="Offer demo sessions for throw-away students on the start page (env ATPOMDP_ALLOW_DEMO, default off; `make run` turns it on).",
+        help="Offer demo sessions for throw-away students on the start page (env "
+        "ATPOMDP_ALLOW_DEMO, default off; `make run` turns it on).",
     ),
 ) -> None:
     """Start the tutor's web server (tablet pages, robot channel, dashboard).
@@ -109,7 +113,8 @@ def serve(
     link = accounts.new_setup_link(runtime.store)
     if link is not None:
         console.print(
-            f"No researcher account yet. Create the first one (this link works once): {base_url}{link}\n"
+            "No researcher account yet. Create the first one (this link works once): "
+            f"{base_url}{link}\n"
             "  (or run `atpomdp admin create` in a shell)",
             highlight=False,
             soft_wrap=True,
@@ -123,7 +128,8 @@ def serve(
         port=settings.port,
         ws_max_size=settings.max_message_bytes * WS_FRAME_HEADROOM,
         timeout_graceful_shutdown=5,
-        proxy_headers=False,  # the app reads forwarded headers itself (settings.forwarded_allow_ips)
+        # the app reads forwarded headers itself (settings.forwarded_allow_ips)
+        proxy_headers=False,
         log_level="warning",
         ssl_certfile=None if settings.ssl_certfile is None else str(settings.ssl_certfile),
         ssl_keyfile=None if settings.ssl_keyfile is None else str(settings.ssl_keyfile),

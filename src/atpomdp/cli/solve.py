@@ -92,7 +92,8 @@ def solve(
     proves_gap = solver in (SolverName.point_based, SolverName.exact)
     if proves_gap and not meta["gap"] <= gap:
         err_console.print(
-            f"[bold yellow]target missed:[/] the gap at b0 is {_fmt(meta['gap'])}, above --gap {gap:g}, "
+            f"[bold yellow]target missed:[/] the gap at b0 is {_fmt(meta['gap'])}, above --gap "
+            f"{gap:g}, "
             f"when the --time-limit of {time_limit:g} s ran out (the policy is saved)",
             highlight=False,
         )

@@ -132,7 +132,8 @@ def simulate(
     log_format: str = typer.Option(
         None,
         "--log-format",
-        help=f"The event log's format, one of {', '.join(LOG_FORMATS)} (default: csv up to {PARQUET_ABOVE_STUDENTS:,} children, parquet above).",
+        help=f"The event log's format, one of {', '.join(LOG_FORMATS)} (default: csv up to "
+        f"{PARQUET_ABOVE_STUDENTS:,} children, parquet above).",
     ),
 ) -> None:
     """Simulate the paper's study: balanced random assignment, pretest, sessions, posttest.
@@ -204,8 +205,10 @@ def simulate(
     }
 
     table = Table(
-        title=f"{config.n_students} simulated children, {config.sessions} sessions of {config.minutes:g} min "
-        f"({engine_used}: {result.seconds - log.seconds:.1f} s simulating, {log.seconds:.1f} s writing the log)"
+        title=f"{config.n_students} simulated children, {config.sessions} sessions of "
+        f"{config.minutes:g} min "
+        f"({engine_used}: {result.seconds - log.seconds:.1f} s simulating, {log.seconds:.1f} s "
+        "writing the log)"
     )
     for column in ("arm", "n", "mean pre", "mean post", "mean nlg", "actions / student-session"):
         table.add_column(column, justify="left" if column == "arm" else "right")
@@ -223,7 +226,8 @@ def simulate(
     excluded = sum(arm.excluded for arm in arms)
     if excluded:
         console.print(
-            f"[dim]{excluded} children with a perfect pretest are left out of the sample (nlg is undefined for them), as in the report[/]"
+            f"[dim]{excluded} children with a perfect pretest are left out of the sample (nlg is "
+            "undefined for them), as in the report[/]"
         )
     console.print(f"logs: {paths['events']} ({log.rows:,} events), {paths['students']}")
 

@@ -1,4 +1,5 @@
-"""``atpomdp study sweep``: a design sweep over a grid of study settings, on one machine or a cluster."""
+"""``atpomdp study sweep``: a design sweep over a grid of study settings, on one machine or a
+cluster."""
 
 from __future__ import annotations
 
@@ -81,7 +82,8 @@ def sweep(
     except KeyboardInterrupt:
         done = len(finished_results(out))
         err_console.print(
-            f"interrupted: {done} task(s) done are kept in {out / 'results'}; run the same command to resume"
+            f"interrupted: {done} task(s) done are kept in {out / 'results'}; run the same "
+            "command to resume"
         )
         raise typer.Exit(130) from None
     except (StudyConfigError, ValueError) as exc:

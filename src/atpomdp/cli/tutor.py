@@ -347,7 +347,8 @@ def _report(
     if show_decisions and reply.decision is not None:
         d = reply.decision
         console.print(
-            f"[dim]tutor chose {d.action.label} (the other condition would choose {d.alternative_action.label})[/]"
+            f"[dim]tutor chose {d.action.label} (the other condition would choose "
+            f"{d.alternative_action.label})[/]"
         )
     utterances = list(reply.utterances)
     if (

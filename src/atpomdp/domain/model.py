@@ -111,7 +111,8 @@ LAYOUT = StateLayout()
 def state_index(
     knowledge: int, engagement: int, attempt: int, n_engagement: int = 2, n_attempt: int = 4
 ) -> int:
-    """The state index in a layout with ``n_engagement`` x ``n_attempt`` (the paper's by default)."""
+    """The state index in a layout with ``n_engagement`` x ``n_attempt`` (the paper's by
+    default)."""
     return int(StateLayout(1, n_engagement, n_attempt).index(knowledge, engagement, attempt))
 
 
@@ -122,7 +123,8 @@ def state_name(params: ATPOMDPParams, s: int) -> str:
     )
 
 
-#: The parameter fields that define T and O, in the order :func:`transition_and_observation` takes them.
+#: The parameter fields that define T and O, in the order :func:`transition_and_observation` takes
+#: them.
 PROBABILITY_FIELDS = (
     "prob_knowledge_gain",
     "action_prob_knowledge_gain_mult",
@@ -139,7 +141,8 @@ PROBABILITY_FIELDS = (
 
 
 def probability_arrays(params: ATPOMDPParams) -> dict[str, np.ndarray]:
-    """The fields of :data:`PROBABILITY_FIELDS` as float arrays (the drop probability a 0-d array)."""
+    """The fields of :data:`PROBABILITY_FIELDS` as float arrays (the drop probability a 0-d
+    array)."""
     return {name: np.asarray(getattr(params, name), dtype=float) for name in PROBABILITY_FIELDS}
 
 
@@ -288,7 +291,8 @@ def deployed_initial_belief(
         )
     if not 0.0 <= confidence <= 1.0:
         raise ValueError(
-            f"The 'confidence' of deployed_initial_belief must be a float in [0, 1]. Got {confidence!r} instead."
+            "The 'confidence' of deployed_initial_belief must be a float in [0, 1]. Got "
+            f"{confidence!r} instead."
         )
     if n_k == 1 and confidence != 1.0:
         raise ValueError(

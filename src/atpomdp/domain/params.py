@@ -77,7 +77,8 @@ class ATPOMDPParams(BaseModel):
             for i, label in enumerate(getattr(self, name)):
                 if not _LABEL.fullmatch(label) or (name == "actions" and not is_name(label)):
                     raise ValueError(
-                        f"field '{name}.{i}' is {shown(label)}: a label must start with a letter and hold "
+                        f"field '{name}.{i}' is {shown(label)}: a label must start with a letter "
+                        "and hold "
                         "only letters, digits, '-' and '_'"
                         + (" (and not be a .pomdp keyword)" if name == "actions" else "")
                     )
@@ -100,7 +101,8 @@ class ATPOMDPParams(BaseModel):
         for name in per_knowledge:
             if len(getattr(self, name)) != n_k:
                 raise ValueError(
-                    f"field '{name}' has {len(getattr(self, name))} entries; knowledge_states has {n_k}"
+                    f"field '{name}' has {len(getattr(self, name))} entries; knowledge_states has "
+                    f"{n_k}"
                 )
         for name in (
             "action_prob_knowledge_gain_mult",
@@ -122,7 +124,8 @@ class ATPOMDPParams(BaseModel):
         for i, row in enumerate(self.action_speed_multipliers):
             if len(row) != n_sp:
                 raise ValueError(
-                    f"field 'action_speed_multipliers.{i}' has {len(row)} entries; speed_obs has {n_sp}"
+                    f"field 'action_speed_multipliers.{i}' has {len(row)} entries; speed_obs has "
+                    f"{n_sp}"
                 )
             for name in ("prob_speeds_for_high_engagement", "prob_speeds_for_low_engagement"):
                 # The observation model normalises these products, so each needs a positive sum.
@@ -136,13 +139,15 @@ class ATPOMDPParams(BaseModel):
                 for a, m in enumerate(self.action_prob_engagement_gain_mult):
                     if p * m > 1.0:
                         raise ValueError(
-                            f"field '{name}.{k}' * action_prob_engagement_gain_mult.{a} = {p * m:.4g} exceeds 1"
+                            f"field '{name}.{k}' * action_prob_engagement_gain_mult.{a} = "
+                            f"{p * m:.4g} exceeds 1"
                         )
         for e, p in enumerate(self.prob_knowledge_gain):
             for a, m in enumerate(self.action_prob_knowledge_gain_mult):
                 if p * m > 1.0:
                     raise ValueError(
-                        f"field 'prob_knowledge_gain.{e}' * action_prob_knowledge_gain_mult.{a} = {p * m:.4g} exceeds 1"
+                        f"field 'prob_knowledge_gain.{e}' * action_prob_knowledge_gain_mult.{a} = "
+                        f"{p * m:.4g} exceeds 1"
                     )
         return self
 
@@ -191,7 +196,10 @@ def _describe(err: ErrorDetails) -> str:
         # (say, a list where an object belongs) is about the file as a whole.
         if err["type"] == "value_error":
             return str(err["ctx"]["error"])
-        return f"the file must hold one JSON object with the parameter fields: {err['msg']} (got {type(err.get('input')).__name__})"
+        return (
+            f"the file must hold one JSON object with the parameter fields: {err['msg']} (got "
+            f"{type(err.get('input')).__name__})"
+        )
     field = ".".join(str(p) for p in err["loc"])
     got = "" if err["type"] in ("missing", "value_error") else f" (got {shown(err.get('input'))})"
     return f"field '{field}': {err['msg']}{got}"

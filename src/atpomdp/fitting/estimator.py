@@ -77,7 +77,8 @@ class ATPOMDPEstimator(BaseEstimator):
         The starting parameters (a preset name, a file, or parameters); the held fields
         (rewards, discount, labels, speed multipliers) are kept from it.
     free : sequence of str or None
-        Fields to fit (default: every fittable field, :data:`~atpomdp.fitting.parameters.FITTABLE_FIELDS`).
+        Fields to fit (default: every fittable field,
+        :data:`~atpomdp.fitting.parameters.FITTABLE_FIELDS`).
     initial : {"fit", "deployed"}
         Fit where children start (P(knowledge | pretest level), P(engaged)), or hold the
         tutor's deployed initial belief.
@@ -136,7 +137,8 @@ class ATPOMDPEstimator(BaseEstimator):
     def _validate(self) -> None:
         if self.method not in ("direct", "em"):
             raise ValueError(
-                f"The 'method' parameter of ATPOMDPEstimator must be 'direct' or 'em'. Got {self.method!r} instead."
+                "The 'method' parameter of ATPOMDPEstimator must be 'direct' or 'em'. Got "
+                f"{self.method!r} instead."
             )
         if self.intervals not in ("observed-information", "bootstrap", None):
             raise ValueError(
@@ -145,13 +147,15 @@ class ATPOMDPEstimator(BaseEstimator):
             )
         if not 0.0 < self.confidence < 1.0:
             raise ValueError(
-                f"The 'confidence' parameter of ATPOMDPEstimator must be in (0, 1). Got {self.confidence!r} instead."
+                "The 'confidence' parameter of ATPOMDPEstimator must be in (0, 1). Got "
+                f"{self.confidence!r} instead."
             )
         for name in ("max_iter", "n_bootstrap"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(
-                    f"The '{name}' parameter of ATPOMDPEstimator must be an integer >= 1. Got {value!r} instead."
+                    f"The '{name}' parameter of ATPOMDPEstimator must be an integer >= 1. Got "
+                    f"{value!r} instead."
                 )
 
     def sequences(self, logs: Logs) -> ChildSequences:

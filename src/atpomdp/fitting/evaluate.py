@@ -60,7 +60,8 @@ def cross_validate(
     """The four models' scores, each attempt predicted by a model that never saw its child."""
     if isinstance(folds, bool) or not isinstance(folds, int) or not 2 <= folds <= len(seqs):
         raise ValueError(
-            f"The 'folds' of a cross-validation must be an integer in 2..{len(seqs)} (the number of children). "
+            f"The 'folds' of a cross-validation must be an integer in 2..{len(seqs)} (the number "
+            "of children). "
             f"Got {folds!r} instead."
         )
     order = np.random.default_rng(seed).permutation(len(seqs))

@@ -66,7 +66,8 @@ class StepTable:
         return (action * self.n_attempt + attempt) * self.n_obs + observation
 
     def next_attempt(self, attempt: np.ndarray, observation: np.ndarray) -> np.ndarray:
-        """The attempt kind an observation leads to (:func:`~atpomdp.tutoring.rules.next_attempts`)."""
+        """The attempt kind an observation leads to
+        (:func:`~atpomdp.tutoring.rules.next_attempts`)."""
         wrong = np.where(
             observation >= 2 * self.n_speeds,
             observation - 2 * self.n_speeds,

@@ -72,8 +72,10 @@ HELD_REASONS = {
     "engagement_reward": "not identifiable from a log: a reward is the planner's choice",
     "end_state_remain_reward": "not identifiable from a log: a reward is the planner's choice",
     "action_rewards": "not identifiable from a log: a reward is the planner's choice",
-    "reward_for_first_attempt_actions": "not identifiable from a log: a reward is the planner's choice",
-    "action_speed_multipliers": "confounded with the speed distributions (each row's scale is free); kept",
+    "reward_for_first_attempt_actions": "not identifiable from a log: a reward is the planner's "
+    "choice",
+    "action_speed_multipliers": "confounded with the speed distributions (each row's scale is "
+    "free); kept",
 }
 
 
@@ -120,7 +122,8 @@ class ParameterSpace:
         unknown = [f for f in free if f not in FITTABLE_FIELDS]
         if unknown:
             raise ValueError(
-                f"The 'free' fields of a fit must be among {', '.join(FITTABLE_FIELDS)}. Got {unknown} instead."
+                f"The 'free' fields of a fit must be among {', '.join(FITTABLE_FIELDS)}. Got "
+                f"{unknown} instead."
             )
         if initial not in ("fit", "deployed"):
             raise ValueError(
@@ -169,7 +172,8 @@ class ParameterSpace:
         self.theta0 = np.concatenate(pieces) if pieces else np.zeros(0)
 
     def _caps(self, base: str, mult: str) -> tuple[float, float]:
-        """The start's bounds: base entries below 1 / max(held multipliers), multipliers below 1 / max(base)."""
+        """The start's bounds: base entries below 1 / max(held multipliers), multipliers below 1 /
+        max(base)."""
         s = self._start_arrays
         return self._base_cap(mult), 1.0 / float(_smooth_max(s[base], np))
 

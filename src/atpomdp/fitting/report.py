@@ -58,7 +58,8 @@ class FitReport:
         for name in ("action_prob_knowledge_gain_mult", "action_prob_engagement_gain_mult"):
             if name in space.free:
                 held[f"{name}[0]"] = (
-                    "the no-action multiplier anchors the scale (only base x multiplier is identified)"
+                    "the no-action multiplier anchors the scale (only base x multiplier is "
+                    "identified)"
                 )
         for name in (
             "prob_knowledge_gain",
@@ -122,12 +123,15 @@ class FitReport:
         lines = [
             "# AT-POMDP fit",
             "",
-            f"Start: `{self.start}`. {self.children} children, {self.attempts} attempts. Method: {self.method} "
-            f"maximum likelihood ({self.iterations} iterations, {self.passes} forward-backward passes, {self.seconds:.1f} s).",
+            f"Start: `{self.start}`. {self.children} children, {self.attempts} attempts. Method: "
+            f"{self.method} "
+            f"maximum likelihood ({self.iterations} iterations, {self.passes} forward-backward "
+            f"passes, {self.seconds:.1f} s).",
             "",
             "| | log-likelihood | AIC | BIC |",
             "|---|---|---|---|",
-            f"| fitted ({self.free_parameters} file entries + {self.nuisance_parameters} for where children start) "
+            f"| fitted ({self.free_parameters} file entries + {self.nuisance_parameters} for "
+            "where children start) "
             f"| {self.loglik:.1f} | {self.aic:.1f} | {self.bic:.1f} |",
             f"| start | {self.start_loglik:.1f} | | |",
             "",
@@ -177,11 +181,13 @@ class FitReport:
             ]
             for s in self.held_out:
                 lines.append(
-                    f"| {s.model} | {s.observation_logloss:.4f} | {s.correct_logloss:.4f} | {s.correct_auc:.4f} |"
+                    f"| {s.model} | {s.observation_logloss:.4f} | {s.correct_logloss:.4f} | "
+                    f"{s.correct_auc:.4f} |"
                 )
             lines += [
                 "",
-                "Observation log-loss over the attempts past the speed rule's warm-up; pyBKT and majority predict",
+                "Observation log-loss over the attempts past the speed rule's warm-up; pyBKT and "
+                "majority predict",
                 "correctness only, spread over the speeds by the training children's frequencies.",
             ]
         return "\n".join(lines) + "\n"

@@ -222,7 +222,8 @@ def _parse_child(student_id: str, events: Sequence[Event]) -> _Child:
                 or seconds < 0
             ):
                 raise FitDataError(
-                    f"The {kind} event of child {student_id!r} (session {event.session_number}) needs "
+                    f"The {kind} event of child {student_id!r} (session {event.session_number}) "
+                    "needs "
                     f"a number of seconds >= 0 in 'seconds'. Got {seconds!r} instead."
                 )
             child.steps.append((ATTEMPT, int(pending)))
@@ -253,16 +254,20 @@ def _check_logged(
     names = [f"{c}-{s}" for c in params.correctness_obs for s in params.speed_obs]
     if len(observations) != len(child.logged):
         raise FitDataError(
-            f"Child {student_id!r} has {len(observations)} attempts but {len(child.logged)} observation events."
+            f"Child {student_id!r} has {len(observations)} attempts but {len(child.logged)} "
+            "observation events."
         )
     for number, (a, o, (action, observation, session)) in enumerate(
         zip(actions, observations, child.logged), start=1
     ):
         if (params.actions[a], names[o]) != (action, observation):
             raise FitDataError(
-                f"Child {student_id!r}, attempt {number} (session {session}): the log's observation event "
-                f"says {observation!r} after {action!r}, the deployed speed rule gives {names[o]!r} after "
-                f"{params.actions[a]!r}. The log was made with another speed rule or is out of order."
+                f"Child {student_id!r}, attempt {number} (session {session}): the log's "
+                "observation event "
+                f"says {observation!r} after {action!r}, the deployed speed rule gives "
+                f"{names[o]!r} after "
+                f"{params.actions[a]!r}. The log was made with another speed rule or is out of "
+                "order."
             )
 
 
@@ -272,7 +277,8 @@ def _help_action(student_id: str, event: Event) -> HelpAction:
         return HelpAction.from_label(str(label))
     except ValueError:
         raise FitDataError(
-            f"The {event.type} event of child {student_id!r} (session {event.session_number}) needs a "
+            f"The {event.type} event of child {student_id!r} (session {event.session_number}) "
+            "needs a "
             f"help action in 'action'. Got {label!r} instead."
         ) from None
 
@@ -281,7 +287,8 @@ def _level(student_id: str, value: object) -> int:
     levels = len(rules.LEVEL_BANDS) + 1  # the pretest's knowledge levels
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < levels:
         raise FitDataError(
-            f"The 'pretest_level' of child {student_id!r} must be an integer in 0..{levels - 1}. Got {value!r} instead."
+            f"The 'pretest_level' of child {student_id!r} must be an integer in 0..{levels - 1}. "
+            f"Got {value!r} instead."
         )
     return value
 
@@ -302,11 +309,13 @@ def _pretest_level(student_id: str, child: _Child, n_knowledge: int) -> int:
         level = int(rules.knowledge_levels(np.array([child.pretest_score]))[0])
     else:
         raise FitDataError(
-            f"Child {student_id!r} has neither a 'pretest_level' in a session_start event nor a pretest "
+            f"Child {student_id!r} has neither a 'pretest_level' in a session_start event nor a "
+            "pretest "
             "score: the fit needs the level the tutor started from."
         )
     if level >= n_knowledge:
         raise FitDataError(
-            f"Child {student_id!r} has pretest level {level}; the model has {n_knowledge} knowledge levels."
+            f"Child {student_id!r} has pretest level {level}; the model has {n_knowledge} "
+            "knowledge levels."
         )
     return level

@@ -7,10 +7,12 @@ hidden state moves by ``T[a]`` and its observation is drawn from ``O[a]``; the a
 seconds are then chosen so that the deployed speed rule classifies them as that speed
 (during the rule's warm-up every time is medium, whatever was drawn, as for a real child).
 
-Help: none before a first attempt (:func:`~atpomdp.tutoring.rules.needs_help`), a help action drawn uniformly from the others
+Help: none before a first attempt (:func:`~atpomdp.tutoring.rules.needs_help`), a help action drawn
+uniformly from the others
 before a second or third one (a policy that shows every action, which identifiability
 needs). Sessions have a fixed number of attempts; a session may end mid-problem, and the
-next starts with the carry-over rule (:func:`~atpomdp.tutoring.rules.carry_over_attempts`). Knowledge starts at the pretest level with probability
+next starts with the carry-over rule (:func:`~atpomdp.tutoring.rules.carry_over_attempts`).
+Knowledge starts at the pretest level with probability
 ``pretest_accuracy``, else at another level at random; engagement starts high with
 probability ``initial_engagement``.
 """
@@ -27,7 +29,8 @@ from atpomdp.tutoring.events import Event, EventType
 
 #: Median attempt time in seconds while the speed rule has no reference yet.
 TYPICAL_SECONDS = 30.0
-#: z-scores (before a little noise) at which the seconds of a slow, medium and fast attempt are placed.
+#: z-scores (before a little noise) at which the seconds of a slow, medium and fast attempt are
+#: placed.
 _SPEED_Z = np.array([3.0, 0.0, -1.5])  # in speed index order: slow, med, fast
 
 

@@ -73,7 +73,8 @@ class TabularPOMDP:
             or R.shape[:2] != expected_r[:2]
         ):
             raise ModelValidationError(
-                f"R must have shape (A, S), (A, S, S) or (A, S, S, O) = {expected_r}; got {np.shape(self.R)}."
+                f"R must have shape (A, S), (A, S, S) or (A, S, S, O) = {expected_r}; got "
+                f"{np.shape(self.R)}."
             )
         compact_r = R
         R = np.broadcast_to(R, expected_r)  # a read-only view: no copy along the missing axes
@@ -231,7 +232,8 @@ def _check_distributions(name: str, array: np.ndarray, index_prefix: bool = True
         idx = tuple(int(i) for i in off[0])
         where = f"{name}[{_index_text(idx)}, :]" if index_prefix else name
         raise ModelValidationError(
-            f"{where} sums to {float(sums[idx])!r}; a probability row must sum to 1 within {PROBABILITY_TOLERANCE}."
+            f"{where} sums to {float(sums[idx])!r}; a probability row must sum to 1 within "
+            f"{PROBABILITY_TOLERANCE}."
         )
 
 

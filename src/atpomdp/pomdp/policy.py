@@ -75,7 +75,8 @@ class AlphaVectorPolicy:
         acts = np.array(raw_actions, dtype=np.int64).reshape(-1)
         if alphas.shape[0] == 0 or alphas.shape[0] != acts.shape[0]:
             raise ValueError(
-                f"need one action per alpha vector; got {alphas.shape[0]} vectors, {acts.shape[0]} actions"
+                f"need one action per alpha vector; got {alphas.shape[0]} vectors, "
+                f"{acts.shape[0]} actions"
             )
         if not np.isfinite(alphas).all():
             raise ValueError("alpha vectors must be finite")
@@ -84,7 +85,8 @@ class AlphaVectorPolicy:
             not self.actions and n_actions > MAX_UNLABELLED_ACTIONS
         ):  # each would get a label a0, a1...
             raise ValueError(
-                f"alpha action {n_actions - 1} without action labels; at most {MAX_UNLABELLED_ACTIONS - 1} "
+                f"alpha action {n_actions - 1} without action labels; at most "
+                f"{MAX_UNLABELLED_ACTIONS - 1} "
                 "unless the actions are named"
             )
         if acts.min() < 0 or acts.max() >= n_actions:

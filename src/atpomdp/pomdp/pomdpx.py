@@ -326,7 +326,8 @@ class _Reader:
             names, table = self.table(cond, allowed, "ProbTable")
             if names[-1] not in self.curr or any(n in self.curr for n in names[:-1]):
                 raise self.fail(
-                    "a transition table must be over one current-step variable given action and previous-step variables",
+                    "a transition table must be over one current-step variable given action and "
+                    "previous-step variables",
                     cond,
                 )
             tables[self.curr[names[-1]]] = (names, table, cond)
@@ -355,7 +356,8 @@ class _Reader:
                 n not in self.curr and n != self.action_var.name for n in names[:-1]
             ):
                 raise self.fail(
-                    "an observation table must be over one observation variable given action and current-step variables",
+                    "an observation table must be over one observation variable given action and "
+                    "current-step variables",
                     cond,
                 )
             tables[names[-1]] = (names, table, cond)

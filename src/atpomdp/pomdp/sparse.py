@@ -74,7 +74,8 @@ class SparsePOMDP:
         R = np.array(self.R_as, dtype=float)
         if R.shape != (n_actions, n_states) or not np.isfinite(R).all():
             raise ModelValidationError(
-                f"R_as must be a finite (A, S) = ({n_actions}, {n_states}) array; got shape {R.shape}."
+                f"R_as must be a finite (A, S) = ({n_actions}, {n_states}) array; got shape "
+                f"{R.shape}."
             )
         b0 = np.array(self.b0, dtype=float)
         if b0.shape != (n_states,) or (b0 < 0).any() or abs(b0.sum() - 1.0) > PROBABILITY_TOLERANCE:

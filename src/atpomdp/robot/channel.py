@@ -31,14 +31,16 @@ class UnknownRobotKeyError(RuntimeError):
 
 
 def channel_url(server: str, key: str) -> str:
-    """``http://host:port`` (or ``ws://``, ``https://``, ``wss://``) and a key -> the channel URL."""
+    """``http://host:port`` (or ``ws://``, ``https://``, ``wss://``) and a key -> the channel
+    URL."""
     base = server.rstrip("/")
     for http, ws in (("http://", "ws://"), ("https://", "wss://")):
         if base.startswith(http):
             base = ws + base[len(http) :]
     if not base.startswith(("ws://", "wss://")):
         raise ValueError(
-            f"The server URL must start with http://, https://, ws:// or wss://. Got {server!r} instead."
+            f"The server URL must start with http://, https://, ws:// or wss://. Got {server!r} "
+            "instead."
         )
     return f"{base}/robot/{key}"
 

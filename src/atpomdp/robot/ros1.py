@@ -37,9 +37,10 @@ anything else                   ``tablet_msg`` ``SPEAK``                        
 ==============================  ====================================================  =====================
 
 Fields not named are empty (``""``, ``0``); ``questionNum`` counts the session's problems
-from 0 and ``otherInfo`` carries the ids of the utterances a message says as JSON. After each answer (or after
+from 0 and ``otherInfo`` carries the ids of the utterances a message says as JSON. After each answer
+(or after
 ``done_timeout_s`` without one) the utterances it covered are reported spoken.
-"""
+"""  # noqa: E501 (the tables above are wider than a line)
 
 from __future__ import annotations
 
@@ -297,7 +298,8 @@ class Ros1Adapter:
         ready = json.loads(await self._node.stdout.readline() or b"{}")
         if not ready.get("ready"):
             raise RuntimeError(
-                f"The ROS 1 node ({self.system_python} {NODE_SCRIPT}) did not start; is Debian's python3-rospy installed?"
+                f"The ROS 1 node ({self.system_python} {NODE_SCRIPT}) did not start; is Debian's "
+                "python3-rospy installed?"
             )
         self.md5 = ready["md5"]
         tasks = [

@@ -25,7 +25,7 @@ done, so a TTS driver never gets a queue. A new ``say`` from the server replaces
 of the previous one (the server has gone on without the robot). With
 ``estimate_ms_per_char`` > 0 the bridge itself reports each utterance done after that many
 milliseconds per character (for a TTS driver that publishes nothing when it has finished).
-"""
+"""  # noqa: E501 (the tables above are wider than a line)
 
 from __future__ import annotations
 

@@ -689,11 +689,13 @@ class SqlStore:
         """
         if kind not in TEST_KINDS:
             raise ValueError(
-                f"The 'kind' of a pending test must be one of {list(TEST_KINDS)}. Got {kind!r} instead."
+                f"The 'kind' of a pending test must be one of {list(TEST_KINDS)}. Got {kind!r} "
+                "instead."
             )
         if not isinstance(state, dict):
             raise TypeError(
-                f"The 'state' of a pending test must be a JSON object (dict). Got {state!r} instead."
+                f"The 'state' of a pending test must be a JSON object (dict). Got {state!r} "
+                "instead."
             )
         try:
             state_text = json.dumps(state, allow_nan=False)

@@ -96,7 +96,8 @@ class Rows(Sequence[R]):
         names = [f.name for f in fields(row_type)]  # type: ignore[arg-type]
         if list(columns) != names:
             raise ValueError(
-                f"The columns of a {row_type.__name__} table must be {names}. Got {list(columns)} instead."
+                f"The columns of a {row_type.__name__} table must be {names}. Got {list(columns)} "
+                "instead."
             )
         self.row_type = row_type
         self.columns = columns
@@ -367,7 +368,8 @@ def _log_file(source: str | Path) -> Path | None:
         raise AnalysisError(f"The event log {str(path)!r} does not exist.")
     if path.suffix.lower() not in (".parquet", ".csv", ".jsonl", ".db", ".sqlite", ".sqlite3"):
         raise AnalysisError(
-            f"The event log must be a .parquet, .csv or .jsonl file, a directory, a SQLite file (.db, .sqlite) "
+            "The event log must be a .parquet, .csv or .jsonl file, a directory, a SQLite file "
+            "(.db, .sqlite) "
             f"or a database URL. Got {str(path)!r} instead."
         )
     return path
@@ -507,7 +509,8 @@ class _Compact:
         def refuse(rows: np.ndarray, what: str, key: str) -> None:
             at = int(np.flatnonzero(rows)[0])
             raise AnalysisError(
-                f"The {EVENT_TYPES[kind[at]]} event of student {self.ids[student[at]]!r} (session {session[at]}) "
+                f"The {EVENT_TYPES[kind[at]]} event of student {self.ids[student[at]]!r} (session "
+                f"{session[at]}) "
                 f"needs {what} in {key!r}. Got {_row_data(piece, at).get(key)!r} instead."
             )
 
@@ -576,7 +579,8 @@ class _Compact:
                     ) from None
             if not (math.isfinite(value) and 0.0 <= value <= 1.0):
                 raise AnalysisError(
-                    f"The {name} 'score' of student {who!r} must be in [0, 1]. Got {value!r} instead."
+                    f"The {name} 'score' of student {who!r} must be in [0, 1]. Got {value!r} "
+                    "instead."
                 )
             self.scores[(int(student[at]), test)] = float(value)
 
@@ -851,7 +855,8 @@ def _notes(
     if perfect:
         by_arm = Counter(s.condition for s in perfect)
         notes.append(
-            f"{len(perfect)} student(s) with a perfect pretest excluded from the analysis, as in the paper "
+            f"{len(perfect)} student(s) with a perfect pretest excluded from the analysis, as in "
+            "the paper "
             f"(nlg is undefined for them): "
             + ", ".join(f"{arm} {n}" for arm, n in sorted(by_arm.items()))
             + "."

@@ -78,7 +78,8 @@ class StudyConfig:
     variation : float
         In [0, 1): how much each child's probabilities vary around ``student_params``.
     difficulty : str
-        ``by-pretest`` (pretest level 0-1 get the easy sequence, 2-3 the hard one), ``easy`` or ``hard``.
+        ``by-pretest`` (pretest level 0-1 get the easy sequence, 2-3 the hard one), ``easy`` or
+        ``hard``.
     solver_time_limit : float
         Seconds for solving the planner's model when no policy is given (cached on disk).
     engine : str
@@ -129,7 +130,8 @@ class StudyConfig:
         ):
             raise StudyConfigError(
                 "conditions",
-                f"The 'conditions' study setting must list distinct conditions from {', '.join(CONDITIONS)}. Got {list(conditions)} instead.",
+                "The 'conditions' study setting must list distinct conditions from "
+                f"{', '.join(CONDITIONS)}. Got {list(conditions)} instead.",
             )
         object.__setattr__(self, "conditions", conditions)
         v = self.variation
@@ -141,17 +143,20 @@ class StudyConfig:
         if self.difficulty not in DIFFICULTIES:
             raise StudyConfigError(
                 "difficulty",
-                f"The 'difficulty' study setting must be one of {', '.join(DIFFICULTIES)}. Got {self.difficulty!r} instead.",
+                f"The 'difficulty' study setting must be one of {', '.join(DIFFICULTIES)}. Got "
+                f"{self.difficulty!r} instead.",
             )
         if self.engine not in ENGINES:
             raise StudyConfigError(
                 "engine",
-                f"The 'engine' study setting must be one of {', '.join(ENGINES)}. Got {self.engine!r} instead.",
+                f"The 'engine' study setting must be one of {', '.join(ENGINES)}. Got "
+                f"{self.engine!r} instead.",
             )
         if self.db is not None and self.engine == "vectorized":
             raise StudyConfigError(
                 "db",
-                "The 'db' study setting needs the reference engine: the vectorised one does not use the tutor's store.",
+                "The 'db' study setting needs the reference engine: the vectorised one does not "
+                "use the tutor's store.",
             )
 
     @property
@@ -159,7 +164,8 @@ class StudyConfig:
         return self.per_arm * len(self.conditions)
 
     def resolved_engine(self) -> Literal["reference", "vectorized"]:
-        """The engine ``auto`` stands for: the reference path for small studies or with a database."""
+        """The engine ``auto`` stands for: the reference path for small studies or with a
+        database."""
         if self.engine != "auto":
             return self.engine  # type: ignore[return-value]
         if self.db is not None or self.per_arm <= AUTO_REFERENCE_MAX_PER_ARM:
@@ -268,7 +274,8 @@ def build_context(
         if len(params.knowledge_states) != 4:
             raise StudyConfigError(
                 name,
-                f"The '{name}' must have 4 knowledge levels (pretest levels are 0-3). Got {len(params.knowledge_states)} instead.",
+                f"The '{name}' must have 4 knowledge levels (pretest levels are 0-3). Got "
+                f"{len(params.knowledge_states)} instead.",
             )
     planner_model = build_model(planner_params)
     if policy is None:

@@ -353,7 +353,8 @@ def _actions_section(analysis: StudyAnalysis) -> list[str]:
         totals = analysis.comparison("help actions", "student").result
         if isinstance(totals, TTestResult):
             lines.append(
-                f"Help actions per student over all sessions: {a} {_m_sd(totals.mean_a, totals.sd_a, unit=False)}; "
+                f"Help actions per student over all sessions: {a} "
+                f"{_m_sd(totals.mean_a, totals.sd_a, unit=False)}; "
                 f"{b} {_m_sd(totals.mean_b, totals.sd_b, unit=False)}; {totals.apa()}."
             )
         else:
@@ -369,7 +370,8 @@ def _actions_section(analysis: StudyAnalysis) -> list[str]:
         )
         if chi.dropped_columns:
             lines.append(
-                f"Actions never given in any arm, left out of the table: {', '.join(chi.dropped_columns)}."
+                "Actions never given in any arm, left out of the table: "
+                f"{', '.join(chi.dropped_columns)}."
             )
     else:
         lines.append(
@@ -389,17 +391,20 @@ def _actions_section(analysis: StudyAnalysis) -> list[str]:
     pomdp = next((p for p in analysis.policy_agreement if p.condition == POMDP), None)
     if pomdp is not None and pomdp.share_differing is not None:
         lines.append(
-            f"{_pct(pomdp.share_differing)} of the {pomdp.decisions:,} actions the {POMDP} arm received "
+            f"{_pct(pomdp.share_differing)} of the {pomdp.decisions:,} actions the {POMDP} arm "
+            "received "
             f"differed from the action the {FIXED} policy would have chosen."
         )
     alt = analysis.alternative_distribution
     if isinstance(alt, ChiSquareResult):
         lines.append(
-            f"Actions received in the {POMDP} arm vs the {FIXED} policy's choices at the same decisions: {alt.apa()}."
+            f"Actions received in the {POMDP} arm vs the {FIXED} policy's choices at the same "
+            f"decisions: {alt.apa()}."
         )
     else:
         lines.append(
-            f"Actions received in the {POMDP} arm vs the {FIXED} policy's choices: not computed: {alt.reason}."
+            f"Actions received in the {POMDP} arm vs the {FIXED} policy's choices: not computed: "
+            f"{alt.reason}."
         )
     lines.append("")
     return lines
@@ -431,7 +436,8 @@ def _learning_section(analysis: StudyAnalysis) -> list[str]:
         if isinstance(result, TTestResult):
             lines.append(
                 f"- {arm}: posttest ({_m_sd(result.mean_b, result.sd_b)}) vs pretest "
-                f"({_m_sd(result.mean_a, result.sd_a)}), {result.apa()}; d_z = {result.cohen_d:.2f}, "
+                f"({_m_sd(result.mean_a, result.sd_a)}), {result.apa()}; d_z = "
+                f"{result.cohen_d:.2f}, "
                 f"95% CI [{result.d_ci_low:.2f}, {result.d_ci_high:.2f}]."
             )
         else:
@@ -440,7 +446,8 @@ def _learning_section(analysis: StudyAnalysis) -> list[str]:
 
     if analysis.arms is None:
         lines.append(
-            f"Between-arm tests: not computed: {analysis.comparison('nlg', 'student').result.reason}."  # type: ignore[union-attr]
+            "Between-arm tests: not computed: "
+            f"{analysis.comparison('nlg', 'student').result.reason}."  # type: ignore[union-attr]
         )
         lines.append("")
         return lines
@@ -453,13 +460,15 @@ def _learning_section(analysis: StudyAnalysis) -> list[str]:
         lines.append(
             f"- {a} ({_m_sd(student.mean_a, student.sd_a)}) vs {b} "
             f"({_m_sd(student.mean_b, student.sd_b)}): Student {student.apa()}; "
-            f"mean difference {student.mean_difference:.3f}, 95% CI [{student.ci_low:.3f}, {student.ci_high:.3f}]."
+            f"mean difference {student.mean_difference:.3f}, 95% CI [{student.ci_low:.3f}, "
+            f"{student.ci_high:.3f}]."
         )
     else:
         lines.append(f"- Student: {_ttest_sentence(student)}.")
     if isinstance(welch, TTestResult):
         lines.append(
-            f"- Welch {welch.apa()}; 95% CI of the difference [{welch.ci_low:.3f}, {welch.ci_high:.3f}]."
+            f"- Welch {welch.apa()}; 95% CI of the difference [{welch.ci_low:.3f}, "
+            f"{welch.ci_high:.3f}]."
         )
     else:
         lines.append(f"- Welch: {_ttest_sentence(welch)}.")
@@ -480,9 +489,11 @@ def _power_section(analysis: StudyAnalysis) -> list[str]:
     power = analysis.power
     if isinstance(power, PowerResult):
         lines.append(
-            f"To detect the observed nlg effect (|d| = {power.effect_size:.3f}) at α = {format_unit(power.alpha)} "
+            f"To detect the observed nlg effect (|d| = {power.effect_size:.3f}) at α = "
+            f"{format_unit(power.alpha)} "
             f"with {power.power:.0%} power (two-sided two-sample t-test, equal arms), "
-            f"**{power.n_per_arm:,} children per arm** are needed (power at that size: {power.achieved_power:.3f})."
+            f"**{power.n_per_arm:,} children per arm** are needed (power at that size: "
+            f"{power.achieved_power:.3f})."
         )
     else:
         lines.append(f"Power analysis not computed: {power.reason}.")
@@ -497,8 +508,10 @@ def _cases_section(analysis: StudyAnalysis) -> list[str]:
     right = sum(s.attempts_right for s in sample)
     lines.append(
         f"Attempt accuracy of the whole sample: {_pct(right / attempts if attempts else None)} "
-        f"({right:,} of {attempts:,} attempts). Every student is in `tables/students.csv` and `tables/cases.csv`; "
-        "shown here, per condition: the most and least accurate student and the one given the most breaks."
+        f"({right:,} of {attempts:,} attempts). Every student is in `tables/students.csv` and "
+        "`tables/cases.csv`; "
+        "shown here, per condition: the most and least accurate student and the one given the "
+        "most breaks."
     )
     lines.append("")
     break_counts = _received(analysis.cases, "break")
@@ -552,7 +565,8 @@ def _case(label: str, student: StudentMeasures, rows: list[CaseAction]) -> list[
             f"{student.attempts} attempts, {_num(student.right_per_session, 1)} right of "
             f"{_num(student.attempts_per_session, 1)} per session; attempt time "
             f"M = {_num(student.mean_seconds, 1)} s, SD = {_num(student.sd_seconds, 1)} s. "
-            f"Pretest {_unit(student.pretest)}, posttest {_unit(student.posttest)}, nlg {_unit(student.nlg)}."
+            f"Pretest {_unit(student.pretest)}, posttest {_unit(student.posttest)}, nlg "
+            f"{_unit(student.nlg)}."
         ),
         "",
         f"Received {student.help_actions} help actions: {received}."

@@ -171,7 +171,8 @@ def _drive_interactive(
         reply = session.submit_help_input(value)
         if reply.kind == "invalid":
             raise RuntimeError(
-                f"the simulated child's input {value!r} to the {action.label} was refused: {reply.utterances}"
+                f"the simulated child's input {value!r} to the {action.label} was refused: "
+                f"{reply.utterances}"
             )
     clock.advance(max(0.0, seconds - spent))
 
@@ -189,7 +190,8 @@ def run_session(
     while session.phase != "ended":
         if session.phase == "help":
             raise RuntimeError(
-                f"session of {session.student.student_id!r} is in a help activity the runner did not start"
+                f"session of {session.student.student_id!r} is in a help activity the runner did "
+                "not start"
             )
         if session.end_if_time_up() is not None:
             break
@@ -201,14 +203,16 @@ def run_session(
         problem = session.problem
         if problem is None:
             raise RuntimeError(
-                f"session of {session.student.student_id!r} is waiting for an answer without a problem"
+                f"session of {session.student.student_id!r} is waiting for an answer without a "
+                "problem"
             )
         answer, seconds, info = child.step(action, problem)
         clock.advance(seconds)
         reply = session.submit_answer(answer, seconds)
         if reply.kind == "invalid" or reply.correct != info["correct"]:
             raise RuntimeError(
-                f"the engine read the simulated answer {answer!r} to {problem.expression} as {reply.kind}"
+                f"the engine read the simulated answer {answer!r} to {problem.expression} as "
+                f"{reply.kind}"
             )
         counts.attempts += 1
         counts.right += int(info["correct"])
@@ -266,7 +270,8 @@ def simulate_student(
         session = engine.open_session(student_id)
         if session.session_number != number:
             raise RuntimeError(
-                f"student {student_id!r}: expected session {number}, the engine opened {session.session_number}"
+                f"student {student_id!r}: expected session {number}, the engine opened "
+                f"{session.session_number}"
             )
         run_session(session, child, clock, counts)
     posttest = child.take_test()
@@ -380,7 +385,8 @@ def _sql_store(db: str) -> TutorStore:
     if store.list_students():
         raise StudyConfigError(
             "db",
-            f"The 'db' study setting must name a new or empty database; {db} already holds students.",
+            f"The 'db' study setting must name a new or empty database; {db} already holds "
+            "students.",
         )
     return store
 

@@ -355,7 +355,10 @@ class ChiSquareResult:
 
     def apa(self) -> str:
         """As the paper writes it: ``chi2(5, N = 28) = 168.78, p < .001``."""
-        return f"χ²({self.dof}, N = {self.n_reported}) = {self.statistic:.2f}, {format_p(self.p_value)}"
+        return (
+            f"χ²({self.dof}, N = {self.n_reported}) = {self.statistic:.2f}, "
+            f"{format_p(self.p_value)}"
+        )
 
     def as_row(self) -> dict[str, Any]:
         return {
@@ -474,7 +477,8 @@ def n_per_arm_for_power(
     d = abs(float(effect_size))
     if not math.isfinite(d) or d == 0.0:
         raise StatsError(
-            f"The effect size to detect must be a finite, non-zero Cohen's d. Got {effect_size!r} instead."
+            f"The effect size to detect must be a finite, non-zero Cohen's d. Got {effect_size!r} "
+            "instead."
         )
     # Start from the normal approximation, then step to the exact smallest n.
     z = float(sps.norm.ppf(1 - alpha / 2) + sps.norm.ppf(power))
@@ -511,7 +515,8 @@ def _finite_sample(values: Sequence[float] | np.ndarray, what: str, *, minimum: 
     bad = np.flatnonzero(~np.isfinite(x))
     if bad.size:
         raise StatsError(
-            f"The {what} must hold finite numbers. Got {x[bad[0]]} at position {int(bad[0])} instead."
+            f"The {what} must hold finite numbers. Got {x[bad[0]]} at position {int(bad[0])} "
+            "instead."
         )
     return x
 

@@ -80,7 +80,8 @@ def _probabilities(name: str, values: tuple[float, ...], n: int) -> tuple[float,
     values = tuple(float(v) for v in values)
     if len(values) != n or not all(np.isfinite(v) and 0.0 <= v <= 1.0 for v in values):
         raise ValueError(
-            f"The '{name}' of a student population must be {n} probabilities (one per knowledge level). "
+            f"The '{name}' of a student population must be {n} probabilities (one per knowledge "
+            "level). "
             f"Got {list(values)} instead."
         )
     return values
@@ -123,18 +124,21 @@ class StudentPopulation:
     def __post_init__(self) -> None:
         if not isinstance(self.params, ATPOMDPParams):
             raise TypeError(
-                f"The 'params' of a student population must be ATPOMDPParams. Got {type(self.params).__name__} instead."
+                "The 'params' of a student population must be ATPOMDPParams. Got "
+                f"{type(self.params).__name__} instead."
             )
         v = self.variation
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 1.0:
             raise ValueError(
-                f"The 'variation' of a student population must be a number in [0, 1). Got {v!r} instead."
+                f"The 'variation' of a student population must be a number in [0, 1). Got {v!r} "
+                "instead."
             )
         n_k = self.n_knowledge
         initial = _probabilities("initial_knowledge", self.initial_knowledge, n_k)
         if abs(sum(initial) - 1.0) > 1e-9:
             raise ValueError(
-                f"The 'initial_knowledge' of a student population must sum to 1. Got {list(initial)} instead."
+                "The 'initial_knowledge' of a student population must sum to 1. Got "
+                f"{list(initial)} instead."
             )
         for name in ("test_accuracy", "test_strategy", "tutorial_step_accuracy"):
             object.__setattr__(self, name, _probabilities(name, getattr(self, name), n_k))
@@ -143,11 +147,13 @@ class StudentPopulation:
             p = getattr(self, name)
             if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
                 raise ValueError(
-                    f"The '{name}' of a student population must be a probability in [0, 1]. Got {p!r} instead."
+                    f"The '{name}' of a student population must be a probability in [0, 1]. Got "
+                    f"{p!r} instead."
                 )
         if not isinstance(self.timing, TimingSettings):
             raise TypeError(
-                f"The 'timing' of a student population must be TimingSettings. Got {type(self.timing).__name__} instead."
+                "The 'timing' of a student population must be TimingSettings. Got "
+                f"{type(self.timing).__name__} instead."
             )
 
     @classmethod
@@ -233,7 +239,8 @@ class ChildTraits:
 def _draw_around(
     rng: np.random.Generator, p: np.ndarray, cap: float, variation: float, n: int
 ) -> np.ndarray:
-    """``n`` draws of each entry of ``p`` from ``cap * Beta`` with mean ``p`` (shape (n, *p.shape))."""
+    """``n`` draws of each entry of ``p`` from ``cap * Beta`` with mean ``p`` (shape (n,
+    *p.shape))."""
     p = np.asarray(p, dtype=float)
     out = np.broadcast_to(p, (n, *p.shape)).copy()
     if variation < MIN_VARIATION:
@@ -377,7 +384,8 @@ def draw_test_points(
     population: StudentPopulation,
     n_questions: int = len(TEST_QUESTIONS),
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Accuracy and strategy points (0/1), each shape (n, n_questions), for children at ``knowledge``."""
+    """Accuracy and strategy points (0/1), each shape (n, n_questions), for children at
+    ``knowledge``."""
     knowledge = np.asarray(knowledge, dtype=np.int64)
     u = rng.random((2, knowledge.shape[0], n_questions))
     accuracy = u[0] < np.asarray(population.test_accuracy)[knowledge][:, None]
@@ -395,7 +403,8 @@ def _generator(seed: SeedLike) -> np.random.Generator:
         return seed
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer, np.random.SeedSequence)):
         raise ValueError(
-            f"A student's 'seed' must be an int, a SeedSequence or a numpy Generator. Got {seed!r} instead."
+            "A student's 'seed' must be an int, a SeedSequence or a numpy Generator. Got "
+            f"{seed!r} instead."
         )
     return np.random.default_rng(seed)
 
@@ -431,7 +440,8 @@ class SimulatedStudent:
     def __init__(self, population: StudentPopulation, *, seed: SeedLike | None = None) -> None:
         if not isinstance(population, StudentPopulation):
             raise TypeError(
-                f"A SimulatedStudent needs a StudentPopulation. Got {type(population).__name__} instead."
+                f"A SimulatedStudent needs a StudentPopulation. Got {type(population).__name__} "
+                "instead."
             )
         self.population = population
         self._rng: np.random.Generator | None = None if seed is None else _generator(seed)
@@ -475,7 +485,8 @@ class SimulatedStudent:
         knowledge: int | None = None,
         engagement: int | None = None,
     ) -> tuple[dict[str, Any], dict[str, Any]]:
-        """A new child; ``traits`` (one child), ``knowledge`` and ``engagement`` override the draws."""
+        """A new child; ``traits`` (one child), ``knowledge`` and ``engagement`` override the
+        draws."""
         if seed is not None:
             self._rng = _generator(seed)
         rng = self.rng
@@ -488,7 +499,8 @@ class SimulatedStudent:
         self.engagement = int(e0[0]) if engagement is None else int(engagement)
         if not 0 <= self.knowledge < self.population.n_knowledge or self.engagement not in (0, 1):
             raise ValueError(
-                f"A child's 'knowledge' must be in 0..{self.population.n_knowledge - 1} and 'engagement' 0 or 1. "
+                f"A child's 'knowledge' must be in 0..{self.population.n_knowledge - 1} and "
+                "'engagement' 0 or 1. "
                 f"Got {self.knowledge!r} and {self.engagement!r} instead."
             )
         self.attempt = A0R

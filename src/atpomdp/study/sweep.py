@@ -96,7 +96,8 @@ def _check_setting(name: str, value: Any, where: str) -> Any:
         )
     if name in ("per_arm", "sessions") and value < (2 if name == "per_arm" else 1):
         raise GridError(
-            f"{where}: '{name}' must be at least {2 if name == 'per_arm' else 1}. Got {value!r} instead."
+            f"{where}: '{name}' must be at least {2 if name == 'per_arm' else 1}. Got {value!r} "
+            "instead."
         )
     if name in ("learning_rate", "minutes") and not (math.isfinite(value) and value > 0):
         raise GridError(f"{where}: '{name}' must be a positive number. Got {value!r} instead.")
@@ -104,7 +105,8 @@ def _check_setting(name: str, value: Any, where: str) -> Any:
         raise GridError(f"{where}: 'variation' must be in [0, 1). Got {value!r} instead.")
     if name == "difficulty" and value not in DIFFICULTIES:
         raise GridError(
-            f"{where}: 'difficulty' must be one of {', '.join(DIFFICULTIES)}. Got {value!r} instead."
+            f"{where}: 'difficulty' must be one of {', '.join(DIFFICULTIES)}. Got {value!r} "
+            "instead."
         )
     return value
 
@@ -185,7 +187,8 @@ def parse_grid(text: str, origin: str = "<grid>", *, base_dir: Path | None = Non
         or len(set(seeds)) != len(seeds)
     ):
         raise GridError(
-            f"{where('seeds')}: must be a count or a list of distinct integers >= 0 (at most {MAX_SEEDS}). "
+            f"{where('seeds')}: must be a count or a list of distinct integers >= 0 (at most "
+            f"{MAX_SEEDS}). "
             f"Got {shown(seeds)} instead."
         )
     base = data.get("base") or {}
@@ -198,7 +201,8 @@ def parse_grid(text: str, origin: str = "<grid>", *, base_dir: Path | None = Non
         for name in mapping:
             if name not in SETTINGS:
                 raise GridError(
-                    f"{where(field)}: unknown setting {shown(name)} (settings: {', '.join(SETTINGS)})."
+                    f"{where(field)}: unknown setting {shown(name)} (settings: "
+                    f"{', '.join(SETTINGS)})."
                 )
     settings = dict(SETTINGS)
     for name, value in base.items():
@@ -207,7 +211,8 @@ def parse_grid(text: str, origin: str = "<grid>", *, base_dir: Path | None = Non
     for name, values in axes.items():
         if not isinstance(values, list) or not values:
             raise GridError(
-                f"{where('axes')}: '{name}' must be a non-empty list of values. Got {shown(values)} instead."
+                f"{where('axes')}: '{name}' must be a non-empty list of values. Got "
+                f"{shown(values)} instead."
             )
         levels[name] = [_check_setting(name, v, where("axes")) for v in values]
     if math.prod(len(values) for values in levels.values()) > MAX_CELLS:
@@ -219,7 +224,8 @@ def parse_grid(text: str, origin: str = "<grid>", *, base_dir: Path | None = Non
         or not 0 < time_limit < 2**53
     ):
         raise GridError(
-            f"{where('solver_time_limit')}: must be a positive number. Got {shown(time_limit)} instead."
+            f"{where('solver_time_limit')}: must be a positive number. Got {shown(time_limit)} "
+            "instead."
         )
     sources: dict[tuple[str, str], str] = {}  # each parameter file is checked once
     cells = []
@@ -349,7 +355,8 @@ def effect_summary(d: float) -> dict[str, Any]:
 
 
 class Executor:
-    """Runs the sweep's functions here, in order; ``map_unordered`` calls ``on_result(i, value)`` as each
+    """Runs the sweep's functions here, in order; ``map_unordered`` calls ``on_result(i, value)`` as
+    each
     ``fn(*args[i])`` finishes, in any order."""
 
     name = "local"
@@ -587,7 +594,8 @@ def write_sweep_report(grid: Grid, results: list[dict[str, Any]], out_dir: Path)
         "# Design sweep",
         "",
         (
-            f"{len(grid.cells)} cell(s) x {len(grid.seeds)} seed(s) (seeds {', '.join(map(str, grid.seeds))}); "
+            f"{len(grid.cells)} cell(s) x {len(grid.seeds)} seed(s) (seeds "
+            f"{', '.join(map(str, grid.seeds))}); "
             "d is Cohen's d of nlg, POMDP minus fixed (positive: the POMDP arm learned more), "
             "averaged over the seeds; 95% CI: the mean of the seeds' per-study intervals; "
             f"power at the paper's {PAPER_PER_ARM} per arm and the n per arm for {POWER:.0%} power "

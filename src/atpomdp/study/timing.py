@@ -109,13 +109,15 @@ class TimingSettings:
     def __post_init__(self) -> None:
         if len(self.level_seconds) != 5:
             raise ValueError(
-                f"The 'level_seconds' timing setting needs one median per level 1..5. Got {list(self.level_seconds)} instead."
+                "The 'level_seconds' timing setting needs one median per level 1..5. Got "
+                f"{list(self.level_seconds)} instead."
             )
         for level, seconds in enumerate(self.level_seconds, start=1):
             _positive(f"level_seconds[{level}]", seconds)
         if len(self.help_seconds) != len(HelpAction):
             raise ValueError(
-                f"The 'help_seconds' timing setting needs one median per help action ({len(HelpAction)}). "
+                "The 'help_seconds' timing setting needs one median per help action "
+                f"({len(HelpAction)}). "
                 f"Got {list(self.help_seconds)} instead."
             )
         for action, seconds in zip(HelpAction, self.help_seconds, strict=True):

@@ -184,7 +184,8 @@ class TestRun:
             )
         if not questions or not all(isinstance(q, DivisionProblem) for q in questions):
             raise ValueError(
-                f"The 'questions' of a test run must be a non-empty sequence of DivisionProblem. Got {questions!r} instead."
+                "The 'questions' of a test run must be a non-empty sequence of DivisionProblem. "
+                f"Got {questions!r} instead."
             )
         self.kind: TestKind = kind
         self.questions: tuple[DivisionProblem, ...] = tuple(questions)
@@ -236,7 +237,8 @@ class TestRun:
             return
         if not (digits.isascii() and digits.isdigit()) or len(digits) > MAX_BOX_DIGITS:
             raise InvalidTestInput(
-                f"Type only numbers in a box, at most {MAX_BOX_DIGITS} digits. Got {text!r} instead."
+                f"Type only numbers in a box, at most {MAX_BOX_DIGITS} digits. Got {text!r} "
+                "instead."
             )
         self._boxes[box_id] = digits
 
@@ -249,7 +251,8 @@ class TestRun:
         self._current_layout()
         if not isinstance(text, str) or len(text) > MAX_ANSWER_CHARS:
             raise InvalidTestInput(
-                f"An answer must be text of at most {MAX_ANSWER_CHARS} characters. Got {text!r} instead."
+                f"An answer must be text of at most {MAX_ANSWER_CHARS} characters. Got {text!r} "
+                "instead."
             )
         try:
             parse_answer(text)
@@ -373,27 +376,32 @@ class TestRun:
         expected = {"format", "kind", "questions", "responses", "boxes"}
         if set(state) != expected:
             raise ValueError(
-                f"A saved test run must have exactly the fields {sorted(expected)}. Got {sorted(state)} instead."
+                f"A saved test run must have exactly the fields {sorted(expected)}. Got "
+                f"{sorted(state)} instead."
             )
         if state["format"] != RUN_FORMAT:
             raise ValueError(
-                f"The 'format' of a saved test run must be {RUN_FORMAT}. Got {state['format']!r} instead."
+                f"The 'format' of a saved test run must be {RUN_FORMAT}. Got {state['format']!r} "
+                "instead."
             )
         if not isinstance(state["questions"], list):
             raise ValueError(
-                f"The 'questions' of a saved test run must be a list. Got {state['questions']!r} instead."
+                f"The 'questions' of a saved test run must be a list. Got {state['questions']!r} "
+                "instead."
             )
         run = cls(state["kind"], [DivisionProblem.from_dict(q) for q in state["questions"]])
         responses = state["responses"]
         if not isinstance(responses, list) or len(responses) > len(run.questions):
             raise ValueError(
-                f"The 'responses' of a saved test run must be a list of at most {len(run.questions)} responses. Got {responses!r} instead."
+                "The 'responses' of a saved test run must be a list of at most "
+                f"{len(run.questions)} responses. Got {responses!r} instead."
             )
         for number, response in enumerate(responses, start=1):
             where = f"response {number} of the saved test run"
             if not isinstance(response, dict) or set(response) != {"boxes", "answer"}:
                 raise ValueError(
-                    f"The {where} must be an object with 'boxes' and 'answer'. Got {response!r} instead."
+                    f"The {where} must be an object with 'boxes' and 'answer'. Got {response!r} "
+                    "instead."
                 )
             run._replay_boxes(response["boxes"], where)
             try:
@@ -432,7 +440,10 @@ TEST_INTRO_LINES: dict[str, str] = {
     "posttest": "Let's see what you know about division now.",
 }
 TEST_NO_HELP_LINE = "This is a little test, so I won't help this time. Just try your best!"
-TEST_HOW_LINE = "Fill in the boxes to show your working, then type your answer. If you are stuck, you can skip a question."
+TEST_HOW_LINE = (
+    "Fill in the boxes to show your working, then type your answer. If you are stuck, you can "
+    "skip a question."
+)
 TEST_QUESTION_LINE = "Question {number} of {total}: what is {dividend} divided by {divisor}?"
 TEST_WORD_QUESTION_LINE = "Question {number} of {total}."
 TEST_RESUME_LINE = "Welcome back! Let's carry on with the test."

@@ -87,7 +87,8 @@ _BATCH_ROWS = 65_536
 
 
 class EventTableError(EventLogError):
-    """A file or table is not an event log in this schema (the message names the file and column)."""
+    """A file or table is not an event log in this schema (the message names the file and
+    column)."""
 
 
 # --------------------------------------------------------------------------- events <-> table
@@ -303,7 +304,8 @@ class EventLogWriter:
     def __init__(self, path: str | Path, log_format: str) -> None:
         if log_format not in LOG_FORMATS:
             raise ValueError(
-                f"The 'log_format' of an event log must be one of {', '.join(LOG_FORMATS)}. Got {log_format!r} instead."
+                f"The 'log_format' of an event log must be one of {', '.join(LOG_FORMATS)}. Got "
+                f"{log_format!r} instead."
             )
         self.path = Path(path)
         self.log_format = log_format

@@ -174,7 +174,8 @@ def _text_field(value: object, where: str, optional: bool = False) -> str | None
         return None
     if type(value) is not str or not (value or optional):
         raise EventLogError(
-            f"{where}: must be {'text' if optional else 'non-empty text'}. Got {shown(value)} instead."
+            f"{where}: must be {'text' if optional else 'non-empty text'}. Got {shown(value)} "
+            "instead."
         )
     return value or None
 

@@ -32,6 +32,8 @@ def check_tutor_params(params: ATPOMDPParams, origin: str) -> None:
             )
     if len(params.knowledge_states) != PRETEST_LEVELS:
         raise ParamsError(
-            f"{origin}: field 'knowledge_states' must have {PRETEST_LEVELS} levels to be used by the "
-            f"tutor (pretest levels 0..{PRETEST_LEVELS - 1}). Got {len(params.knowledge_states)} instead."
+            f"{origin}: field 'knowledge_states' must have {PRETEST_LEVELS} levels to be used by "
+            "the "
+            f"tutor (pretest levels 0..{PRETEST_LEVELS - 1}). Got {len(params.knowledge_states)} "
+            "instead."
         )

@@ -108,7 +108,10 @@ WRONG_THIRD_LINES: tuple[str, ...] = (
 #: The answer, shown and said after the last wrong attempt.
 ANSWER_LINE = "The answer is {answer}."
 #: How to get it: exact, and with a remainder.
-EXACT_WAY_LINE = "{divisor} goes into {dividend} {quotient} times, because {quotient} times {divisor} is {dividend}."
+EXACT_WAY_LINE = (
+    "{divisor} goes into {dividend} {quotient} times, because {quotient} times {divisor} is "
+    "{dividend}."
+)
 REMAINDER_WAY_LINE = (
     "{divisor} goes into {dividend} {quotient} times: {quotient} times {divisor} is {product},"
     " and {dividend} minus {product} leaves {remainder}."
@@ -201,7 +204,8 @@ def wrong_answer(attempt: int, variant: int = 0, close: bool = False) -> list[Ut
     """
     if isinstance(attempt, bool) or not isinstance(attempt, int) or not 1 <= attempt <= 2:
         raise ValueError(
-            f"The 'attempt' of a wrong answer with tries left must be 1 or 2. Got {attempt!r} instead."
+            f"The 'attempt' of a wrong answer with tries left must be 1 or 2. Got {attempt!r} "
+            "instead."
         )
     if close:
         return [Utterance(_pick(CLOSE_LINES, variant), THINK)]

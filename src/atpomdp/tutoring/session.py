@@ -127,23 +127,28 @@ class SessionSettings:
     def __post_init__(self) -> None:
         if not self.session_minutes > 0:
             raise ValueError(
-                f"The 'session_minutes' setting must be positive. Got {self.session_minutes} instead."
+                f"The 'session_minutes' setting must be positive. Got {self.session_minutes} "
+                "instead."
             )
         if not self.abandoned_after_seconds >= 0:
             raise ValueError(
-                f"The 'abandoned_after_seconds' setting must be >= 0. Got {self.abandoned_after_seconds} instead."
+                "The 'abandoned_after_seconds' setting must be >= 0. Got "
+                f"{self.abandoned_after_seconds} instead."
             )
         if self.max_attempts != rules.MAX_ATTEMPTS:
             raise ValueError(
-                f"The 'max_attempts' setting must be {rules.MAX_ATTEMPTS}: the AT-POMDP's attempt states model three. Got {self.max_attempts} instead."
+                f"The 'max_attempts' setting must be {rules.MAX_ATTEMPTS}: the AT-POMDP's attempt "
+                f"states model three. Got {self.max_attempts} instead."
             )
         if not 0.0 <= self.initial_confidence <= 1.0:
             raise ValueError(
-                f"The 'initial_confidence' setting must be in [0, 1]. Got {self.initial_confidence} instead."
+                "The 'initial_confidence' setting must be in [0, 1]. Got "
+                f"{self.initial_confidence} instead."
             )
         if not 0.0 <= self.break_halfway_fraction <= 1.0:
             raise ValueError(
-                f"The 'break_halfway_fraction' setting must be in [0, 1]. Got {self.break_halfway_fraction} instead."
+                "The 'break_halfway_fraction' setting must be in [0, 1]. Got "
+                f"{self.break_halfway_fraction} instead."
             )
 
     @property
@@ -267,7 +272,8 @@ class TutorSession:
         else:
             if state.get("format") != STATE_FORMAT:
                 raise ValueError(
-                    f"student {self.student.student_id!r}: unknown state format {state.get('format')!r}"
+                    f"student {self.student.student_id!r}: unknown state format "
+                    f"{state.get('format')!r}"
                 )
             self.sessions_completed = int(state["sessions_completed"])
             self.problem_index = int(state["problem_index"])
@@ -563,7 +569,8 @@ class TutorSession:
         assert self.active is not None
         if not (isinstance(seconds, (int, float)) and np.isfinite(seconds) and seconds >= 0):
             raise ValueError(
-                f"The 'seconds' of an attempt must be a finite number >= 0. Got {seconds!r} instead."
+                f"The 'seconds' of an attempt must be a finite number >= 0. Got {seconds!r} "
+                "instead."
             )
         problem = self.problem
         assert problem is not None

@@ -72,7 +72,8 @@ def checked_attempt_seconds(seconds: float) -> float:
     value = _checked_seconds(seconds)
     if value > MAX_ATTEMPT_SECONDS:
         raise ValueError(
-            f"The 'seconds' of an attempt must be at most {MAX_ATTEMPT_SECONDS:g}. Got {seconds!r} instead."
+            f"The 'seconds' of an attempt must be at most {MAX_ATTEMPT_SECONDS:g}. Got "
+            f"{seconds!r} instead."
         )
     return value
 

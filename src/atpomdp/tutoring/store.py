@@ -60,7 +60,8 @@ class TutorStore(Protocol):
     def commit(
         self, student_id: str, state: dict[str, Any] | None, events: Sequence[Event]
     ) -> None:
-        """Atomically replace the student's snapshot (``None`` before any session) and append the events."""
+        """Atomically replace the student's snapshot (``None`` before any session) and append the
+        events."""
         ...
 
     def events(self, student_id: str | None = None) -> list[Event]:

@@ -65,7 +65,7 @@ is recorded (the student's score, a PRETEST or POSTTEST event) and, after a pret
 first session starts at once (an update with ``event`` ``started``).
 
 One server process owns a database's live sessions: run one process per database.
-"""
+"""  # noqa: E501 (the tables above are wider than a line)
 
 from __future__ import annotations
 
@@ -682,7 +682,8 @@ class SessionHub:
             connection.send(
                 robot.error_message(
                     "not_attached",
-                    'Send {"type": "attach", "robot": NAME} before reporting speech; nothing was changed.',
+                    'Send {"type": "attach", "robot": NAME} before reporting speech; nothing was '
+                    "changed.",
                 )
             )
             return
@@ -690,14 +691,16 @@ class SessionHub:
             connection.send(
                 robot.error_message(
                     "unknown_utterance",
-                    f"No utterance {message.utterance_id!r} was sent to this robot recently; nothing was changed.",
+                    f"No utterance {message.utterance_id!r} was sent to this robot recently; "
+                    "nothing was changed.",
                 )
             )
             return
         live.robot_silent = False  # it is speaking again: the next say waits for it
         speech = live.speech
         if speech is None or message.utterance_id not in speech.pending:
-            return  # a late report (after a timeout) or a gesture after its speech: nothing to wait for
+            # a late report (after a timeout) or a gesture after its speech: nothing to wait for
+            return
         if isinstance(message, robot.SpeechDone):
             del speech.pending[: speech.pending.index(message.utterance_id) + 1]
             if not speech.pending:
@@ -780,7 +783,8 @@ class SessionHub:
             self._send_update(live, connection, "resumed", [], None)
             raise BadMessage(
                 "stale",
-                "The session has moved on since this was sent (another tablet?); nothing was changed.",
+                "The session has moved on since this was sent (another tablet?); nothing was "
+                "changed.",
             )
         try:
             if isinstance(message, AnswerMessage):
@@ -984,7 +988,8 @@ class SessionHub:
         if seconds > on_screen:
             raise BadMessage(
                 "implausible_seconds",
-                f"The 'seconds' of an answer cannot exceed the {on_screen:.1f} s this question has been on screen. Got {seconds!r} instead.",
+                f"The 'seconds' of an answer cannot exceed the {on_screen:.1f} s this question "
+                f"has been on screen. Got {seconds!r} instead.",
             )
         return float(seconds)
 
@@ -1120,7 +1125,8 @@ class SessionHub:
     # --- the physical robot -------------------------------------------------------------------
 
     def _number_utterances(self, live: LiveStudent, utterances: list[dict[str, Any]]) -> None:
-        """Give each utterance its id (``"{seq}.{index}"``) and remember them for the robot's reports."""
+        """Give each utterance its id (``"{seq}.{index}"``) and remember them for the robot's
+        reports."""
         for index, utterance in enumerate(utterances):
             utterance["id"] = robot.utterance_id(live.seq, index)
         if utterances:

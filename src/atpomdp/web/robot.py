@@ -225,7 +225,8 @@ def parse_robot_input(
     if isinstance(data, dict) and data.get("type") in TABLET_ONLY_TYPES:
         raise BadRobotMessage(
             "read_only",
-            f"The robot channel cannot act in the session: {data['type']!r} is the tablet's to send.",
+            f"The robot channel cannot act in the session: {data['type']!r} is the tablet's to "
+            "send.",
         )
     try:
         return _robot_inputs.validate_python(data)

@@ -139,12 +139,14 @@ class Settings(BaseSettings):
         if (self.ssl_certfile is None) != (self.ssl_keyfile is None):
             given = "ssl_certfile" if self.ssl_certfile is not None else "ssl_keyfile"
             raise ValueError(
-                f"TLS needs both the 'ssl_certfile' and the 'ssl_keyfile' settings. Got only {given!r}."
+                "TLS needs both the 'ssl_certfile' and the 'ssl_keyfile' settings. Got only "
+                f"{given!r}."
             )
         for name, path in (("ssl_certfile", self.ssl_certfile), ("ssl_keyfile", self.ssl_keyfile)):
             if path is not None and not path.is_file():
                 raise ValueError(
-                    f"The '{name}' setting must name a readable file. Got {str(path)!r}, which is not one."
+                    f"The '{name}' setting must name a readable file. Got {str(path)!r}, which is "
+                    "not one."
                 )
         return self
 

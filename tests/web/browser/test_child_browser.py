@@ -49,7 +49,8 @@ def answerable(page: Page) -> None:
 
 
 def tap(page: Page, text: str) -> None:
-    """Type ``text`` on the on-screen keypad (spaces are left out; R puts them itself), then Check."""
+    """Type ``text`` on the on-screen keypad (spaces are left out; R puts them itself), then
+    Check."""
     for char in text.replace(" ", ""):
         page.locator(f'.key[data-key="{char}"]').click()
     page.locator("#enter-key").click()
@@ -79,7 +80,7 @@ def only_student(rig: Any) -> str:
     return student.student_id
 
 
-# --- the tests -------------------------------------------------------------------------------------
+# --- the tests ------------------------------------------------------------------------------------
 
 
 def test_a_demo_child_answers_wrong_then_right_with_the_keyboard_only(
@@ -192,7 +193,8 @@ def test_a_child_with_a_join_code_gets_every_kind_of_help_by_touch(
             current = page.locator(".box--current").get_attribute("data-box")
             tap(page, str(values[current]))
             page.wait_for_function(
-                "(id) => !document.querySelector('.box--current') || document.querySelector('.box--current').dataset.box !== id",
+                "(id) => !document.querySelector('.box--current') || "
+                "document.querySelector('.box--current').dataset.box !== id",
                 arg=current,
                 timeout=10_000,
             )
@@ -209,7 +211,8 @@ def test_a_child_with_a_join_code_gets_every_kind_of_help_by_touch(
         while not page.locator(".ttt-result").count():
             playable = page.locator(".ttt-cell:not([disabled])")
             page.wait_for_function(
-                "() => document.querySelector('.ttt-result') || document.querySelector('.ttt-cell:not([disabled])')",
+                "() => document.querySelector('.ttt-result') || "
+                "document.querySelector('.ttt-cell:not([disabled])')",
                 timeout=10_000,
             )
             if page.locator(".ttt-result").count():

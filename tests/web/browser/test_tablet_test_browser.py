@@ -68,7 +68,8 @@ def test_a_child_takes_the_pretest_by_keyboard_and_the_first_session_starts_from
                 timeout=15_000
             )  # after the robot has read it
             expect(caption).to_have_text(
-                f"Question {number} of 8: what is {question.dividend} divided by {question.divisor}?"
+                f"Question {number} of 8: what is {question.dividend} divided by "
+                f"{question.divisor}?"
             )
             if number == 3:
                 tab_to(page, "test-skip")

@@ -71,7 +71,7 @@ MEASURE = """(needed) => {
     if (size < 15.95) tiny.push(name(parent) + " " + size + "px: " + text.textContent.trim().slice(0, 30));
   }
   return {scrollWidth: document.documentElement.scrollWidth, innerWidth: vw, missing, outside, small, tiny};
-}"""
+}"""  # noqa: E501 (the page script)
 
 
 def check_every_viewport(page: Page, shoot: Any, screen: str, needed: list[str]) -> list[str]:
@@ -166,7 +166,8 @@ def test_every_screen_fits_every_tablet_viewport(
         )
         while not page.locator(".ttt-result").count():
             page.wait_for_function(
-                "() => document.querySelector('.ttt-result') || document.querySelector('.ttt-cell:not([disabled])')",
+                "() => document.querySelector('.ttt-result') || "
+                "document.querySelector('.ttt-cell:not([disabled])')",
                 timeout=10_000,
             )
             if page.locator(".ttt-result").count():

@@ -23,8 +23,14 @@ import genpy.dynamic
 import rospy
 from std_msgs.msg import String
 
-TABLET_MSG = "string msgType\nint64 questionNumOrPart\nstring questionType\nstring robotSpeech\nstring otherInfo\n"
-CONTROL_MSG = "string nextStep\nint64 questionNum\nint64 questionLevel\nstring questionType\nstring robotSpeech\nstring otherInfo\n"
+TABLET_MSG = (
+    "string msgType\nint64 questionNumOrPart\nstring questionType\nstring robotSpeech\nstring "
+    "otherInfo\n"
+)
+CONTROL_MSG = (
+    "string nextStep\nint64 questionNum\nint64 questionLevel\nstring questionType\nstring "
+    "robotSpeech\nstring otherInfo\n"
+)
 
 
 def generated(name, text):

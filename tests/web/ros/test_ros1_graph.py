@@ -44,7 +44,8 @@ CONTROL_FIELDS = [
 
 
 def ros1_md5(fields: list[tuple[str, str]]) -> str:
-    """ROS 1's MD5 of a message of primitive fields: of its "type name" lines, joined by newlines."""
+    """ROS 1's MD5 of a message of primitive fields: of its "type name" lines, joined by
+    newlines."""
     return hashlib.md5("\n".join(f"{kind} {name}" for kind, name in fields).encode()).hexdigest()
 
 

@@ -34,7 +34,8 @@ def undominated(alpha: np.ndarray, n: int, size: int) -> np.ndarray:  # pragma: 
 def sawtooth_reference(
     points: np.ndarray, delta: np.ndarray, corner: np.ndarray, beliefs: np.ndarray
 ) -> np.ndarray:
-    """Sawtooth values, plain numpy: points (M, S), delta (M,), corner (S,), beliefs (K, S) -> (K,)."""
+    """Sawtooth values, plain numpy: points (M, S), delta (M,), corner (S,), beliefs (K, S) ->
+    (K,)."""
     base: np.ndarray = beliefs @ corner
     if len(points) == 0:
         return base

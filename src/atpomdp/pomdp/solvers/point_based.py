@@ -138,7 +138,8 @@ class PointBasedSolver:
         """Solve ``model``; the outcome holds the bounds and the per-block policy."""
         if not (self.target_gap > 0 and self.time_limit > 0 and np.isfinite(self.time_limit)):
             raise ValueError(
-                f"target_gap and time_limit must be positive; got {self.target_gap}, {self.time_limit}"
+                f"target_gap and time_limit must be positive; got {self.target_gap}, "
+                f"{self.time_limit}"
             )
         from atpomdp.pomdp.solvers.compiled_search import warm_up
 

@@ -52,11 +52,13 @@ _GENERATED_ID = re.compile(r"L([1-5])-(\d+)")
 
 
 class ProblemFileError(ValueError):
-    """A teacher's problem file cannot be used; the message names the file, the line and the field."""
+    """A teacher's problem file cannot be used; the message names the file, the line and the
+    field."""
 
 
 class TestOverlapWarning(UserWarning):
-    """A teacher's problem file has pretest/posttest questions; those rows are left out of practice."""
+    """A teacher's problem file has pretest/posttest questions; those rows are left out of
+    practice."""
 
     __test__ = False  # not a pytest test class, whatever its name
 
@@ -65,11 +67,13 @@ def _require_group_index(group: str, index: int) -> tuple[int, ...]:
     levels = next((DIFFICULTY_LEVELS[g] for g in DIFFICULTY_GROUPS if g == group), None)
     if levels is None:
         raise ValueError(
-            f"The 'group' must be one of {', '.join(map(repr, DIFFICULTY_GROUPS))}. Got {group!r} instead."
+            f"The 'group' must be one of {', '.join(map(repr, DIFFICULTY_GROUPS))}. Got {group!r} "
+            "instead."
         )
     if isinstance(index, bool) or not isinstance(index, int) or index < 0:
         raise ValueError(
-            f"The 'index' of a problem in a group must be a non-negative integer. Got {index!r} instead."
+            f"The 'index' of a problem in a group must be a non-negative integer. Got {index!r} "
+            "instead."
         )
     return levels
 
@@ -161,7 +165,8 @@ class ProblemBank:
         for problem in problems:
             if not isinstance(problem, DivisionProblem):
                 raise TypeError(
-                    f"A ProblemBank holds DivisionProblem objects. Got {type(problem).__name__} instead."
+                    f"A ProblemBank holds DivisionProblem objects. Got {type(problem).__name__} "
+                    "instead."
                 )
             if problem.problem_id in seen:
                 raise ValueError(
@@ -175,7 +180,8 @@ class ProblemBank:
         if on_test:
             rows = ", ".join(f"{p.problem_id!r} ({p.dividend} ÷ {p.divisor})" for p in on_test)
             warnings.warn(
-                f"{source}: the problems {rows} are pretest/posttest questions; they are left out of practice.",
+                f"{source}: the problems {rows} are pretest/posttest questions; they are left out "
+                "of practice.",
                 TestOverlapWarning,
                 stacklevel=2,
             )
@@ -311,7 +317,8 @@ def _resolve_rng(
         return rng_or_index
     if isinstance(rng_or_index, bool) or not isinstance(rng_or_index, int) or rng_or_index < 0:
         raise ValueError(
-            "The 'rng_or_index' of comparable_problem must be a numpy.random.Generator or a non-negative "
+            "The 'rng_or_index' of comparable_problem must be a numpy.random.Generator or a "
+            "non-negative "
             f"integer. Got {rng_or_index!r} instead."
         )
     return np.random.default_rng([rng_or_index, problem.dividend, problem.divisor, problem.level])
@@ -395,7 +402,8 @@ def comparable_problem(
                 break
     if chosen is None:
         raise ValueError(
-            f"No comparable problem found for {problem.expression} (level {problem.level}) outside {sorted(avoid)}."
+            f"No comparable problem found for {problem.expression} (level {problem.level}) "
+            f"outside {sorted(avoid)}."
         )
 
     dividend, divisor = chosen
@@ -470,7 +478,8 @@ def _read_csv_rows(path: Path) -> list[tuple[str, dict[str, Any]]]:
         missing = [name for name in REQUIRED_FILE_FIELDS if name not in header]
         if unknown or missing:
             raise ProblemFileError(
-                f"{path}, line 1: the header must name the columns {', '.join(REQUIRED_FILE_FIELDS)} "
+                f"{path}, line 1: the header must name the columns "
+                f"{', '.join(REQUIRED_FILE_FIELDS)} "
                 f"(and optionally word_text). Got {shown(header)} instead."
             )
         reader.fieldnames = header
@@ -478,7 +487,8 @@ def _read_csv_rows(path: Path) -> list[tuple[str, dict[str, Any]]]:
         for row in reader:
             if None in row:
                 raise ProblemFileError(
-                    f"{path}, line {reader.line_num}: the row has more values than the header has columns."
+                    f"{path}, line {reader.line_num}: the row has more values than the header has "
+                    "columns."
                 )
             rows.append(
                 (f"line {reader.line_num}", {k: v for k, v in row.items() if v is not None})
@@ -498,13 +508,15 @@ def _read_json_rows(path: Path) -> list[tuple[str, dict[str, Any]]]:
         data = data["problems"]
     if not isinstance(data, list):
         raise ProblemFileError(
-            f'{path}: expected a list of problems (or {{"problems": [...]}}). Got {type(data).__name__} instead.'
+            f'{path}: expected a list of problems (or {{"problems": [...]}}). Got '
+            f"{type(data).__name__} instead."
         )
     rows = []
     for number, entry in enumerate(data, start=1):
         if not isinstance(entry, dict):
             raise ProblemFileError(
-                f"{path}, problem {number}: each problem must be a JSON object. Got {shown(entry)} instead."
+                f"{path}, problem {number}: each problem must be a JSON object. Got "
+                f"{shown(entry)} instead."
             )
         rows.append((f"problem {number}", entry))
     return rows
@@ -526,7 +538,8 @@ def load_problems(path: str | Path) -> list[DivisionProblem]:
         rows = _read_json_rows(path)
     else:
         raise ProblemFileError(
-            f"{path}: a problem file must end in .json or .csv. Got {path.suffix or 'no extension'!r} instead."
+            f"{path}: a problem file must end in .json or .csv. Got "
+            f"{path.suffix or 'no extension'!r} instead."
         )
     if not rows:
         raise ProblemFileError(f"{path}: the file has no problems.")
@@ -539,7 +552,8 @@ def load_problems(path: str | Path) -> list[DivisionProblem]:
             raise _record_error(path, where, exc) from None
         if record.id in first_seen:
             raise ProblemFileError(
-                f"{path}, {where}: the field 'id' repeats {record.id!r}, already used at {first_seen[record.id]}."
+                f"{path}, {where}: the field 'id' repeats {record.id!r}, already used at "
+                f"{first_seen[record.id]}."
             )
         first_seen[record.id] = where
         problems.append(record.to_problem())

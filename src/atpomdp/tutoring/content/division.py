@@ -65,7 +65,8 @@ def _check_operands(dividend: object, divisor: object, where: str) -> None:
         )
     if not _is_int(divisor) or not MIN_DIVISOR <= divisor <= MAX_DIVISOR:  # type: ignore[operator]
         raise ValueError(
-            f"The 'divisor' of {where} must be an integer in {MIN_DIVISOR}..{MAX_DIVISOR}. Got {divisor!r} instead."
+            f"The 'divisor' of {where} must be an integer in {MIN_DIVISOR}..{MAX_DIVISOR}. Got "
+            f"{divisor!r} instead."
         )
 
 
@@ -244,19 +245,22 @@ class DivisionProblem:
     def __post_init__(self) -> None:
         if not isinstance(self.problem_id, str) or not self.problem_id.strip():
             raise ValueError(
-                f"The 'problem_id' of a problem must be a non-empty string. Got {self.problem_id!r} instead."
+                "The 'problem_id' of a problem must be a non-empty string. Got "
+                f"{self.problem_id!r} instead."
             )
         _check_operands(self.dividend, self.divisor, f"problem {self.problem_id!r}")
         if not _is_int(self.level) or not MIN_LEVEL <= self.level <= MAX_LEVEL:
             raise ValueError(
-                f"The 'level' of problem {self.problem_id!r} must be an integer in {MIN_LEVEL}..{MAX_LEVEL}. "
+                f"The 'level' of problem {self.problem_id!r} must be an integer in "
+                f"{MIN_LEVEL}..{MAX_LEVEL}. "
                 f"Got {self.level!r} instead."
             )
         if self.word_text is not None and (
             not isinstance(self.word_text, str) or not self.word_text.strip()
         ):
             raise ValueError(
-                f"The 'word_text' of problem {self.problem_id!r} must be a non-empty string or None. "
+                f"The 'word_text' of problem {self.problem_id!r} must be a non-empty string or "
+                "None. "
                 f"Got {self.word_text!r} instead."
             )
 
@@ -308,12 +312,14 @@ class DivisionProblem:
         ]
         if missing:
             raise ValueError(
-                f"A saved problem is missing the field(s) {', '.join(map(repr, missing))}. Got {data!r}."
+                f"A saved problem is missing the field(s) {', '.join(map(repr, missing))}. Got "
+                f"{data!r}."
             )
         unknown = sorted(set(data) - {"problem_id", "dividend", "divisor", "level", "word_text"})
         if unknown:
             raise ValueError(
-                f"A saved problem has unknown field(s) {', '.join(map(repr, unknown))}. Got {data!r}."
+                f"A saved problem has unknown field(s) {', '.join(map(repr, unknown))}. Got "
+                f"{data!r}."
             )
         return cls(
             data["problem_id"],

@@ -155,7 +155,8 @@ def generate(level: int, rng: np.random.Generator) -> tuple[int, int]:
     spec = get_level(level)
     if not isinstance(rng, np.random.Generator):
         raise TypeError(
-            f"The 'rng' of generate must be a numpy.random.Generator. Got {type(rng).__name__} instead."
+            f"The 'rng' of generate must be a numpy.random.Generator. Got {type(rng).__name__} "
+            "instead."
         )
     if level in LISTABLE_LEVELS:
         members = level_members(level)

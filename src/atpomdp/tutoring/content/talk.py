@@ -89,7 +89,10 @@ def box_explanation(layout: LongDivisionLayout, box: Box) -> str:
     if box.kind is BoxKind.QUOTIENT:
         if q == 0:
             return f"{v} doesn't go into {partial}, so the digit on top is 0."
-        return f"{_start_note(layout, step)}{v} goes into {partial} {times_count(q)}, so the digit on top is {q}."
+        return (
+            f"{_start_note(layout, step)}{v} goes into {partial} {times_count(q)}, so the digit "
+            f"on top is {q}."
+        )
     if box.kind is BoxKind.PRODUCT:
         return f"{q} times {v} is {step.product}, so we write {step.product} under {partial}."
     if box.kind is BoxKind.DIFFERENCE:
@@ -104,12 +107,21 @@ def wrong_entry_feedback(layout: LongDivisionLayout, box: Box, value: int, varia
     opener = pick(ENCOURAGE, variant)
     if box.kind is BoxKind.QUOTIENT:
         if value * v > partial:
-            return f"{opener} {value} times {v} is {value * v}, which is more than {partial}. Try a smaller number."
+            return (
+                f"{opener} {value} times {v} is {value * v}, which is more than {partial}. Try a "
+                "smaller number."
+            )
         left = partial - value * v
-        return f"{opener} {value} times {v} is {value * v}, and {partial} take away {value * v} leaves {left}: another {v} still fits. Try a bigger number."
+        return (
+            f"{opener} {value} times {v} is {value * v}, and {partial} take away {value * v} "
+            f"leaves {left}: another {v} still fits. Try a bigger number."
+        )
     if box.kind is BoxKind.PRODUCT:
         return f"{opener} Check your multiplication: {q} times {v} is...?"
     if box.kind is BoxKind.DIFFERENCE:
         extra = f" What is left must be smaller than {v}." if value >= v else ""
         return f"{opener} Check your subtraction: {partial} take away {step.product} is...?{extra}"
-    return f"{opener} Look at {layout.dividend} again: which digit comes right after the ones we have used?"
+    return (
+        f"{opener} Look at {layout.dividend} again: which digit comes right after the ones we "
+        "have used?"
+    )

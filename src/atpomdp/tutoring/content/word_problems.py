@@ -72,7 +72,8 @@ TEMPLATES: tuple[WordTemplate, ...] = (
     ),
     WordTemplate(
         "bottle caps",
-        "A school collected {dividend} bottle caps and shares them equally between {divisor} classes.",
+        "A school collected {dividend} bottle caps and shares them equally between {divisor} "
+        "classes.",
         "How many bottle caps does each class get?",
         "How many bottle caps does each class get, and how many are left over?",
         max_dividend=None,
@@ -96,15 +97,18 @@ def render_word_problem(dividend: int, divisor: int, variant: int = 0) -> str:
     """The division as a story with a question; ``variant`` picks the story and the name."""
     if isinstance(dividend, bool) or not isinstance(dividend, int) or dividend < 1:
         raise ValueError(
-            f"The 'dividend' of a word problem must be a positive integer. Got {dividend!r} instead."
+            f"The 'dividend' of a word problem must be a positive integer. Got {dividend!r} "
+            "instead."
         )
     if isinstance(divisor, bool) or not isinstance(divisor, int) or divisor < 2:
         raise ValueError(
-            f"The 'divisor' of a word problem must be an integer of at least 2. Got {divisor!r} instead."
+            f"The 'divisor' of a word problem must be an integer of at least 2. Got {divisor!r} "
+            "instead."
         )
     if isinstance(variant, bool) or not isinstance(variant, int) or variant < 0:
         raise ValueError(
-            f"The 'variant' of a word problem must be a non-negative integer. Got {variant!r} instead."
+            f"The 'variant' of a word problem must be a non-negative integer. Got {variant!r} "
+            "instead."
         )
     suitable = templates_for(dividend)
     template = suitable[variant % len(suitable)]

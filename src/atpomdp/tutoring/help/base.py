@@ -49,7 +49,8 @@ class HelpActivity(ABC):
     def finished(self) -> bool: ...
 
     def submit(self, value: str) -> Feedback:
-        """Take one input from the child; raises :class:`InvalidHelpInput` for input it cannot use."""
+        """Take one input from the child; raises :class:`InvalidHelpInput` for input it cannot
+        use."""
         raise InvalidHelpInput("There is nothing to type here right now.")
 
     def summary(self) -> dict[str, Any]:
@@ -68,7 +69,8 @@ class HelpActivity(ABC):
 def _division_problem(owner: str, name: str, value: object) -> DivisionProblem:
     if not isinstance(value, DivisionProblem):
         raise TypeError(
-            f"The '{name}' of {owner} must be a DivisionProblem. Got {type(value).__name__} instead."
+            f"The '{name}' of {owner} must be a DivisionProblem. Got {type(value).__name__} "
+            "instead."
         )
     return value
 

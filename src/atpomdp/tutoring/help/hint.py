@@ -28,12 +28,15 @@ def _rule_text(problem: DivisionProblem, variant: int) -> str:
         options: tuple[str, ...] = (
             f"Division is the opposite of multiplication: what times {v} makes {d}?",
             f"Think of your {v} times table: which number times {v} gives {d}?",
-            f"Dividing undoes multiplying. Count up in {v}s until you reach {d}: how many {v}s did you count?",
+            f"Dividing undoes multiplying. Count up in {v}s until you reach {d}: how many {v}s "
+            "did you count?",
         )
     else:
         options = (
-            f"Division is the opposite of multiplication: what times {v} gets closest to {d} without going over? What is left over is the remainder.",
-            f"Think of your {v} times table: which number times {v} comes closest to {d} without going past it? Then see how many are left over.",
+            f"Division is the opposite of multiplication: what times {v} gets closest to {d} "
+            "without going over? What is left over is the remainder.",
+            f"Think of your {v} times table: which number times {v} comes closest to {d} without "
+            "going past it? Then see how many are left over.",
         )
     return pick(options, variant)
 
@@ -41,9 +44,12 @@ def _rule_text(problem: DivisionProblem, variant: int) -> str:
 def _structure_text(problem: DivisionProblem, variant: int) -> str:
     v, first = problem.divisor, problem.steps()[0].partial_dividend
     options = (
-        f"Let's use the long-division boxes. Start on the left: how many times does {v} go into {first}?",
-        f"Here are the long-division boxes for {problem.dividend} divided by {v}. Remember the steps: divide, multiply, subtract, bring down.",
-        f"Try it in the boxes, one step at a time: divide, multiply, subtract, then bring down the next digit. Begin with {first} divided by {v}.",
+        f"Let's use the long-division boxes. Start on the left: how many times does {v} go into "
+        f"{first}?",
+        f"Here are the long-division boxes for {problem.dividend} divided by {v}. Remember the "
+        "steps: divide, multiply, subtract, bring down.",
+        "Try it in the boxes, one step at a time: divide, multiply, subtract, then bring down "
+        f"the next digit. Begin with {first} divided by {v}.",
     )
     return pick(options, variant)
 
@@ -64,7 +70,8 @@ class Hint(HelpActivity):
     def __init__(self, problem: DivisionProblem, variant: int = 0) -> None:
         if not isinstance(problem, DivisionProblem):
             raise TypeError(
-                f"The 'problem' of a Hint must be a DivisionProblem. Got {type(problem).__name__} instead."
+                f"The 'problem' of a Hint must be a DivisionProblem. Got {type(problem).__name__} "
+                "instead."
             )
         if isinstance(variant, bool) or not isinstance(variant, int) or variant < 0:
             raise ValueError(

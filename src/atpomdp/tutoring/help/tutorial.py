@@ -109,8 +109,10 @@ class InteractiveTutorial(HelpActivity):
             answer = spoken_answer(self.example)
             text = pick(
                 (
-                    f"We did it! {self.example.dividend} divided by {self.example.divisor} is {answer}. Now try yours the same way.",
-                    f"All done: {self.example.dividend} divided by {self.example.divisor} is {answer}. Let's go back to your problem.",
+                    f"We did it! {self.example.dividend} divided by {self.example.divisor} is "
+                    f"{answer}. Now try yours the same way.",
+                    f"All done: {self.example.dividend} divided by {self.example.divisor} is "
+                    f"{answer}. Let's go back to your problem.",
                 ),
                 self.variant,
             )
@@ -120,8 +122,10 @@ class InteractiveTutorial(HelpActivity):
     def opening(self) -> list[Utterance]:
         introduction = pick(
             (
-                f"Let's solve one together, one box at a time: {self.example.dividend} divided by {self.example.divisor}.",
-                f"Here is a problem like yours: {self.example.dividend} divided by {self.example.divisor}. We'll fill in the boxes together.",
+                f"Let's solve one together, one box at a time: {self.example.dividend} divided by "
+                f"{self.example.divisor}.",
+                f"Here is a problem like yours: {self.example.dividend} divided by "
+                f"{self.example.divisor}. We'll fill in the boxes together.",
             ),
             self.variant,
         )
@@ -243,11 +247,13 @@ class InteractiveTutorial(HelpActivity):
         n = tutorial.n_boxes
         if saved.position > n:
             raise ValueError(
-                f"The 'position' of a saved tutorial must be in 0..{n}. Got {saved.position} instead."
+                f"The 'position' of a saved tutorial must be in 0..{n}. Got {saved.position} "
+                "instead."
             )
         if len(saved.wrong_tries) != n:
             raise ValueError(
-                f"The 'wrong_tries' of a saved tutorial must have {n} entries (one per box). Got {saved.wrong_tries}."
+                f"The 'wrong_tries' of a saved tutorial must have {n} entries (one per box). Got "
+                f"{saved.wrong_tries}."
             )
         expected_robot = []
         for index, (box, tries) in enumerate(
@@ -255,13 +261,15 @@ class InteractiveTutorial(HelpActivity):
         ):
             if tries not in _possible_wrong_tries(index, saved.position):
                 raise ValueError(
-                    f"The 'wrong_tries' of box {box.box_id!r} in a saved tutorial cannot be {tries} at position {saved.position}."
+                    f"The 'wrong_tries' of box {box.box_id!r} in a saved tutorial cannot be "
+                    f"{tries} at position {saved.position}."
                 )
             if index < saved.position and tries == MAX_WRONG_TRIES:
                 expected_robot.append(box.box_id)
         if saved.robot_filled != expected_robot:
             raise ValueError(
-                f"The 'robot_filled' of a saved tutorial must list the done boxes with {MAX_WRONG_TRIES} wrong tries, "
+                "The 'robot_filled' of a saved tutorial must list the done boxes with "
+                f"{MAX_WRONG_TRIES} wrong tries, "
                 f"{expected_robot}. Got {saved.robot_filled} instead."
             )
         tutorial.position = saved.position

@@ -50,11 +50,15 @@ def _box_narration(layout: LongDivisionLayout, box: Box, variant: int) -> str:
     if box.kind is BoxKind.QUOTIENT:
         start = ""
         if step.index == 0 and step.column > 0 and partial >= v:
-            start = f"{v} doesn't go into {str(layout.dividend)[: step.column]}, so I start with {partial}. "
+            start = (
+                f"{v} doesn't go into {str(layout.dividend)[: step.column]}, so I start with "
+                f"{partial}. "
+            )
         if q == 0:
             return f"{start}{v} doesn't go into {partial}, so I write 0 on top."
         options = (
-            f"How many times does {v} go into {partial}? {times_count(q).capitalize()}, so I write {q} on top.",
+            f"How many times does {v} go into {partial}? {times_count(q).capitalize()}, so I "
+            f"write {q} on top.",
             f"{v} goes into {partial} {times_count(q)}. I write {q} on top.",
         )
         return start + pick(options, variant, salt)
@@ -85,8 +89,10 @@ def _conclusion(example: DivisionProblem, variant: int, problem: DivisionProblem
         "your problem" if problem is None else f"{problem.dividend} divided by {problem.divisor}"
     )
     options = (
-        f"So {d} divided by {v} is {answer}. Now use the same steps for {yours}, and type your answer!",
-        f"That's it: {d} divided by {v} is {answer}. Your turn: work out {yours} the same way and type your answer.",
+        f"So {d} divided by {v} is {answer}. Now use the same steps for {yours}, and type your "
+        "answer!",
+        f"That's it: {d} divided by {v} is {answer}. Your turn: work out {yours} the same way and "
+        "type your answer.",
     )
     return pick(options, variant)
 
