@@ -282,6 +282,7 @@ def test_stopping_the_server_tells_tablets_to_reconnect(
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 1012
 
 
+@pytest.mark.timeout(240)  # if the server never gives up, the tablet's sends block: fail, not hang
 def test_a_tablet_socket_that_stops_reading_is_closed_by_the_server(
     make_rig, sqlite_db_url: str, thread_server, caplog: pytest.LogCaptureFixture
 ) -> None:
