@@ -385,8 +385,11 @@ def test_a_tablet_whose_answer_gets_no_reply_keeps_input_off_and_reconnects(
 
     def relay(route: Any) -> None:
         server = route.connect_to_server()
+        first = not sockets  # only the first socket goes dead; a new one is a working line
         sockets.append(route)
-        server.on_message(lambda message: None if withheld["replies"] else route.send(message))
+        server.on_message(
+            lambda message: None if first and withheld["replies"] else route.send(message)
+        )
 
     page.clock.install()
     page.route_web_socket(re.compile(r".*/ws/tablet/.*"), relay)
@@ -404,7 +407,6 @@ def test_a_tablet_whose_answer_gets_no_reply_keeps_input_off_and_reconnects(
             page.locator("#answer-input")
         ).to_be_disabled()  # still waiting: nothing to type into
         assert len(sockets) == 1
-        withheld["replies"] = False
         page.clock.fast_forward(6_000)  # past the no-reply limit
         expect(page.locator("#attempt-info")).to_have_text(
             "Try 2 of 3", timeout=10_000
