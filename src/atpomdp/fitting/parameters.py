@@ -37,19 +37,9 @@ from atpomdp.domain.params import ATPOMDPParams
 
 InitialMode = Literal["fit", "deployed"]
 
-#: Fields a fit may free, in the file's order of meaning.
-FITTABLE_FIELDS = (
-    "prob_knowledge_gain",
-    "action_prob_knowledge_gain_mult",
-    "prob_engagement_gain",
-    "action_prob_engagement_gain_mult",
-    "prob_engagement_loss",
-    "prob_correct_answer",
-    "prob_correct_answer_after_1_attempt",
-    "prob_drop_for_low_engagement",
-    "prob_speeds_for_high_engagement",
-    "prob_speeds_for_low_engagement",
-)
+#: Fields a fit may free, in the file's order of meaning: every field of T and O but the speed
+#: multipliers, which the fit holds (see ``HELD_REASONS``).
+FITTABLE_FIELDS = tuple(name for name in PROBABILITY_FIELDS if name != "action_speed_multipliers")
 #: Freed when the caller names none: every fittable field.
 DEFAULT_FREE = FITTABLE_FIELDS
 _PROBABILITY_LISTS = (

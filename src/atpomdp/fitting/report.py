@@ -13,7 +13,7 @@ import numpy as np
 
 from atpomdp.fitting.estimator import ATPOMDPEstimator
 from atpomdp.fitting.evaluate import HeldOutScore
-from atpomdp.fitting.parameters import HELD_REASONS, Estimate
+from atpomdp.fitting.parameters import FITTABLE_FIELDS, HELD_REASONS, Estimate
 
 #: How many of the entries that moved most the report names.
 TOP_MOVERS = 5
@@ -61,18 +61,7 @@ class FitReport:
                     "the no-action multiplier anchors the scale (only base x multiplier is "
                     "identified)"
                 )
-        for name in (
-            "prob_knowledge_gain",
-            "action_prob_knowledge_gain_mult",
-            "prob_engagement_gain",
-            "action_prob_engagement_gain_mult",
-            "prob_engagement_loss",
-            "prob_correct_answer",
-            "prob_correct_answer_after_1_attempt",
-            "prob_drop_for_low_engagement",
-            "prob_speeds_for_high_engagement",
-            "prob_speeds_for_low_engagement",
-        ):
+        for name in FITTABLE_FIELDS:
             if name not in space.free:
                 held[name] = "not freed (--free)"
         initial = estimator.initial_distribution_
