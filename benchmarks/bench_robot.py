@@ -34,7 +34,6 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
 import websockets
 from rich.console import Console
@@ -46,7 +45,8 @@ from atpomdp.runtime import database_url
 from atpomdp.storage import SqlStore, make_engine, upgrade
 from atpomdp.tutoring.store import StudentRecord
 from atpomdp.web.hub import capability_token
-from benchmarks.bench_web_load import _answer_text, _free_port, _help_value
+from benchmarks.bench_web_load import _answer_text, _help_value
+from benchmarks.serving import served
 
 SECRET = "robot-benchmark-secret-0123456789"
 SOLVER_TIME_LIMIT = 3.0
@@ -236,59 +236,21 @@ def main(quick: bool = False, console: Console | None = None) -> None:
         for student in ("direct", "ros2"):
             store.add_student(StudentRecord(student, pretest_level=1, difficulty_group="easy"))
         sql.dispose()
-        port = _free_port()
-        server = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "atpomdp.cli.main",
-                "serve",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                str(port),
-                "--db",
-                db_url,
-                "--time-limit",
-                str(SOLVER_TIME_LIMIT),
-            ],
-            env={**os.environ, "ATPOMDP_SECRET_KEY": SECRET},
-            stdout=(workdir / "serve.log").open("w"),
-            stderr=subprocess.STDOUT,
-        )
-        try:
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    if (
-                        httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1.0).status_code
-                        == 200
-                    ):
-                        break
-                except httpx.HTTPError:
-                    pass
-                if time.monotonic() > deadline or server.poll() is not None:
-                    raise RuntimeError("the server did not start")
-                time.sleep(0.1)
+        with served(
+            db_url, workdir / "serve.log", secret=SECRET, solver_time_limit=SOLVER_TIME_LIMIT
+        ) as app:
             results = {
                 "direct websocket robot (baseline)": run_arm(
-                    f"http://127.0.0.1:{port}", port, "direct", direct_robot, inputs
+                    app.url, app.port, "direct", direct_robot, inputs
                 ),
                 "ROS 2 bridge + subscriber": run_arm(
-                    f"http://127.0.0.1:{port}",
-                    port,
+                    app.url,
+                    app.port,
                     "ros2",
-                    ros2_robot(
-                        f"http://127.0.0.1:{port}",
-                        capability_token(SECRET, "robot", "ros2"),
-                        workdir,
-                    ),
+                    ros2_robot(app.url, capability_token(SECRET, "robot", "ros2"), workdir),
                     inputs,
                 ),
             }
-        finally:
-            server.terminate()
-            server.wait(timeout=20)
     table = Table(title=f"robot path: {inputs} inputs of one session, zero speaking time, loopback")
     for column in (
         "robot",

@@ -30,7 +30,6 @@ import json
 import os
 import resource
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -40,7 +39,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
 import websockets
 from rich.console import Console
@@ -57,6 +55,7 @@ from atpomdp.tutoring.content.division import long_division_layout
 from atpomdp.tutoring.events import EventType
 from atpomdp.tutoring.store import StudentRecord
 from atpomdp.web.hub import capability_token
+from benchmarks.serving import served
 
 MAX_TABLETS = 1000
 SECRET = "load-benchmark-secret-0123456789"
@@ -101,12 +100,6 @@ class RunResult:
     @property
     def refused(self) -> int:
         return sum(r.attempts_refused for r in self.results)
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def _answer_text(problem: dict[str, Any], right: bool) -> str:
@@ -300,54 +293,24 @@ def run(
     sql.dispose()
     attempts_before = _count_attempts(db_url)
 
-    port = _free_port()
     env = {
-        **os.environ,
-        "ATPOMDP_SECRET_KEY": SECRET,
         "ATPOMDP_SESSION_MINUTES": str(session_seconds / 60.0),
         "ATPOMDP_TIME_CHECK_SECONDS": "0.2",
     }
-    command = [
-        sys.executable,
-        "-m",
-        "atpomdp.cli.main",
-        "serve",
-        "--host",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--db",
+    with served(
         db_url,
-        "--time-limit",
-        str(solver_time_limit),
-    ]
-    log = (workdir / f"serve-{tablets}.log").open("wb")
-    server = subprocess.Popen(
-        command, env=env, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_server_limits
-    )  # noqa: PLW1509
-    try:
-        started = time.monotonic()
-        while True:
-            if server.poll() is not None:
-                log.flush()
-                tail = (workdir / f"serve-{tablets}.log").read_text(errors="replace")[-2000:]
-                raise RuntimeError(f"the server exited early:\n{tail}")
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1.0).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() - started > 60:
-                raise RuntimeError("the server did not start within 60 s")
-            time.sleep(0.1)
+        workdir / f"serve-{tablets}.log",
+        secret=SECRET,
+        solver_time_limit=solver_time_limit,
+        env=env,
+        preexec_fn=_server_limits,
+    ) as app:
+        server = app.process
 
         async def drive() -> tuple[list[TabletResult], float]:
             length = pacing.stop_after_s if pacing else session_seconds
             deadline = time.monotonic() + length + 60.0
-            urls = [
-                f"ws://127.0.0.1:{port}/ws/tablet/{capability_token(SECRET, 'tablet', s)}"
-                for s in ids
-            ]
+            urls = [f"{app.ws_url}/ws/tablet/{capability_token(SECRET, 'tablet', s)}" for s in ids]
             t0 = time.perf_counter()
             fault = asyncio.ensure_future(during(server)) if during else None
             results = await asyncio.gather(
@@ -360,13 +323,6 @@ def run(
         cpu_before = _cpu_seconds(server.pid)
         results, seconds = asyncio.run(drive())
         server_cpu = _cpu_seconds(server.pid) - cpu_before
-    finally:
-        server.terminate()
-        try:
-            server.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            server.kill()
-        log.close()
     return RunResult(
         tablets, seconds, results, _count_attempts(db_url) - attempts_before, server_cpu
     )
