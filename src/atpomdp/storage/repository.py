@@ -328,6 +328,12 @@ class SqlStore:
         # Sorted here, not by the database, whose collation differs between backends.
         return sorted(records, key=lambda record: record.student_id)
 
+    def join_codes(self) -> list[str]:
+        """Every student's join code (students without one left out)."""
+        query = select(StudentRow.join_code).where(StudentRow.join_code.is_not(None))
+        with Session(self._engine) as session:
+            return [code for code in session.scalars(query) if code is not None]
+
     def student_by_join_code(self, join_code: str) -> StudentRecord | None:
         with Session(self._engine) as session:
             row = session.scalars(

@@ -6,7 +6,9 @@ the engine; ``create_app(runtime=...)`` uses a runtime built elsewhere (tests bu
 policy they control). Shared objects live on ``app.state``: ``settings`` (with the secret key
 resolved), ``runtime`` (store, engine, params, model, policy), ``hub`` (the live sessions),
 ``study`` (the study service), ``dashboard_auth`` (cookie signer, login limiter) and the
-start page's limiters (``join_failures``, ``demo_starts``).
+start page's limiters (``join_failures`` per address, ``join_near_misses`` per join code,
+``demo_starts``) with the join form's slow lanes (``join_lanes`` per address,
+``join_code_lanes`` per join code).
 
 Forwarded headers (``X-Forwarded-Proto``, ``X-Forwarded-For``) are believed only from the
 proxies in ``forwarded_allow_ips``; then the request's scheme and client address are the
@@ -132,7 +134,9 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None)
     )
     app.state.join_failures = SlidingWindowLimiter(settings.join_failures_per_minute, 60.0)
     app.state.demo_starts = SlidingWindowLimiter(settings.demo_starts_per_minute, 60.0)
+    app.state.join_near_misses = SlidingWindowLimiter(settings.join_near_misses_per_minute, 60.0)
     app.state.join_lanes = SlowLanes()
+    app.state.join_code_lanes = SlowLanes()
     app.add_middleware(RequestSizeLimit, max_bytes=settings.max_request_bytes)
     app.add_middleware(ProxyHeadersMiddleware, trusted_hosts=settings.trusted_proxies())
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

@@ -100,6 +100,7 @@ from atpomdp.tutoring.help.tictactoe import ROBOT_TURN_LINE
 from atpomdp.tutoring.session import Reply, SessionEndedError, TutorSession, WrongPhaseError
 from atpomdp.tutoring.store import StudentRecord
 from atpomdp.web import robot
+from atpomdp.web.joining import join_code_forms
 from atpomdp.web.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -520,14 +521,15 @@ class SessionHub:
 
     def student_by_join_code(self, code: str) -> StudentRecord | None:
         """The student with this join code (as typed, or in upper or lower case)."""
-        cleaned = code.strip() if isinstance(code, str) else ""
-        if not cleaned or len(cleaned) > 64:
-            return None
-        for candidate in dict.fromkeys((cleaned, cleaned.upper(), cleaned.lower())):
+        for candidate in join_code_forms(code):
             student = self.runtime.store.student_by_join_code(candidate)
             if student is not None:
                 return student
         return None
+
+    def join_codes(self) -> list[str]:
+        """Every join code the study has given out."""
+        return self.runtime.store.join_codes()
 
     def live_sessions(self) -> list[LiveSessionInfo]:
         """Children with a socket open now, by student id."""

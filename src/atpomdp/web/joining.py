@@ -1,15 +1,28 @@
 """Joining with a typed code, for the tablet's and the robot's join forms alike.
 
-Wrong codes are counted per client address (:class:`~atpomdp.web.limits.SlidingWindowLimiter`,
-``join_failures_per_minute``). Past the limit the address is not locked out: its attempts go
-through a slow lane, one at a time and each after ``join_slow_seconds``, so guessing from it
-crawls while a child behind the same school address who types a correct code still gets in.
+Wrong codes are limited two ways, each with a :class:`~atpomdp.web.limits.SlidingWindowLimiter`
+and neither ever refusing a correct code:
+
+- per client address (``join_failures_per_minute``): every wrong code counts against the
+  address it came from. Past the limit the address's tries (right or wrong) go through its slow
+  lane, one at a time and each after ``join_slow_seconds``, so guessing from it crawls while a
+  child behind the same school address who types a correct code still gets in;
+- per join code (``join_near_misses_per_minute``): a wrong code does not say which code it aimed
+  at, so it counts against every known code it is one typo away from (:func:`one_typo_apart`,
+  after the lookup's own case folding). Past the limit, further near misses of that code go
+  through the code's own slow lane, whatever address they come from: guesses spread over many
+  addresses by someone who has seen most of a code over a child's shoulder crawl too. The code
+  itself, typed exactly, is never slowed by this count.
+
+The child is told the same either way a code is unknown (the per-code lane only delays the
+answer; it never says that a code is near). The delay itself is noticeable, but only near a
+code that has already drawn ``join_near_misses_per_minute`` near misses within the minute.
 """
 
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Hashable, Iterable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from typing import Protocol
@@ -26,28 +39,69 @@ from atpomdp.web.settings import Settings
 JOIN_CODE_MAX = 64
 
 
+def join_code_forms(typed: str) -> tuple[str, ...]:
+    """The forms of a typed code the lookup tries: as typed (spaces around it dropped), then in
+    upper and in lower case; none for a blank or over-long entry."""
+    cleaned = typed.strip() if isinstance(typed, str) else ""
+    if not cleaned or len(cleaned) > JOIN_CODE_MAX:
+        return ()
+    return tuple(dict.fromkeys((cleaned, cleaned.upper(), cleaned.lower())))
+
+
+def one_typo_apart(a: str, b: str) -> bool:
+    """Whether ``b`` is ``a`` with exactly one typo: one character changed, added or left out,
+    or two neighbouring characters swapped (an optimal-string-alignment distance of exactly 1).
+    """
+    if len(a) == len(b):
+        differ = [i for i, (x, y) in enumerate(zip(a, b, strict=True)) if x != y]
+        if len(differ) == 1:
+            return True
+        return (
+            len(differ) == 2
+            and differ[1] == differ[0] + 1
+            and a[differ[0]] == b[differ[1]]
+            and a[differ[1]] == b[differ[0]]
+        )
+    if abs(len(a) - len(b)) != 1:
+        return False
+    short, long = (a, b) if len(a) < len(b) else (b, a)
+    i = next((i for i, (x, y) in enumerate(zip(short, long)) if x != y), len(short))
+    return short[i:] == long[i + 1 :]
+
+
+def near_codes(typed: str, known: Iterable[str]) -> list[str]:
+    """The known codes that ``typed`` misses by one typo (compared in upper case, as the lookup
+    finds a code typed in either case). A scan: a school's studies give out a few hundred codes,
+    and each comparison is a few character tests."""
+    forms = join_code_forms(typed)
+    if not forms:
+        return []
+    guess = forms[0].upper()
+    return [code for code in known if one_typo_apart(guess, code.upper())]
+
+
 class SlowLanes:
-    """One lane per client address whose wrong join codes are over the limit: its attempts
-    are checked one at a time, each after a pause. Guessing from that address is slowed to one
-    try per pause, while every child behind it still gets in with a correct code."""
+    """One lane per key (a client address, or a join code) whose wrong codes are over their
+    limit: tries through a lane are let through one at a time, each after a pause, so guessing
+    through it is slowed to one try per pause. A lane exists only while someone waits in it."""
 
     def __init__(self) -> None:
-        self._lanes: dict[str, tuple[asyncio.Lock, int]] = {}  # address -> (lane, users)
+        self._lanes: dict[Hashable, tuple[asyncio.Lock, int]] = {}  # key -> (lane, users)
 
     @asynccontextmanager
-    async def through(self, client: str, pause_s: float) -> AsyncIterator[None]:
-        lane, users = self._lanes.get(client, (asyncio.Lock(), 0))
-        self._lanes[client] = (lane, users + 1)
+    async def through(self, key: Hashable, pause_s: float) -> AsyncIterator[None]:
+        lane, users = self._lanes.get(key, (asyncio.Lock(), 0))
+        self._lanes[key] = (lane, users + 1)
         try:
             async with lane:
                 await asyncio.sleep(pause_s)
                 yield
         finally:
-            lane, users = self._lanes[client]
+            lane, users = self._lanes[key]
             if users == 1:
-                del self._lanes[client]
+                del self._lanes[key]
             else:
-                self._lanes[client] = (lane, users - 1)
+                self._lanes[key] = (lane, users - 1)
 
     def __len__(self) -> int:
         return len(self._lanes)
@@ -55,15 +109,18 @@ class SlowLanes:
 
 class JoinCodeLookup(Protocol):
     """What joining needs of the session hub (which imports the robot channel, which imports
-    this module): finding a student by a typed code."""
+    this module): finding a student by a typed code, and the codes given out."""
 
     def student_by_join_code(self, code: str) -> StudentRecord | None: ...
+
+    def join_codes(self) -> list[str]: ...
 
 
 @dataclass(frozen=True)
 class JoinAttempt:
     """What a typed join code found: the student (``None``: no such code), and whether the
-    address was slowed for too many wrong codes."""
+    address was slowed for too many wrong codes (which the child is told: it is their network's
+    doing, not a hint about the code)."""
 
     student: StudentRecord | None
     slowed: bool
@@ -72,23 +129,33 @@ class JoinAttempt:
 async def try_join_code(request: Request, code: str) -> JoinAttempt:
     """Look up a typed join code, for the tablet's and the robot's join forms alike.
 
-    Wrong codes are counted per client address; past ``join_failures_per_minute`` the
-    address's attempts go through its slow lane (:class:`SlowLanes`), but a correct code is
-    never refused.
+    A wrong code counts against its address and against each known code it is one typo from;
+    an address or a code over its limit sends the try through its slow lane
+    (:class:`SlowLanes`). A correct code is never refused, and never waits for its own count.
     """
-    settings: Settings = request.app.state.settings
-    hub: JoinCodeLookup = request.app.state.hub
-    failures: SlidingWindowLimiter = request.app.state.join_failures
+    state = request.app.state
+    settings: Settings = state.settings
+    hub: JoinCodeLookup = state.hub
+    failures: SlidingWindowLimiter = state.join_failures
     client = client_address(request)
     slowed = failures.retry_after(client) is not None
     if slowed:
-        async with request.app.state.join_lanes.through(client, settings.join_slow_seconds):
+        async with state.join_lanes.through(client, settings.join_slow_seconds):
             student = await run_in_threadpool(hub.student_by_join_code, code)
     else:
         student = await run_in_threadpool(hub.student_by_join_code, code)
-    if student is None:
-        failures.record(client)
-    return JoinAttempt(student, slowed)
+    if student is not None:
+        return JoinAttempt(student, slowed)
+    failures.record(client)
+    near = near_codes(code, await run_in_threadpool(hub.join_codes))
+    near_misses: SlidingWindowLimiter = state.join_near_misses
+    pressed = sorted(target for target in near if near_misses.retry_after(target) is not None)
+    for target in near:  # checked, then counted, with no wait between: concurrent tries see it
+        near_misses.record(target)
+    for target in pressed:
+        async with state.join_code_lanes.through(target, settings.join_slow_seconds):
+            pass
+    return JoinAttempt(None, slowed)
 
 
 def join_code_refusal(attempt: JoinAttempt) -> str:

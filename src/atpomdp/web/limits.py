@@ -1,8 +1,9 @@
 """The one rate limiter of the web app: events counted per key in a sliding window.
 
-Used for failed logins (per username and address), wrong join codes (per address, and per code
-typed) and demo starts (per address). In memory only: a restart forgets the counts (acceptable
-for a classroom server; a proxy can add more).
+Used for failed logins (per username and address), wrong join codes (per address; and per known
+join code, counting the wrong codes one typo away from it: see :mod:`atpomdp.web.joining`) and
+demo starts (per address). In memory only: a restart forgets the counts (acceptable for a
+classroom server; a proxy can add more).
 """
 
 from __future__ import annotations

@@ -75,8 +75,15 @@ class Settings(BaseSettings):
         join attempts are answered one at a time, each after ``join_slow_seconds``: guessing
         is slowed to a crawl, while a correct code is still accepted (a whole class behind one
         school address is never locked out by other children's typos).
+    join_near_misses_per_minute
+        Wrong join codes one typo away from a given code (one character changed, added or left
+        out, or two swapped) that may be tried per minute at full speed, from any addresses.
+        Beyond that such near misses are answered one at a time, each after
+        ``join_slow_seconds``: guessing at a code half seen over a child's shoulder crawls,
+        from however many addresses, while the code itself typed right is never slowed.
     join_slow_seconds
-        How long each join attempt of a slowed address takes.
+        How long each join attempt in a slow lane (a slowed address's, or a near miss of a
+        slowed code) takes.
     randomisation_seed
         Unset (the default): the balanced randomisation's tie-breaks are concealed (drawn from
         the operating system's cryptographic random source). A number: a reproducible
@@ -124,6 +131,7 @@ class Settings(BaseSettings):
     allow_demo: bool = False
     demo_starts_per_minute: int = Field(5, ge=1)
     join_failures_per_minute: int = Field(60, ge=1)
+    join_near_misses_per_minute: int = Field(10, ge=1)
     join_slow_seconds: float = Field(1.0, ge=0, le=60)
     randomisation_seed: int | None = Field(None, ge=0, le=2**63 - 1)
     secure_cookies: bool = False
