@@ -15,6 +15,7 @@ from atpomdp.pomdp.cassandra import read_pomdp
 from atpomdp.pomdp.policy import AlphaVectorPolicy
 from atpomdp.storage import SqlStore, default_sqlite_url, make_engine
 from atpomdp.tutoring.events import EventType
+from atpomdp.tutoring.script import GESTURES
 
 
 def run(*args: str, stdin: str = "", cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
@@ -215,6 +216,10 @@ def test_a_level_1_hint_in_the_fixed_condition_does_not_crash_and_speaks_to_a_ch
     assert "Hint" in out.stdout and "times" in out.stdout
     for programmer_text in ("Got ", "L1-", "observed", "tutor chose", "0..8", "(level", "q0"):
         assert programmer_text not in out.stdout
+    # What the robot does is said in plain words, never by the script's gesture names.
+    for gesture in GESTURES:
+        assert f"({gesture})" not in out.stdout
+    assert "(waves)" in out.stdout or "(points)" in out.stdout
     assert "Here is our first problem." in out.stdout or "first problem" in out.stdout
 
 

@@ -9,6 +9,7 @@ from rich.console import Console
 
 from atpomdp.cli import tutor
 from atpomdp.tutoring.content.division import long_division_layout
+from atpomdp.tutoring.script import GESTURES
 
 
 def plain(text: object) -> str:
@@ -49,3 +50,10 @@ def test_tic_tac_toe_squares_are_numbered_1_to_9() -> None:
         "---+---+---",
         " 7 | 8 | 9",
     ]
+
+
+def test_every_gesture_of_the_script_has_a_stage_direction_in_plain_words() -> None:
+    assert set(tutor.STAGE_DIRECTIONS) == GESTURES
+    assert all(
+        words.isalpha() and words not in GESTURES for words in tutor.STAGE_DIRECTIONS.values()
+    )

@@ -35,8 +35,8 @@ def test_structure_hint_shows_the_current_problem_empty() -> None:
     # The suggestion starts where the division starts: 12 goes into 15, not into 1.
     assert (
         hint.text
-        == "Let's use the long-division boxes. Start on the left: how many times does 12 go into "
-        "15?"
+        == "Look at the long-division boxes: they show where each step goes. Start on the left: "
+        "how many times does 12 go into 15?"
     )
     assert [u.text for u in hint.opening()] == [hint.text]
 
@@ -115,3 +115,15 @@ def test_constructor_validates() -> None:
         Hint((84, 4))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="'variant'"):
         Hint(DivisionProblem("p", 84, 4, 2), variant=-1)
+
+
+@given(problems.filter(lambda p: p.level > 1), st.integers(0, 50))
+def test_the_structure_hint_never_asks_the_child_to_fill_boxes_it_only_shows(
+    problem: DivisionProblem, variant: int
+) -> None:
+    """The hint's boxes are shown, not filled in (the screen and the terminal draw them as a
+    picture), so its words ask the child to look at them, never to write in them."""
+    text = Hint(problem, variant).text.lower()
+    for invitation in ("use the", "in the boxes", "fill", "write", "type in the"):
+        assert invitation not in text, text
+    assert "boxes" in text

@@ -33,6 +33,7 @@ from atpomdp.domain.solved import DEFAULT_TIME_LIMIT
 from atpomdp.pomdp.policy import PolicyFileError
 from atpomdp.runtime import build_runtime
 from atpomdp.tutoring.actions import Utterance
+from atpomdp.tutoring.script import CELEBRATE, NOD, POINT, THINK, WAVE
 from atpomdp.tutoring.session import ManualClock, Reply, SessionSettings, SystemClock, TutorSession
 from atpomdp.tutoring.speed import MAX_ATTEMPT_SECONDS, checked_attempt_seconds
 from atpomdp.tutoring.store import StudentRecord
@@ -48,6 +49,14 @@ HELP_TITLES = {
 }
 #: The longest input line read; longer lines are refused before being parsed.
 MAX_LINE_CHARS = 200
+#: What the robot does with each gesture of the script, as a child would say it.
+STAGE_DIRECTIONS = {
+    WAVE: "waves",
+    NOD: "nods",
+    POINT: "points",
+    THINK: "thinks",
+    CELEBRATE: "cheers",
+}
 _TIMED = re.compile(r"(?P<answer>[^@]*)@\s*(?P<seconds>[0-9]+(?:\.[0-9]+)?)\s*")
 
 
@@ -88,10 +97,14 @@ class Voice:
 
 
 def say(utterances: list[Utterance], voice: Voice) -> None:
+    """Each line the robot says, with what it does as it says it in plain words (a stage
+    direction such as ``(nods)``, never the gesture's name in the script)."""
     for u in utterances:
-        gesture = f" [dim]({u.gesture})[/]" if u.gesture else ""
-        console.print(Text("robot: ", style="bold cyan") + Text(u.text), end="")
-        console.print(gesture)
+        line = Text("robot: ", style="bold cyan") + Text(u.text)
+        direction = STAGE_DIRECTIONS.get(u.gesture or "")
+        if direction:
+            line += Text(f" ({direction})", style="dim")
+        console.print(line)
         voice.say(u.text)
 
 

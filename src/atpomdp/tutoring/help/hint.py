@@ -1,7 +1,9 @@
 """The hint: the long-division structure of the current problem, or a spoken rule at level 1.
 
 For levels 2-5 the help panel shows the empty boxes of the current problem (divisor and dividend
-in place) while the robot suggests how to begin. Level-1 problems take a single step, so the
+in place) while the robot suggests how to begin. The boxes are a picture of where each step goes,
+not a form: the child works the steps out and types the answer, so the words never ask them to
+fill the boxes in. Level-1 problems take a single step, so the
 boxes would add little: the robot says a rule built from the problem's numbers instead
 ("Division is the opposite of multiplication: what times 4 makes 28?"). Passive: the activity is
 finished as soon as it is opened.
@@ -43,12 +45,14 @@ def _rule_text(problem: DivisionProblem, variant: int) -> str:
 
 def _structure_text(problem: DivisionProblem, variant: int) -> str:
     v, first = problem.divisor, problem.steps()[0].partial_dividend
+    # The boxes are shown, not filled in: the words ask the child to look at them and work the
+    # steps out, then type the answer, never to write in them.
     options = (
-        f"Let's use the long-division boxes. Start on the left: how many times does {v} go into "
-        f"{first}?",
+        f"Look at the long-division boxes: they show where each step goes. Start on the left: "
+        f"how many times does {v} go into {first}?",
         f"Here are the long-division boxes for {problem.dividend} divided by {v}. Remember the "
         "steps: divide, multiply, subtract, bring down.",
-        "Try it in the boxes, one step at a time: divide, multiply, subtract, then bring down "
+        "The boxes show the steps, one at a time: divide, multiply, subtract, then bring down "
         f"the next digit. Begin with {first} divided by {v}.",
     )
     return pick(options, variant)
