@@ -11,8 +11,10 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from atpomdp.domain import ParamsError, build_model, load_params
+from atpomdp.pomdp.cassandra import DEFAULT_MAX_ENTRIES
 from atpomdp.pomdp.model import ModelValidationError, TabularPOMDP
 from atpomdp.pomdp.solvers import BoundsSnapshot
+from atpomdp.pomdp.sparse import SparsePOMDP
 
 console = Console()
 err_console = Console(stderr=True)
@@ -56,21 +58,52 @@ def writable_file(path: Path) -> None:
         path.unlink()
 
 
-def load_model(params: str | None, pomdp: Path | None) -> TabularPOMDP:
-    """The model named by ``--params PRESET_OR_FILE`` or ``--pomdp FILE`` (exactly one)."""
+def load_model(
+    params: str | None, pomdp: Path | None, max_entries: int = DEFAULT_MAX_ENTRIES
+) -> TabularPOMDP | SparsePOMDP:
+    """The model named by ``--params PRESET_OR_FILE`` or ``--pomdp FILE`` (exactly one).
+
+    A file ending in ``.pomdpx`` is read as the factored XML format, into a sparse model; any
+    other file as a Cassandra ``.pomdp`` text. ``max_entries`` is the readers' limit on any
+    one table or matrix the file makes them build.
+    """
     if (params is None) == (pomdp is None):
         raise fail("give exactly one of --params PRESET_OR_FILE or --pomdp FILE")
     try:
         if pomdp is not None:
             from atpomdp.pomdp.cassandra import PomdpFormatError, read_pomdp
+            from atpomdp.pomdp.pomdpx import read_pomdpx
 
+            read = read_pomdpx if pomdp.suffix.lower() == ".pomdpx" else read_pomdp
             try:
-                return read_pomdp(pomdp)
+                return read(pomdp, max_entries=max_entries)
             except (PomdpFormatError, OSError) as exc:
-                raise fail(str(exc)) from None
+                raise fail(_with_option(str(exc))) from None
         return build_model(load_params(params))  # type: ignore[arg-type]
     except (ParamsError, ModelValidationError) as exc:
         raise fail(str(exc)) from None
+
+
+def dense_model(
+    model: TabularPOMDP | SparsePOMDP, source: Path | None, max_entries: int
+) -> TabularPOMDP:
+    """``model`` with dense arrays, for the commands that need them; a sparse model whose
+    dense T (A x S x S) would have more than ``max_entries`` entries is refused."""
+    if isinstance(model, TabularPOMDP):
+        return model
+    entries = model.n_actions * model.n_states**2
+    if entries > max_entries:
+        raise fail(
+            f"{source}: this needs the model as dense arrays, and its T would have "
+            f"{model.n_actions} x {model.n_states} x {model.n_states} = {entries:,} entries, "
+            f"more than --max-entries {max_entries:,}"
+        )
+    return model.to_tabular()
+
+
+def _with_option(message: str) -> str:
+    """A reader's size-limit message, told in the command line's terms."""
+    return message.replace("pass a larger max_entries", "give a larger --max-entries")
 
 
 class SolveProgress:

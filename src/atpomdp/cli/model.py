@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from atpomdp.cli.common import console, fail, load_model, writable_file
+from atpomdp.cli.common import console, dense_model, fail, load_model, writable_file
+from atpomdp.pomdp.cassandra import DEFAULT_MAX_ENTRIES
 from atpomdp.pomdp.model import TabularPOMDP
 
 app = typer.Typer(
@@ -45,7 +46,9 @@ def export(
         None, "--params", help="Parameter preset (paper, variant) or JSON file."
     ),
     pomdp: Path = typer.Option(
-        None, "--pomdp", help="A Cassandra .pomdp file instead of parameters."
+        None,
+        "--pomdp",
+        help="A model file instead of parameters: Cassandra .pomdp, or .pomdpx (factored XML).",
     ),
     fmt: ExportFormat = typer.Option(
         ExportFormat.pomdp, "--format", help="pomdp (Cassandra) or npz (numpy)."
@@ -56,7 +59,7 @@ def export(
     if fmt is ExportFormat.npz and out.suffix != ".npz":
         raise fail(f"--format npz needs an --out ending in .npz; got {out.name!r}")
     writable_file(out)
-    model = load_model(params, pomdp)
+    model = dense_model(load_model(params, pomdp), pomdp, DEFAULT_MAX_ENTRIES)
     if fmt is ExportFormat.pomdp:
         from atpomdp.pomdp.cassandra import write_pomdp
 

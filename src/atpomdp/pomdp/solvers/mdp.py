@@ -117,7 +117,7 @@ class QMDPSolver:
     def __post_init__(self) -> None:
         _check_tolerance(type(self).__name__, self.tol)
 
-    def solve(self, model: TabularPOMDP) -> AlphaVectorPolicy:
+    def solve(self, model: Model) -> AlphaVectorPolicy:
         start = time.perf_counter()
         result = _mdp_fixed_point(MDPOperators(model), self.tol, DEFAULT_MAX_ITERATIONS)
         return _one_vector_per_action(model, result, "qmdp", time.perf_counter() - start)
@@ -138,7 +138,7 @@ class FIBSolver:
     def __post_init__(self) -> None:
         _check_tolerance(type(self).__name__, self.tol)
 
-    def solve(self, model: TabularPOMDP) -> AlphaVectorPolicy:
+    def solve(self, model: Model) -> AlphaVectorPolicy:
         start = time.perf_counter()
         result = _fib_fixed_point(MDPOperators(model), self.tol, DEFAULT_MAX_ITERATIONS)
         return _one_vector_per_action(model, result, "fib", time.perf_counter() - start)

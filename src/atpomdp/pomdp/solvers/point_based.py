@@ -67,13 +67,14 @@ class SolveOutcome:
     model: SparsePOMDP
     metadata: dict[str, Any]
 
-    def policy(self) -> AlphaVectorPolicy:
-        """The policy as full-length alpha vectors (padded outside each block)."""
+    def policy(self, max_entries: int = MAX_POLICY_ENTRIES) -> AlphaVectorPolicy:
+        """The policy as full-length alpha vectors (padded outside each block); a policy of
+        more than ``max_entries`` entries (vectors x states) is refused with a ValueError."""
         n = self.search.n_vectors * self.model.n_states
-        if n > MAX_POLICY_ENTRIES:
+        if n > max_entries:
             raise ValueError(
                 f"the policy has {self.search.n_vectors} vectors over {self.model.n_states} states "
-                f"({n:,} entries, more than {MAX_POLICY_ENTRIES:,}); use the outcome's search "
+                f"({n:,} entries, more than {max_entries:,}); use the outcome's search "
                 "(per-block vectors) instead of full-length vectors"
             )
         alphas, actions = self.search.policy_vectors()
