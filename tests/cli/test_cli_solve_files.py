@@ -101,3 +101,14 @@ def test_a_policy_over_the_policy_limit_prints_its_bounds_and_is_not_saved(
     lower, upper = _bounds(out.stdout)
     assert lower <= upper
     assert "--max-policy-entries 3" in " ".join(out.stderr.split())
+
+
+def test_model_export_writes_a_pomdpx_model_as_a_cassandra_file(tmp_path: Path) -> None:
+    from atpomdp.pomdp.cassandra import read_pomdp
+    from atpomdp.pomdp.pomdpx import read_pomdpx
+
+    out = tmp_path / "tiger.pomdp"
+    done = run("model", "export", "--pomdp", str(TIGER_X), "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    written, source = read_pomdp(out), read_pomdpx(TIGER_X).to_tabular()
+    assert written.allclose(source, atol=1e-12)
