@@ -4,7 +4,8 @@
 ``.pomdpx`` path or ``preset:NAME`` (an AT-POMDP parameter preset). It reports the proven
 bounds at b0, the solver's own clock, the process's peak memory, the seconds from the start
 of this process to the end of the solve (imports, reading, compiling, solving) and, with
-EPISODES > 0, a Monte-Carlo estimate of the returned policy's value.
+EPISODES > 0, a Monte-Carlo estimate of the returned policy's value (all episodes stepped
+together, :mod:`atpomdp.pomdp.solvers.rollouts`).
 
 The same script runs the baseline (an older checkout of the package on ``PYTHONPATH``), so it
 only uses what every version has, and says ``"unsupported"`` for what that version lacks.
@@ -78,8 +79,10 @@ def main() -> None:
     if episodes > 0 and outcome is not None:
         reward_scale = float(abs(outcome.model.R_as).max()) / (1 - model.discount)
         steps = horizon(model.discount, reward_scale)
+        from atpomdp.pomdp.solvers.rollouts import simulate_returns
+
         start = time.perf_counter()
-        returns = outcome.simulate(episodes, steps, seed=2019)
+        returns = simulate_returns(outcome.search, episodes, steps, 2019)
         out |= {
             "mc_mean": float(returns.mean()),
             "mc_se": float(returns.std(ddof=1) / math.sqrt(len(returns))),

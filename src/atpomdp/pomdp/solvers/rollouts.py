@@ -1,0 +1,170 @@
+"""Monte-Carlo returns of a point-based solve's policy, all episodes stepped together.
+
+The policy is the one :class:`~atpomdp.pomdp.solvers.compiled_search.CompiledSearch` holds:
+in block x at belief b, the root action of the block's vector with the largest alpha · b. Each
+step, the episodes in one block choose their actions by one matrix product (episodes x
+vectors, where the time goes), then one compiled pass over the episodes draws each next state
+and observation (from uniforms the generator drew) and moves each belief along the search's
+own (block, action, observation class) step.
+An episode stops after ``horizon`` steps or in a state that every action keeps with reward 0.
+Rewards are the expected ``R_as[a, s]``, which leaves the mean unchanged.
+
+It draws from a :class:`numpy.random.Generator`, so it agrees with the search's own per-episode
+simulator in distribution, not draw by draw.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit
+
+from atpomdp.pomdp.simulate import as_generator
+
+if TYPE_CHECKING:
+    from atpomdp.pomdp.solvers.compiled_search import CompiledSearch
+
+#: Episodes whose action values are computed in one product (bounds its memory).
+_CHUNK = 4096
+
+
+def simulate_returns(
+    search: CompiledSearch, episodes: int, horizon: int, rng: np.random.Generator | int
+) -> np.ndarray:
+    """Discounted returns, shape (episodes,), of the policy ``search``'s vectors define."""
+    generator = as_generator(rng)
+    model, blocks = search.model, search.blocks
+    n_s, gamma = model.n_states, float(model.discount)
+    T = sp.vstack(model.T, format="csr")  # row a * S + s
+    O = sp.vstack(model.O, format="csr")
+    stays = np.ones(n_s, dtype=bool)
+    for a in range(model.n_actions):
+        stays &= np.isclose(model.T[a].diagonal(), 1.0, rtol=0.0, atol=1e-12)
+    terminal = stays & np.all(model.R_as == 0.0, axis=0)
+    class_of = np.zeros((model.n_actions, model.n_observations), dtype=np.int64)
+    for a, groups in enumerate(blocks.classes):
+        for c, group in enumerate(groups):
+            class_of[a, group] = c
+    x0, start = blocks.split(model.b0)
+    beliefs = np.zeros((episodes, search.width))  # (E, width): belief over the episode's block
+    beliefs[:, : len(start)] = start
+    block = np.full(episodes, x0, dtype=np.int64)
+    state = np.minimum(
+        np.searchsorted(np.cumsum(model.b0), generator.random(episodes) * model.b0.sum()),
+        n_s - 1,
+    ).astype(np.int64)
+    returns = np.zeros(episodes)
+    live = np.flatnonzero(~terminal[state])
+    weight = 1.0
+    for _ in range(horizon):
+        if not len(live):
+            break
+        actions = np.empty(len(live), dtype=np.int64)
+        for x in np.unique(block[live]):
+            mine = np.flatnonzero(block[live] == x)
+            size, n = int(search.size[x]), int(search.n_alpha[x])
+            vectors = search.alpha[x, :n, :size].T
+            for lo in range(0, len(mine), _CHUNK):
+                part = mine[lo : lo + _CHUNK]
+                best = np.argmax(beliefs[live[part], :size] @ vectors, axis=1)
+                actions[part] = search.alpha_action[x, best]
+        keep = _advance(
+            live,
+            actions,
+            generator.random((len(live), 2)),
+            weight,
+            beliefs,
+            block,
+            state,
+            returns,
+            model.R_as,
+            T.indptr.astype(np.int64),
+            T.indices.astype(np.int64),
+            T.data,
+            O.indptr.astype(np.int64),
+            O.indices.astype(np.int64),
+            O.data,
+            class_of,
+            search.pair_of,
+            search.pair_target,
+            search.step_ptr,
+            search.step_col,
+            search.step_val,
+            search.size,
+            terminal,
+        )
+        weight *= gamma
+        live = live[keep]
+    return returns
+
+
+@njit(cache=True, nogil=True)
+def _draw(ptr: np.ndarray, col: np.ndarray, val: np.ndarray, row: int, u: float) -> int:
+    """Column of CSR row ``row`` drawn with its entries' probabilities, by the uniform ``u``."""
+    acc = 0.0
+    for q in range(ptr[row], ptr[row + 1]):
+        acc += val[q]
+        if u < acc:
+            return int(col[q])
+    return int(col[ptr[row + 1] - 1])
+
+
+@njit(cache=True, nogil=True)
+def _advance(
+    live: np.ndarray,
+    actions: np.ndarray,
+    uniforms: np.ndarray,
+    weight: float,
+    beliefs: np.ndarray,
+    block: np.ndarray,
+    state: np.ndarray,
+    returns: np.ndarray,
+    R_as: np.ndarray,
+    T_ptr: np.ndarray,
+    T_col: np.ndarray,
+    T_val: np.ndarray,
+    O_ptr: np.ndarray,
+    O_col: np.ndarray,
+    O_val: np.ndarray,
+    class_of: np.ndarray,
+    pair_of: np.ndarray,
+    pair_target: np.ndarray,
+    step_ptr: np.ndarray,
+    step_col: np.ndarray,
+    step_val: np.ndarray,
+    size: np.ndarray,
+    terminal: np.ndarray,
+) -> np.ndarray:  # pragma: no cover - compiled
+    """One step of every live episode (reward, next state, observation, belief); returns
+    which of them go on (not in a terminal state)."""
+    n_s = R_as.shape[1]
+    width = beliefs.shape[1]
+    nxt = np.zeros(width)
+    keep = np.ones(len(live), dtype=np.bool_)
+    for i in range(len(live)):
+        e = live[i]
+        a = actions[i]
+        s = state[e]
+        returns[e] += weight * R_as[a, s]
+        s2 = _draw(T_ptr, T_col, T_val, a * n_s + s, uniforms[i, 0])
+        o = _draw(O_ptr, O_col, O_val, a * n_s + s2, uniforms[i, 1])
+        x = block[e]
+        p = pair_of[x, a, class_of[a, o]]
+        total = 0.0
+        for t in range(width):
+            nxt[t] = 0.0
+        for j in range(size[x]):
+            w = beliefs[e, j]
+            if w == 0.0:
+                continue
+            for q in range(step_ptr[p, j], step_ptr[p, j + 1]):
+                nxt[step_col[q]] += w * step_val[q]
+                total += w * step_val[q]
+        for t in range(width):
+            beliefs[e, t] = nxt[t] / total
+        block[e] = pair_target[p]
+        state[e] = s2
+        keep[i] = not terminal[s2]
+    return keep
