@@ -173,11 +173,18 @@ def make_rig(
 
 
 class ThreadServer:
-    """Uvicorn serving an app on a loopback port (a free one by default), in a background thread."""
+    """Uvicorn serving an app on a loopback port (a free one by default), in a background thread.
 
-    def __init__(self, app: FastAPI, port: int = 0) -> None:
+    ``send_buffer_bytes`` sets the kernel's send buffer of the connections it accepts (they
+    inherit the listening socket's): a small one makes replies back up after a few kilobytes
+    instead of megabytes, so a test of a client that stops reading needs not flood for long.
+    """
+
+    def __init__(self, app: FastAPI, port: int = 0, send_buffer_bytes: int | None = None) -> None:
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if send_buffer_bytes is not None:
+            self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, send_buffer_bytes)
         self.socket.bind(("127.0.0.1", port))
         self.port = self.socket.getsockname()[1]
         config = uvicorn.Config(app, log_level="warning", ws_max_size=1 << 16, lifespan="on")

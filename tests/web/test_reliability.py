@@ -294,7 +294,7 @@ def test_a_tablet_socket_that_stops_reading_is_closed_by_the_server(
     token = rig.add_student("s1")
     closed: ConnectionClosed | None = None
     with (
-        thread_server(rig.app) as server,
+        thread_server(rig.app, send_buffer_bytes=4096) as server,
         caplog.at_level(logging.WARNING, logger="atpomdp.web.hub"),
     ):
         raw = socket.create_connection(("127.0.0.1", server.port))
@@ -311,4 +311,5 @@ def test_a_tablet_socket_that_stops_reading_is_closed_by_the_server(
             except ConnectionClosed as exc:
                 closed = exc
     assert closed is not None, "the server kept a socket it could not deliver to"
-    assert "closing a stuck tablet socket of student s1" in caplog.text
+    # Given up once: what the session sends it afterwards is dropped, not another close.
+    assert caplog.text.count("closing a stuck tablet socket of student s1") == 1

@@ -326,6 +326,8 @@ class Connection:
         self._closer: asyncio.Task[None] | None = None
 
     def send(self, message: dict[str, Any]) -> None:
+        if self._closer is not None:
+            return  # given up: being closed, nothing more goes out on it
         try:
             self._queue.put_nowait(message)
         except asyncio.QueueFull:
@@ -336,6 +338,9 @@ class Connection:
     def _give_up(self) -> None:
         """Really close a socket the server no longer sends on, so the tablet reconnects (and
         nobody types into a socket that will never answer)."""
+
+        if self._closer is not None:
+            return
 
         async def close() -> None:
             with contextlib.suppress(Exception):

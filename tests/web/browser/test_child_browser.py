@@ -414,3 +414,61 @@ def test_a_tablet_whose_answer_gets_no_reply_keeps_input_off_and_reconnects(
         answerable(page)
         assert len(sockets) == 2
     assert [e.type for e in attempts(rig, "p11")] == [EventType.ATTEMPT_WRONG]
+
+
+def test_a_tablet_that_hears_nothing_for_a_minute_reopens_its_socket(
+    make_rig, sqlite_db_url, thread_server, page: Page
+) -> None:
+    """Idle between inputs, the tablet pings every 25 s. While the pongs come back it keeps its
+    socket however long the quiet lasts; once nothing at all arrives on it (not even a pong) for
+    over its 60-s silence limit, it gives the socket up and opens a new one, and carries on
+    from the server's state (run on the browser's own clock, fast-forwarded a ping at a time)."""
+    rig = make_rig(sqlite_db_url, **FAST_CAPTIONS)
+    token = rig.add_student("p12")
+    sockets: list[Any] = []
+    pongs: list[int] = []  # the socket number of each pong the tablet was given
+    silent = {"first": False}
+
+    def relay(route: Any) -> None:
+        server = route.connect_to_server()
+        number = len(sockets)
+        sockets.append(route)
+
+        def downstream(message: str | bytes) -> None:
+            if number == 0 and silent["first"]:
+                return  # the first socket goes silent: nothing reaches the tablet
+            if '"pong"' in str(message):
+                pongs.append(number)
+            route.send(message)
+
+        server.on_message(downstream)
+
+    def ping_interval_passes(expected_pongs: int) -> None:
+        page.clock.fast_forward(25_000)
+        for _ in range(200):  # the pong travels over the real socket
+            if len(pongs) >= expected_pongs:
+                return
+            page.wait_for_timeout(25)
+
+    page.clock.install()
+    page.route_web_socket(re.compile(r".*/ws/tablet/.*"), relay)
+    with thread_server(rig.app) as server:
+        page.goto(f"{server.url}/tablet/{token}")
+        page.locator("#start-button").click()
+        answerable(page)
+        for n in range(1, 5):  # 100 s of quiet, every ping answered: the socket is kept
+            ping_interval_passes(n)
+        assert pongs == [0, 0, 0, 0] and len(sockets) == 1
+        silent["first"] = True
+        ping_interval_passes(5)
+        ping_interval_passes(5)  # 50 s since the last pong: not yet given up
+        assert len(sockets) == 1 and pongs == [0, 0, 0, 0]
+        ping_interval_passes(5)  # 75 s of silence: over the limit
+        for _ in range(400):
+            if len(sockets) == 2:
+                break
+            page.wait_for_timeout(25)
+        assert len(sockets) == 2
+        answerable(page)
+        expect(page.locator("#attempt-info")).to_have_text("Try 1 of 3")  # the server's word
+    assert attempts(rig, "p12") == []
