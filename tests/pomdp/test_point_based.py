@@ -231,3 +231,15 @@ def test_dominance_kernel_agrees_with_reference(seed: int, n_states: int, n: int
     for i, row in enumerate(kept):
         others = np.delete(kept, i, axis=0)
         assert not np.any(np.all(others >= row, axis=1))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 6), st.integers(1, 40))
+def test_sorted_dominance_kernel_keeps_the_same_rows_as_the_reference(
+    seed: int, n_states: int, n: int
+) -> None:
+    from atpomdp.pomdp.solvers.exact import pointwise_undominated
+
+    rng = np.random.default_rng(seed)
+    vectors = rng.integers(-3, 3, (n, n_states)).astype(float)  # small integers: ties and copies
+    assert kernels.undominated_rows(vectors).tolist() == pointwise_undominated(vectors).tolist()

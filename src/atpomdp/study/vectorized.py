@@ -41,7 +41,6 @@ import pyarrow as pa
 from atpomdp.domain.model import A0R, A1, A2, NEXT_ATTEMPT_AFTER_WRONG, StateLayout
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy
-from atpomdp.pomdp.solvers.exact import pointwise_undominated
 from atpomdp.study.design import (
     StudentOutcome,
     StudyContext,
@@ -68,6 +67,8 @@ from atpomdp.tutoring.events import EventType
 #: Children per block; each block has its own random stream.
 BLOCK_SIZE = 2048
 _SPEED_LABELS = ("slow", "med", "fast")
+#: Beliefs per product in :meth:`LookaheadTable.values`.
+_LOOKAHEAD_ROWS = 64
 
 
 # --------------------------------------------------------------------------- the POMDP policy
@@ -78,10 +79,13 @@ class LookaheadTable:
     A belief before attempt 2 (3) lies on the 2K states of attempt component A1 (A2); after
     one step it lies on the A0r states (a right answer) or on the next-after-wrong states.
     So ``Q(b, a) = R_as[a] @ b + discount * sum_o max_i alpha_i . (b T_a O_a,o)`` needs only
-    the alpha vectors restricted to those faces, with dominated restrictions dropped (which
-    leaves every maximum unchanged). ``gain[c]`` lists one array per ``(a, o)`` in that order,
-    shape (2K, n_vectors): ``TO[a, o][face_c, face'] @ alphas[:, face'].T`` (one block at a
-    time keeps the products in cache).
+    the alpha vectors restricted to those faces, with dominated restrictions dropped, and then
+    the columns of each product dominated componentwise dropped again (about half of them):
+    neither changes a maximum. ``gain[c]`` lists one array per ``(a, o)`` in that order,
+    shape (2K, n_kept): the kept columns of ``TO[a, o][face_c, face'] @ alphas[:, face'].T``.
+    :meth:`values` takes :data:`_LOOKAHEAD_ROWS` beliefs at a time, so each product and its
+    maximum stay in cache (the products are memory-bound otherwise), and a belief's values do
+    not depend on the others in the batch.
     """
 
     attempt_kinds: tuple[int, ...]
@@ -100,6 +104,14 @@ class LookaheadTable:
         layout: StateLayout,
         correct_observations: int,
     ) -> LookaheadTable:
+        # numba, for pruning thousands of vectors (imported here: only the process that builds
+        # the table needs it, not the workers it is sent to).
+        from atpomdp.pomdp.solvers.kernels import undominated_rows
+
+        def kept(vectors: np.ndarray) -> np.ndarray:
+            """The rows of ``vectors`` (N, d) that no other row dominates componentwise."""
+            return vectors[undominated_rows(vectors)]
+
         policy.check_model(model)
         TO = model.TO  # (A, O, S, S')
         n_a, n_o = model.n_actions, model.n_observations
@@ -113,10 +125,9 @@ class LookaheadTable:
                     target = A0R if o < correct_observations else NEXT_ATTEMPT_AFTER_WRONG[kind]
                     to_face = layout.attempt_states(target)
                     if target not in restricted:
-                        on_face = policy.alphas[:, to_face]
-                        restricted[target] = on_face[pointwise_undominated(on_face)]
+                        restricted[target] = kept(policy.alphas[:, to_face])
                     step = TO[a, o][np.ix_(face, to_face)]  # (2K, 2K)
-                    blocks.append(np.ascontiguousarray(step @ restricted[target].T))
+                    blocks.append(np.ascontiguousarray(kept(restricted[target] @ step.T).T))
             faces[kind] = face
             reward[kind] = np.ascontiguousarray(model.R_as[:, face].T)
             gain[kind] = blocks
@@ -126,8 +137,10 @@ class LookaheadTable:
         """Lookahead values, shape (n, A), for beliefs (n, S) on ``attempt_kind``."""
         on_face = belief[:, self.faces[attempt_kind]]  # (n, 2K)
         best = np.empty((on_face.shape[0], len(self.gain[attempt_kind])))  # (n, A*O)
-        for i, block in enumerate(self.gain[attempt_kind]):
-            np.max(on_face @ block, axis=1, out=best[:, i])
+        for start in range(0, on_face.shape[0], _LOOKAHEAD_ROWS):
+            rows = on_face[start : start + _LOOKAHEAD_ROWS]
+            for i, block in enumerate(self.gain[attempt_kind]):
+                np.max(rows @ block, axis=1, out=best[start : start + _LOOKAHEAD_ROWS, i])
         future = best.reshape(-1, self.n_actions, self.n_observations).sum(axis=2)
         return on_face @ self.reward[attempt_kind] + self.discount * future
 
@@ -657,9 +670,12 @@ def run_vectorized(
         ):
             futures = {pool.submit(_run_block, job): i for i, job in enumerate(jobs)}
             for future in as_completed(futures):
-                waiting[futures[future]] = future.result()
+                # Popped, so a released block's table is not kept alive by its future.
+                i = futures.pop(future)
+                waiting[i] = future.result()
+                del future
                 release()
-                advance(len(jobs[futures[future]][0]))
+                advance(len(jobs[i][0]))
     return outcomes, tables
 
 

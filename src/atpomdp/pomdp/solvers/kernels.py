@@ -31,6 +31,46 @@ def undominated(alpha: np.ndarray, n: int, size: int) -> np.ndarray:  # pragma: 
     return keep
 
 
+@njit(cache=True, nogil=True)
+def _undominated_in_order(
+    vectors: np.ndarray, order: np.ndarray
+) -> np.ndarray:  # pragma: no cover - compiled
+    keep = np.zeros(vectors.shape[0], dtype=np.bool_)
+    kept = np.empty(vectors.shape[0], dtype=np.int64)
+    n_kept = 0
+    for j in order:
+        beaten = False
+        for i in range(n_kept):
+            k = kept[i]
+            at_least = True
+            for s in range(vectors.shape[1]):
+                if vectors[k, s] < vectors[j, s]:
+                    at_least = False
+                    break
+            if at_least:
+                beaten = True
+                break
+        if not beaten:
+            keep[j] = True
+            kept[n_kept] = j
+            n_kept += 1
+    return keep
+
+
+def undominated_rows(vectors: np.ndarray) -> np.ndarray:
+    """Indices (ascending) of the rows of ``vectors`` (N, d) that no other row dominates
+    componentwise, the first of identical rows kept: the same rows as
+    :func:`atpomdp.pomdp.solvers.exact.pointwise_undominated`, for thousands of rows.
+
+    Rows are visited by decreasing sum (a row that dominates another has a larger sum, or is
+    its copy and comes first in the stable order), each against the rows kept so far only
+    (dominance is transitive), so the work is about the kept rows times all rows.
+    """
+    vectors = np.ascontiguousarray(vectors, dtype=np.float64)
+    order = np.argsort(-vectors.sum(axis=1), kind="stable")
+    return np.flatnonzero(_undominated_in_order(vectors, order))
+
+
 def sawtooth_reference(
     points: np.ndarray, delta: np.ndarray, corner: np.ndarray, beliefs: np.ndarray
 ) -> np.ndarray:
