@@ -152,13 +152,18 @@ def test_bad_settings_are_refused() -> None:
         PointBasedSolver(target_gap=0).solve(load_problem("tiger"))
 
 
-def _run(search, model, trials: int) -> list[tuple[float, float]]:
+def _run(search, model, trials: int) -> list[tuple[float, float, int]]:
+    """Bounds at b0 and backups done after each trial and each sweep (every third trial is
+    followed by a sweep over the collected beliefs, newest first)."""
     out = []
     for k in range(trials):
         lower, upper = search.bounds(model.b0)
         search.trial(model.b0, max(1e-4, 0.9 * (upper - lower)), 60, follow_lower=k % 2 == 1)
-        search.maintain()
-        out.append(search.bounds(model.b0))
+        search.maintain(model.b0)
+        out.append((*search.bounds(model.b0), 0))
+        if k % 3 == 2:
+            done = search.sweep(np.arange(search.beliefs.n)[::-1])
+            out.append((*search.bounds(model.b0), done))
     return out
 
 
@@ -178,6 +183,8 @@ def test_compiled_search_agrees_with_reference(seed: int) -> None:
     )
     ref, comp = _run(reference, model, 40), _run(compiled, model, 40)
     np.testing.assert_allclose(np.array(comp), np.array(ref), rtol=0, atol=1e-9)
+    assert sum(done for *_, done in ref) > 0  # the sweeps did back up
+    assert compiled.beliefs.n == reference.beliefs.n
     assert compiled.n_vectors == reference.n_vectors and compiled.n_points == reference.n_points
     alphas_r, actions_r = reference.policy_vectors()
     alphas_c, actions_c = compiled.policy_vectors()
@@ -212,25 +219,6 @@ def test_tiger_golden_value_from_exact_vi_agrees_with_point_based() -> None:
     assert pb["lower_bound"] <= exact["upper_bound"] + 1e-9
     assert exact["lower_bound"] <= pb["upper_bound"] + 1e-9
     assert pb["lower_bound"] == pytest.approx(exact["lower_bound"], abs=2e-6)
-
-
-@settings(max_examples=60, deadline=None)
-@given(st.integers(0, 10_000), st.integers(1, 6), st.integers(1, 30))
-def test_dominance_kernel_agrees_with_reference(seed: int, n_states: int, n: int) -> None:
-    from atpomdp.pomdp.solvers.bounds import undominated
-
-    rng = np.random.default_rng(seed)
-    alphas = rng.integers(-3, 3, (n, n_states)).astype(float)  # small integers: ties and copies
-    padded = np.hstack([alphas, rng.normal(size=(n, 2))])  # entries past the block size are ignored
-    keep = undominated(alphas)
-    np.testing.assert_array_equal(kernels.undominated(padded, n, n_states), keep)
-    kept = alphas[keep]
-    # what is dropped is dominated by something kept, and nothing kept dominates another kept
-    for row in alphas[~keep]:
-        assert np.any(np.all(kept >= row, axis=1))
-    for i, row in enumerate(kept):
-        others = np.delete(kept, i, axis=0)
-        assert not np.any(np.all(others >= row, axis=1))
 
 
 @settings(max_examples=60, deadline=None)

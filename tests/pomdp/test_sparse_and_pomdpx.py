@@ -121,7 +121,7 @@ def _bounds_after_trials(model: object, trials: int = 30) -> list[tuple[float, f
     for k in range(trials):
         lower, upper = search.bounds(b0)
         search.trial(b0, max(1e-4, 0.9 * (upper - lower)), 60, follow_lower=k % 2 == 1)
-        search.maintain()
+        search.maintain(b0)
         out.append(search.bounds(b0))
     return out
 

@@ -49,36 +49,12 @@ class LowerBound:
         self._actions[self.n] = action
         self.n += 1
 
-    def prune(self) -> None:
-        """Drop the vectors another vector dominates entry by entry (see :func:`undominated`)."""
-        if self.n <= 1:
-            return
-        winners = np.flatnonzero(undominated(self.alphas))
-        keep_alphas = self.alphas[winners].copy()
-        keep_actions = self.actions[winners].copy()
-        self.n = len(winners)
-        self._alphas[: self.n] = keep_alphas
-        self._actions[: self.n] = keep_actions
-
-
-def undominated(alphas: np.ndarray) -> np.ndarray:
-    """Which rows of ``alphas`` (n, S) no other row dominates entry by entry (of equal rows,
-    the first is kept), shape (n,) bool.
-
-    Only such pruning keeps the max-vector policy's value at least the bound at every belief:
-    each vector was backed up from the best vectors of its successors, and after dropping
-    dominated ones the best value at every successor belief is unchanged. (Dropping vectors
-    that are not best at some sampled beliefs would not keep that guarantee.)
-    """
-    n = len(alphas)
-    keep = np.ones(n, dtype=bool)
-    for j in range(n):
-        at_least = np.all(alphas >= alphas[j], axis=1)
-        strictly = np.any(alphas > alphas[j], axis=1)
-        at_least[j] = False
-        dominating = at_least & (strictly | (np.arange(n) < j))
-        keep[j] = not dominating.any()
-    return keep
+    def compact(self, keep: np.ndarray) -> None:
+        """Keep the vectors of mask ``keep`` (n,), in order."""
+        rows = np.flatnonzero(keep)
+        self._alphas[: len(rows)] = self._alphas[rows]
+        self._actions[: len(rows)] = self._actions[rows]
+        self.n = len(rows)
 
 
 class UpperBound:
@@ -185,3 +161,26 @@ class UpperBound:
         for name in _POINT_ARRAYS:
             array = getattr(self, name)
             setattr(self, name, np.concatenate([array, np.empty_like(array)]))
+
+
+def supported(
+    alphas: list[np.ndarray], beliefs: list[np.ndarray], n_fixed: int
+) -> list[np.ndarray]:
+    """Which vectors of each block to keep (SARSOP's pruning): the first ``n_fixed`` (the
+    initial policies' values) and those best at one of the block's ``beliefs``; one bool
+    mask (n_x,) per block x, for ``alphas[x]`` (n_x, S_x) and ``beliefs[x]`` (K_x, S_x).
+
+    The bound at those beliefs is unchanged, and each kept vector is still the value of a
+    plan, so the bound stays below V* everywhere. What it gives up is the guarantee that the
+    max-vector policy achieves the bound at beliefs far from the collected ones (a kept
+    vector's plan may continue with a dropped one); the solver benchmark checks by Monte
+    Carlo that the returned policy achieves the bound at b0.
+    """
+    keep = []
+    for a, b in zip(alphas, beliefs):
+        mask = np.zeros(len(a), dtype=bool)
+        mask[: min(n_fixed, len(a))] = True
+        if len(a) and len(b):
+            mask[np.unique((b @ a.T).argmax(axis=1))] = True
+        keep.append(mask)
+    return keep

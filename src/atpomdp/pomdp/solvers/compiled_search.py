@@ -21,13 +21,15 @@ grows the arrays between trials (a skipped addition loses nothing but tightness)
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
 from numba import njit
 
-from atpomdp.pomdp.solvers.kernels import sawtooth, step_bounds, undominated
+from atpomdp.pomdp.solvers.belief_set import BeliefSet
+from atpomdp.pomdp.solvers.bounds import supported
+from atpomdp.pomdp.solvers.kernels import sawtooth, step_bounds
 from atpomdp.pomdp.solvers.kernels import sawtooth_value as _upper_value
 from atpomdp.pomdp.solvers.structure import BlockedModel
 from atpomdp.pomdp.sparse import SparsePOMDP
@@ -98,6 +100,7 @@ class CompiledSearch:
         self.alpha = np.zeros((nb, cap, width))
         self.alpha_action = np.zeros((nb, cap), dtype=np.int64)
         self.n_alpha = np.full(nb, k, dtype=np.int64)
+        self.n_initial = k
         for x, xs in enumerate(blocks.states):
             self.alpha[x, :k, : len(xs)] = initial_alphas[:, xs]
             self.alpha_action[x, :k] = initial_actions[:, x]
@@ -110,9 +113,10 @@ class CompiledSearch:
         self.point_value = np.zeros((nb, capacity))
         self.delta = np.zeros((nb, capacity))
         self.n_point = np.zeros(nb, dtype=np.int64)
-        self._pruned_at = (self.n_alpha.copy(), np.ones_like(self.n_point))
+        self._pruned_at = (self.n_vectors, np.ones_like(self.n_point))
         self.path_block = np.zeros(1, dtype=np.int64)
         self.path_belief = np.zeros((1, width))
+        self.beliefs = BeliefSet(width)
 
     # ------------------------------------------------------------------ capacity
     def reserve(self, extra: int) -> None:
@@ -159,13 +163,14 @@ class CompiledSearch:
     def n_points(self) -> int:
         return int(self.n_point.sum())
 
-    def maintain(self) -> None:
-        """Prune a block's bounds once they have doubled since its last pruning."""
+    def maintain(self, b0: np.ndarray) -> None:
+        """Prune the lower bound once it has doubled since its last pruning (see
+        :meth:`prune_lower`), and a block's points once they have."""
         lower_at, upper_at = self._pruned_at
+        if self.n_vectors > 2 * lower_at + 64:
+            self.prune_lower(b0)
+            self._pruned_at = (self.n_vectors, upper_at)
         for x in range(self.blocks.n_blocks):
-            if self.n_alpha[x] > 2 * lower_at[x] + 64:
-                self.prune_lower(x)
-                lower_at[x] = self.n_alpha[x]
             if self.n_point[x] > 2 * upper_at[x] + 256:
                 self.prune_upper(x)
                 upper_at[x] = self.n_point[x]
@@ -178,20 +183,41 @@ class CompiledSearch:
     def trial(
         self, belief: np.ndarray, epsilon: float, max_depth: int, follow_lower: bool = False
     ) -> int:
+        """One trial from ``belief`` (see :meth:`ReferenceSearch.trial`); its beliefs join
+        :attr:`beliefs`. Returns the path's length."""
         self.reserve(min(max_depth + 2, 64))
         if self.path_block.shape[0] < max_depth + 2:
             self.path_block = np.zeros(max_depth + 2, dtype=np.int64)
             self.path_belief = np.zeros((max_depth + 2, self.width))
         x, b = self.split(belief)
-        return int(_trial(x, b, epsilon, max_depth, follow_lower, self.gamma, self._arrays()))
+        length = int(_trial(self.arrays(), x, b, epsilon, max_depth, follow_lower, self.gamma))
+        for i in range(length):
+            self.beliefs.add(int(self.path_block[i]), self.path_belief[i])
+        return length
+
+    def sweep(self, order: np.ndarray) -> int:
+        """Lower-bound backups at ``beliefs`` ``order`` (indices), skipping those already
+        improved since the sweep began (see :meth:`ReferenceSearch.sweep`); returns how many
+        were backed up."""
+        self.reserve(len(order))
+        return int(
+            _sweep(
+                self.arrays(),
+                self.beliefs.block,
+                self.beliefs.point,
+                np.asarray(order, dtype=np.int64),
+                self.gamma,
+            )
+        )
 
     def backup(self, belief: np.ndarray) -> None:
         self.reserve(2)
         x, b = self.split(belief)
-        _backup(x, b, self.gamma, self._arrays())
+        _backup(self.arrays(), x, b, self.gamma, True)
 
-    def _arrays(self) -> tuple[Any, ...]:
-        return (
+    def arrays(self) -> SearchArrays:
+        """The kernels' view of the search's current arrays."""
+        return SearchArrays(
             self.rewards,
             self.pair_lo,
             self.pair_hi,
@@ -238,7 +264,7 @@ class CompiledSearch:
             for c, group in enumerate(groups):
                 class_of[a, group] = c
         returns: np.ndarray = _simulate(
-            self._arrays(),
+            self.arrays(),
             self.gamma,
             T.indptr.astype(np.int64),
             T.indices.astype(np.int64),
@@ -261,21 +287,24 @@ class CompiledSearch:
 
     # ------------------------------------------------------------------ pruning (Python)
     def finalize(self, b0: np.ndarray) -> None:
-        """Drop every block's dominated vectors."""
-        for x in range(self.blocks.n_blocks):
-            self.prune_lower(x)
+        """Keep only the vectors the policy needs (see :meth:`prune_lower`)."""
+        self.prune_lower(b0)
 
-    def prune_lower(self, x: int) -> None:
-        """Drop block x's vectors that another one dominates entry by entry."""
-        n = int(self.n_alpha[x])
-        if n <= 1:
-            return
-        winners = np.flatnonzero(undominated(self.alpha[x], n, int(self.size[x])))
-        keep_a = self.alpha[x, winners].copy()
-        keep_act = self.alpha_action[x, winners].copy()
-        self.n_alpha[x] = len(winners)
-        self.alpha[x, : len(winners)] = keep_a
-        self.alpha_action[x, : len(winners)] = keep_act
+    def prune_lower(self, b0: np.ndarray) -> None:
+        """Keep the vectors best at b0 or at a collected belief
+        (:func:`~atpomdp.pomdp.solvers.bounds.supported`)."""
+        x0, start = self.split(b0)
+        alphas, beliefs = [], []
+        for x in range(self.blocks.n_blocks):
+            n, size = int(self.n_alpha[x]), int(self.size[x])
+            alphas.append(self.alpha[x, :n, :size])
+            at = self.beliefs.point[self.beliefs.block == x, :size]
+            beliefs.append(np.vstack([at, start[None, :size]]) if x == x0 else at)
+        for x, mask in enumerate(supported(alphas, beliefs, self.n_initial)):
+            rows = np.flatnonzero(mask)
+            self.alpha[x, : len(rows)] = self.alpha[x, rows]
+            self.alpha_action[x, : len(rows)] = self.alpha_action[x, rows]
+            self.n_alpha[x] = len(rows)
 
     def prune_upper(self, x: int) -> None:
         """Drop block x's points that the others already imply."""
@@ -367,82 +396,99 @@ def _implied_points(
     return keep
 
 
+class SearchArrays(NamedTuple):
+    """The arrays the compiled kernels share (see the module notes for each one's meaning);
+    rebuilt by :meth:`CompiledSearch.arrays` after any of them grows."""
+
+    rewards: np.ndarray  # (blocks, A, width)
+    pair_lo: np.ndarray  # (blocks,)
+    pair_hi: np.ndarray  # (blocks,)
+    pair_action: np.ndarray  # (pairs,)
+    pair_target: np.ndarray  # (pairs,)
+    step_ptr: np.ndarray  # (pairs, width + 1)
+    step_col: np.ndarray  # (nonzeros,)
+    step_val: np.ndarray  # (nonzeros,)
+    alpha: np.ndarray  # (blocks, capacity, width)
+    alpha_action: np.ndarray  # (blocks, capacity)
+    n_alpha: np.ndarray  # (blocks,)
+    corner: np.ndarray  # (blocks, width)
+    support_index: np.ndarray  # (blocks, capacity, width)
+    support_value: np.ndarray  # (blocks, capacity, width)
+    support_size: np.ndarray  # (blocks, capacity)
+    point_value: np.ndarray  # (blocks, capacity)
+    delta: np.ndarray  # (blocks, capacity)
+    n_point: np.ndarray  # (blocks,)
+    scratch: np.ndarray  # (max pairs, width) successor beliefs of the last expansion
+    support: np.ndarray  # (max pairs, width) their supports, n_support[k] entries each
+    n_support: np.ndarray  # (max pairs,)
+    mark: np.ndarray  # (width + 1,) stamps for listing supports; the last entry is the stamp
+    path_block: np.ndarray  # (max depth + 2,) the last trial's blocks
+    path_belief: np.ndarray  # (max depth + 2, width) and beliefs
+    n_actions: int
+
+
+@njit(cache=True, nogil=True)
+def _successor(m: SearchArrays, p: int, k: int, b: np.ndarray) -> int:  # pragma: no cover
+    """b @ step_p, unnormalised, into ``scratch[k]`` (dense) with its support listed in
+    ``support[k, :n]`` (the previous content of that row is cleared first); returns n."""
+    scratch, support, count, mark = m.scratch, m.support, m.n_support, m.mark
+    width = b.shape[0]
+    for j in range(count[k]):
+        scratch[k, support[k, j]] = 0.0
+    n = 0
+    mark[width] += 1
+    stamp = mark[width]
+    for s in range(width):
+        w = b[s]
+        if w == 0.0:
+            continue
+        for q in range(m.step_ptr[p, s], m.step_ptr[p, s + 1]):
+            t = m.step_col[q]
+            if mark[t] != stamp:
+                mark[t] = stamp
+                support[k, n] = t
+                n += 1
+            scratch[k, t] += w * m.step_val[q]
+    count[k] = n
+    return n
+
+
 @njit(cache=True, nogil=True)
 def _expand(
+    m: SearchArrays,
     x: int,
     b: np.ndarray,
     gamma: float,
-    arrays: tuple[Any, ...],
+    with_upper: bool,
     upper_out: np.ndarray,
     lower_out: np.ndarray,
     prob_out: np.ndarray,
     best_out: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
     """Lower and upper Q(b, a); per pair of block x: probability, successor belief (in the
-    scratch array), its lower value and best vector, and (for candidate actions) upper value."""
-    (
-        rewards,
-        pair_lo,
-        pair_hi,
-        pair_action,
-        pair_target,
-        step_ptr,
-        step_col,
-        step_val,
-        alpha,
-        alpha_action,
-        n_alpha,
-        corner,
-        support_index,
-        support_value,
-        support_size,
-        point_value,
-        delta,
-        n_point,
-        scratch,
-        support,
-        count,
-        mark,
-        path_block,
-        path_belief,
-        n_actions,
-    ) = arrays
+    scratch array), its lower value and best vector, and (for candidate actions, and only
+    ``with_upper``) upper value. Without ``with_upper`` the upper Q-values are the linear
+    (corner) bounds alone."""
+    alpha, n_alpha, corner, scratch, support = m.alpha, m.n_alpha, m.corner, m.scratch, m.support
     width = b.shape[0]
-    immediate = np.zeros(n_actions)
-    for a in range(n_actions):
+    immediate = np.zeros(m.n_actions)
+    for a in range(m.n_actions):
         r = 0.0
         for s in range(width):
-            r += rewards[x, a, s] * b[s]
+            r += m.rewards[x, a, s] * b[s]
         immediate[a] = r
     q_lower = immediate.copy()
     q_base = immediate.copy()
-    lo, hi = pair_lo[x], pair_hi[x]
+    lo, hi = m.pair_lo[x], m.pair_hi[x]
     for p in range(lo, hi):
         k = p - lo
-        y = pair_target[p]
-        # successor g = b @ step_p, kept dense in scratch[k] with its support listed
-        for j in range(count[k]):
-            scratch[k, support[k, j]] = 0.0
-        n = 0
-        mark[width] += 1  # the last entry is the stamp: mark[t] == stamp when t is listed
-        stamp = mark[width]
-        for s in range(width):
-            w = b[s]
-            if w == 0.0:
-                continue
-            for q in range(step_ptr[p, s], step_ptr[p, s + 1]):
-                t = step_col[q]
-                if mark[t] != stamp:
-                    mark[t] = stamp
-                    support[k, n] = t
-                    n += 1
-                scratch[k, t] += w * step_val[q]
-        count[k] = n
+        y = m.pair_target[p]
+        n = _successor(m, p, k, b)
         total = 0.0
         for j in range(n):
             total += scratch[k, support[k, j]]
         prob_out[k] = total
-        a = pair_action[p]
+        a = m.pair_action[p]
         if total > 0.0:
             best = -np.inf
             arg = 0
@@ -467,27 +513,29 @@ def _expand(
         else:
             lower_out[k] = -np.inf
             best_out[k] = 0
+        upper_out[k] = np.nan
+    if not with_upper:
+        return q_lower, q_base
     top = -np.inf
-    for a in range(n_actions):
+    for a in range(m.n_actions):
         top = max(top, q_lower[a])
     # an action whose linear (corner) bound is below the best lower Q-value cannot be optimal:
     # its linear bound stands; the others get the sawtooth at their successors
     q_upper = q_base.copy()
-    for a in range(n_actions):
+    for a in range(m.n_actions):
         if q_base[a] >= top:
             q_upper[a] = immediate[a]
     for p in range(lo, hi):
         k = p - lo
-        a = pair_action[p]
-        upper_out[k] = np.nan
+        a = m.pair_action[p]
         if q_base[a] >= top and prob_out[k] > 0.0:
-            y = pair_target[p]
+            y = m.pair_target[p]
             u = _upper_value(
-                support_index[y],
-                support_value[y],
-                support_size[y],
-                delta[y],
-                n_point[y],
+                m.support_index[y],
+                m.support_value[y],
+                m.support_size[y],
+                m.delta[y],
+                m.n_point[y],
                 corner[y],
                 scratch[k],
             )
@@ -497,142 +545,139 @@ def _expand(
 
 
 @njit(cache=True, nogil=True)
+def _add_upper(m: SearchArrays, x: int, b: np.ndarray, value: float) -> None:  # pragma: no cover
+    """Record V* <= value at (x, b) where that is below the current sawtooth: a new point, or
+    the corner itself for a belief on one state."""
+    corner, support_index, support_value = m.corner, m.support_index, m.support_value
+    width = b.shape[0]
+    current = _upper_value(
+        support_index[x],
+        support_value[x],
+        m.support_size[x],
+        m.delta[x],
+        m.n_point[x],
+        corner[x],
+        b,
+    )
+    if value >= current - _TOL:
+        return
+    k = 0
+    last = 0
+    for s in range(width):
+        if b[s] > 0.0:
+            k += 1
+            last = s
+    if k == 1:
+        corner[x, last] = min(corner[x, last], value)
+        for i in range(m.n_point[x]):
+            base = 0.0
+            for j in range(m.support_size[x, i]):
+                base += support_value[x, i, j] * corner[x, support_index[x, i, j]]
+            m.delta[x, i] = min(m.point_value[x, i] - base, 0.0)
+    elif m.n_point[x] < support_index.shape[1]:
+        i = m.n_point[x]
+        base = 0.0
+        j = 0
+        for s in range(width):
+            base += b[s] * corner[x, s]
+            if b[s] > 0.0:
+                support_index[x, i, j] = s
+                support_value[x, i, j] = b[s]
+                j += 1
+        m.support_size[x, i] = j
+        m.point_value[x, i] = value
+        m.delta[x, i] = min(value - base, 0.0)
+        m.n_point[x] = i + 1
+
+
+@njit(cache=True, nogil=True)
+def _add_lower(
+    m: SearchArrays, x: int, b: np.ndarray, gamma: float, q_lower: np.ndarray, best_out: np.ndarray
+) -> bool:  # pragma: no cover
+    """Add the backed-up vector of the best lower Q-value (each successor's best vector in
+    ``best_out``) if it improves the lower bound at b; returns whether it was added."""
+    alpha = m.alpha
+    width = b.shape[0]
+    a_best = 0
+    for a in range(m.n_actions):
+        if q_lower[a] > q_lower[a_best]:
+            a_best = a
+    i = m.n_alpha[x]
+    if q_lower[a_best] <= _lower_value(alpha[x], i, b) + _TOL or i >= alpha.shape[1]:
+        return False
+    for s in range(width):
+        alpha[x, i, s] = m.rewards[x, a_best, s]
+    lo = m.pair_lo[x]
+    for p in range(lo, m.pair_hi[x]):
+        if m.pair_action[p] != a_best:
+            continue
+        y = m.pair_target[p]
+        j = best_out[p - lo]
+        for s in range(width):
+            acc = 0.0
+            for q in range(m.step_ptr[p, s], m.step_ptr[p, s + 1]):
+                acc += m.step_val[q] * alpha[y, j, m.step_col[q]]
+            alpha[x, i, s] += gamma * acc
+    m.alpha_action[x, i] = a_best
+    m.n_alpha[x] = i + 1
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _backup(
-    x: int, b: np.ndarray, gamma: float, arrays: tuple[Any, ...]
-) -> None:  # pragma: no cover - compiled
-    (
-        rewards,
-        pair_lo,
-        pair_hi,
-        pair_action,
-        pair_target,
-        step_ptr,
-        step_col,
-        step_val,
-        alpha,
-        alpha_action,
-        n_alpha,
-        corner,
-        support_index,
-        support_value,
-        support_size,
-        point_value,
-        delta,
-        n_point,
-        scratch,
-        support,
-        count,
-        mark,
-        path_block,
-        path_belief,
-        n_actions,
-    ) = arrays
-    n_pairs = pair_hi[x] - pair_lo[x]
+    m: SearchArrays, x: int, b: np.ndarray, gamma: float, with_upper: bool
+) -> bool:  # pragma: no cover - compiled
+    """Bellman backup at (x, b): the lower bound always, the upper one ``with_upper``;
+    returns whether a vector was added."""
+    n_pairs = m.pair_hi[x] - m.pair_lo[x]
     upper_out = np.empty(n_pairs)
     lower_out = np.empty(n_pairs)
     prob_out = np.empty(n_pairs)
     best_out = np.empty(n_pairs, dtype=np.int64)
-    q_lower, q_upper = _expand(x, b, gamma, arrays, upper_out, lower_out, prob_out, best_out)
-    width = b.shape[0]
-    # upper bound: a new point (or corner) where the backed-up value is lower
-    value = -np.inf
-    for a in range(n_actions):
-        value = max(value, q_upper[a])
-    current = _upper_value(
-        support_index[x], support_value[x], support_size[x], delta[x], n_point[x], corner[x], b
-    )
-    if value < current - _TOL:
-        k = 0
-        last = 0
-        for s in range(width):
-            if b[s] > 0.0:
-                k += 1
-                last = s
-        if k == 1:
-            corner[x, last] = min(corner[x, last], value)
-            for i in range(n_point[x]):
-                base = 0.0
-                for j in range(support_size[x, i]):
-                    base += support_value[x, i, j] * corner[x, support_index[x, i, j]]
-                delta[x, i] = min(point_value[x, i] - base, 0.0)
-        elif n_point[x] < support_index.shape[1]:
-            i = n_point[x]
-            base = 0.0
-            j = 0
-            for s in range(width):
-                base += b[s] * corner[x, s]
-                if b[s] > 0.0:
-                    support_index[x, i, j] = s
-                    support_value[x, i, j] = b[s]
-                    j += 1
-            support_size[x, i] = j
-            point_value[x, i] = value
-            delta[x, i] = min(value - base, 0.0)
-            n_point[x] = i + 1
-    # lower bound: the backed-up vector of the best action, if it improves at b
-    a_best = 0
-    for a in range(n_actions):
-        if q_lower[a] > q_lower[a_best]:
-            a_best = a
-    if (
-        q_lower[a_best] > _lower_value(alpha[x], n_alpha[x], b) + _TOL
-        and n_alpha[x] < alpha.shape[1]
-    ):
-        i = n_alpha[x]
-        for s in range(width):
-            alpha[x, i, s] = rewards[x, a_best, s]
-        lo = pair_lo[x]
-        for p in range(lo, pair_hi[x]):
-            if pair_action[p] != a_best:
-                continue
-            y = pair_target[p]
-            j = best_out[p - lo]
-            for s in range(width):
-                acc = 0.0
-                for q in range(step_ptr[p, s], step_ptr[p, s + 1]):
-                    acc += step_val[q] * alpha[y, j, step_col[q]]
-                alpha[x, i, s] += gamma * acc
-        alpha_action[x, i] = a_best
-        n_alpha[x] = i + 1
+    q_lower, q_upper = _expand(m, x, b, gamma, with_upper, upper_out, lower_out, prob_out, best_out)
+    if with_upper:
+        _add_upper(m, x, b, q_upper.max())
+    return _add_lower(m, x, b, gamma, q_lower, best_out)
+
+
+@njit(cache=True, nogil=True)
+def _sweep(
+    m: SearchArrays,
+    belief_block: np.ndarray,
+    belief_point: np.ndarray,
+    order: np.ndarray,
+    gamma: float,
+) -> int:  # pragma: no cover - compiled
+    """Perseus-style lower-bound backups at the beliefs ``order`` lists, in that order: a
+    belief whose lower value has already risen since the sweep began (a vector backed up at
+    another belief improved it) is skipped. Returns the number of backups done."""
+    start = np.empty(order.shape[0])
+    for k in range(order.shape[0]):
+        i = order[k]
+        x = belief_block[i]
+        start[k] = _lower_value(m.alpha[x], m.n_alpha[x], belief_point[i])
+    done = 0
+    for k in range(order.shape[0]):
+        i = order[k]
+        x = belief_block[i]
+        if _lower_value(m.alpha[x], m.n_alpha[x], belief_point[i]) > start[k] + _TOL:
+            continue
+        _backup(m, x, belief_point[i], gamma, False)
+        done += 1
+    return done
 
 
 @njit(cache=True, nogil=True)
 def _trial(
+    m: SearchArrays,
     x0: int,
     b0: np.ndarray,
     epsilon: float,
     max_depth: int,
     follow_lower: bool,
     gamma: float,
-    arrays: tuple[Any, ...],
 ) -> int:  # pragma: no cover - compiled
-    (
-        rewards,
-        pair_lo,
-        pair_hi,
-        pair_action,
-        pair_target,
-        step_ptr,
-        step_col,
-        step_val,
-        alpha,
-        alpha_action,
-        n_alpha,
-        corner,
-        support_index,
-        support_value,
-        support_size,
-        point_value,
-        delta,
-        n_point,
-        scratch,
-        support,
-        count,
-        mark,
-        path_block,
-        path_belief,
-        n_actions,
-    ) = arrays
+    path_block, path_belief, scratch = m.path_block, m.path_belief, m.scratch
     width = b0.shape[0]
     path_block[0] = x0
     for s in range(width):
@@ -647,19 +692,19 @@ def _trial(
     threshold = epsilon
     for depth in range(max_depth):
         b = path_belief[length - 1]
-        q_lower, q_upper = _expand(x, b, gamma, arrays, upper_out, lower_out, prob_out, best_out)
+        q_lower, q_upper = _expand(m, x, b, gamma, True, upper_out, lower_out, prob_out, best_out)
         chooser = q_lower if follow_lower else q_upper
         a = 0
-        for c in range(n_actions):
+        for c in range(m.n_actions):
             if chooser[c] > chooser[a]:
                 a = c
         threshold = threshold / gamma
         best_excess = 0.0
         best_k = -1
-        lo = pair_lo[x]
-        for p in range(lo, pair_hi[x]):
+        lo = m.pair_lo[x]
+        for p in range(lo, m.pair_hi[x]):
             k = p - lo
-            if pair_action[p] != a or prob_out[k] <= 0.0:
+            if m.pair_action[p] != a or prob_out[k] <= 0.0:
                 continue
             excess = prob_out[k] * (upper_out[k] - lower_out[k] - threshold)
             if excess > best_excess:
@@ -667,20 +712,20 @@ def _trial(
                 best_k = k
         if best_k < 0:
             break
-        y = pair_target[lo + best_k]
+        y = m.pair_target[lo + best_k]
         path_block[length] = y
         for s in range(width):
             path_belief[length, s] = scratch[best_k, s]
         length += 1
         x = y
     for i in range(length - 1, -1, -1):
-        _backup(path_block[i], path_belief[i].copy(), gamma, arrays)
+        _backup(m, path_block[i], path_belief[i].copy(), gamma, True)
     return length
 
 
 @njit(cache=True, nogil=True)
 def _simulate(
-    arrays: tuple[Any, ...],
+    arr: SearchArrays,
     gamma: float,
     T_ptr: np.ndarray,
     T_col: np.ndarray,
@@ -701,36 +746,9 @@ def _simulate(
 ) -> np.ndarray:  # pragma: no cover
     """Discounted returns (E,) of the max-vector policy: the true state moves by the model's
     T and O (stacked CSR, row a*S + s), the belief by the block steps it was solved with."""
-    (
-        rewards,
-        pair_lo,
-        pair_hi,
-        pair_action,
-        pair_target,
-        step_ptr,
-        step_col,
-        step_val,
-        alpha,
-        alpha_action,
-        n_alpha,
-        corner,
-        support_index,
-        support_value,
-        support_size,
-        point_value,
-        delta,
-        n_point,
-        scratch,
-        support,
-        count,
-        mark,
-        path_block,
-        path_belief,
-        n_actions,
-    ) = arrays
     np.random.seed(seed)
     n_states = b0_cum.shape[0]
-    width = scratch.shape[1]
+    width = arr.scratch.shape[1]
     out = np.zeros(episodes)
     b = np.zeros(width)  # the belief over block x's states, its support listed in held[:n]
     held = np.zeros(width, dtype=np.int64)
@@ -754,13 +772,13 @@ def _simulate(
                 break
             best = -np.inf
             a = 0
-            for i in range(n_alpha[x]):
+            for i in range(arr.n_alpha[x]):
                 v = 0.0
                 for j in range(n):
-                    v += alpha[x, i, held[j]] * b[held[j]]
+                    v += arr.alpha[x, i, held[j]] * b[held[j]]
                 if v > best:
                     best = v
-                    a = alpha_action[x, i]
+                    a = arr.alpha_action[x, i]
             ret += weight * R_as[a, s]
             weight *= gamma
             row = a * n_states + s
@@ -789,15 +807,15 @@ def _simulate(
                 i = held[j]
                 w = b[i]
                 b[i] = 0.0
-                for q in range(step_ptr[p, i], step_ptr[p, i + 1]):
-                    t = step_col[q]
+                for q in range(arr.step_ptr[p, i], arr.step_ptr[p, i + 1]):
+                    t = arr.step_col[q]
                     if seen[t] != stamp:
                         seen[t] = stamp
                         nxt_index[m] = t
                         nxt_value[m] = 0.0
                         slot[t] = m
                         m += 1
-                    nxt_value[slot[t]] += w * step_val[q]
+                    nxt_value[slot[t]] += w * arr.step_val[q]
             total = 0.0
             for j in range(m):
                 total += nxt_value[j]
@@ -805,7 +823,7 @@ def _simulate(
                 held[j] = nxt_index[j]
                 b[nxt_index[j]] = nxt_value[j] / total
             n = m
-            x = pair_target[p]
+            x = arr.pair_target[p]
             s = s2
         out[e] = ret
     return out
@@ -829,7 +847,6 @@ def warm_up() -> float:
         one,
     )
     step_bounds(np.ones(1), np.ones((1, 1, 1)), one, np.ones(1))
-    undominated(one, 1, 1)
     tiny = SparsePOMDP(
         T=(sp.csr_matrix(one),),
         O=(sp.csr_matrix(one),),
@@ -842,6 +859,7 @@ def warm_up() -> float:
         tiny, blocks, np.zeros((1, 1)), np.zeros((1, 1), dtype=np.int64), np.ones(1), capacity=4
     )
     search.trial(tiny.b0, 1.0, 2, False)
+    search.sweep(np.zeros(1, dtype=np.int64))
     search.backup(tiny.b0)
     search.bounds(tiny.b0)
     search.prune_upper(0)

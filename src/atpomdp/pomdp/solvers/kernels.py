@@ -10,28 +10,6 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
-def undominated(alpha: np.ndarray, n: int, size: int) -> np.ndarray:  # pragma: no cover - compiled
-    """Compiled :func:`atpomdp.pomdp.solvers.bounds.undominated` over ``alpha[:n, :size]``."""
-    keep = np.ones(n, dtype=np.bool_)
-    for j in range(n):
-        for k in range(n):
-            if k == j:
-                continue
-            at_least = True
-            strictly = False
-            for s in range(size):
-                if alpha[k, s] < alpha[j, s]:
-                    at_least = False
-                    break
-                if alpha[k, s] > alpha[j, s]:
-                    strictly = True
-            if at_least and (strictly or k < j):
-                keep[j] = False
-                break
-    return keep
-
-
-@njit(cache=True, nogil=True)
 def _undominated_in_order(
     vectors: np.ndarray, order: np.ndarray
 ) -> np.ndarray:  # pragma: no cover - compiled

@@ -38,6 +38,8 @@ if TYPE_CHECKING:
 
 #: Shares of the time limit the initial upper and lower bounds may use at most.
 FIB_SHARE, BLOCK_POLICY_SHARE = 0.25, 0.4
+#: Seconds one chunk of lower-bound sweeps aims to last (the time limit is checked between).
+SWEEP_SECONDS = 0.02
 #: Largest policy (vectors x states) :meth:`PointBasedSolver.solve` writes out in full.
 MAX_POLICY_ENTRIES = 50_000_000
 
@@ -116,6 +118,12 @@ class PointBasedSolver:
     lower_trial_every : int
         Every this many trials, one follows the lower bound's greedy action (the policy being
         returned) instead of the upper bound's; 0 turns this off.
+    sweep_share : float
+        Share of the search's time given to Perseus-style lower-bound backups over the
+        beliefs the trials collected (in random order, a chunk between trials); 0 turns them
+        off.
+    seed : int
+        Seeds the order of those backups.
     implementation : {"compiled", "reference"}
         The numba search (:mod:`.compiled_search`) or the plain reference
         (:mod:`.reference_search`) it is tested against; both compute the same bounds.
@@ -128,6 +136,8 @@ class PointBasedSolver:
     max_depth: int = 400
     gap_fraction: float = 0.9
     lower_trial_every: int = 2
+    sweep_share: float = 0.5
+    seed: int = 0
     implementation: Literal["compiled", "reference"] = "compiled"
     progress: Callable[[BoundsSnapshot], None] | None = None
     history: list[BoundsSnapshot] = field(default_factory=list, init=False)
@@ -164,16 +174,23 @@ class PointBasedSolver:
             return snap
 
         snap = snapshot()
+        sweeps = _Sweeps(search, self.sweep_share, np.random.default_rng(self.seed))
         while snap.gap > self.target_gap and snap.seconds < self.time_limit:
-            epsilon = max(self.target_gap, self.gap_fraction * snap.gap)
-            search.trial(
-                b0,
-                epsilon,
-                self.max_depth,
-                follow_lower=self.lower_trial_every > 0 and trials % self.lower_trial_every == 1,
-            )
-            trials += 1
-            search.maintain()
+            if sweeps.due():
+                sweeps.run(start + self.time_limit)
+            else:
+                epsilon = max(self.target_gap, self.gap_fraction * snap.gap)
+                began = time.perf_counter()
+                search.trial(
+                    b0,
+                    epsilon,
+                    self.max_depth,
+                    follow_lower=self.lower_trial_every > 0
+                    and trials % self.lower_trial_every == 1,
+                )
+                sweeps.trial_seconds += time.perf_counter() - began
+                trials += 1
+                search.maintain(b0)
             snap = snapshot()
         # final backup at b0 so the root's own vector is in the set
         search.backup(b0)
@@ -188,11 +205,46 @@ class PointBasedSolver:
             "setup_seconds": setup_seconds,
             "compile_seconds": compile_seconds,
             "trials": snap.trials,
+            "sweep_backups": sweeps.backups,
             "n_upper_points": snap.n_points,
             "n_blocks": search.blocks.n_blocks,
             "history": [asdict(h) for h in self.history[:: max(1, len(self.history) // 200)]],
         }
         return SolveOutcome(search, sparse, metadata)
+
+
+class _Sweeps:
+    """When and how much to sweep: sweeps take ``share`` of the time of trials and sweeps
+    together, each one a chunk of a random permutation of the collected beliefs sized to
+    last about :data:`SWEEP_SECONDS` (and to end by the deadline)."""
+
+    def __init__(
+        self, search: CompiledSearch | ReferenceSearch, share: float, rng: np.random.Generator
+    ) -> None:
+        self.search, self.share, self.rng = search, share, rng
+        self.trial_seconds = self.sweep_seconds = 0.0
+        self.backups = 0
+        self._order = np.zeros(0, dtype=np.int64)
+        self._seconds_per_backup = 1e-4
+
+    def due(self) -> bool:
+        if self.share <= 0 or self.search.beliefs.n == 0:
+            return False
+        return self.sweep_seconds * (1.0 - self.share) < self.share * self.trial_seconds
+
+    def run(self, deadline: float) -> None:
+        if len(self._order) == 0:
+            self._order = self.rng.permutation(self.search.beliefs.n)
+        began = time.perf_counter()
+        budget = min(SWEEP_SECONDS, max(0.0, deadline - began))
+        size = int(max(1, min(len(self._order), budget / self._seconds_per_backup)))
+        chunk, self._order = self._order[:size], self._order[size:]
+        done = self.search.sweep(chunk)
+        seconds = time.perf_counter() - began
+        self.sweep_seconds += seconds
+        self.backups += done
+        if done:
+            self._seconds_per_backup = max(1e-7, seconds / done)
 
 
 def build_search(

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atpomdp.pomdp.solvers.bounds import LowerBound, UpperBound
+from atpomdp.pomdp.solvers.belief_set import BeliefSet
+from atpomdp.pomdp.solvers.bounds import LowerBound, UpperBound, supported
 from atpomdp.pomdp.solvers.kernels import step_bounds
 from atpomdp.pomdp.solvers.structure import BlockedModel, BlockTransitions
 from atpomdp.pomdp.sparse import SparsePOMDP
@@ -39,9 +40,11 @@ class ReferenceSearch:
             LowerBound(initial[:, xs], initial_actions[:, x])
             for x, xs in enumerate(self.blocks.states)
         ]
+        self.n_initial = len(initial)
         self.upper = [UpperBound(corner[xs]) for xs in self.blocks.states]
-        self._lower_pruned_at = [b.n for b in self.lower]
+        self._lower_pruned_at = self.n_vectors
         self._upper_pruned_at = [1 for _ in self.upper]
+        self.beliefs = BeliefSet(max(len(xs) for xs in self.blocks.states))
 
     @property
     def n_vectors(self) -> int:
@@ -59,8 +62,9 @@ class ReferenceSearch:
             self.upper[x].values(b[None, :])[0]
         )
 
-    def expand(self, x: int, b: np.ndarray) -> _Expansion:
-        """Successors of (x, b) under every action and observation class, with both bounds."""
+    def expand(self, x: int, b: np.ndarray, with_upper: bool = True) -> _Expansion:
+        """Successors of (x, b) under every action and observation class, with both bounds
+        (without ``with_upper``, the upper Q-values are the linear corner bounds alone)."""
         immediate = self.blocks.rewards[x] @ b
         q_lower = immediate.copy()
         q_base = immediate.copy()
@@ -83,6 +87,8 @@ class ReferenceSearch:
                         np.full(len(prob), np.nan),
                     )
                 )
+        if not with_upper:
+            return _Expansion(q_lower, q_base, steps)
         # an action whose linear (corner) bound is below the best lower Q-value cannot be
         # optimal: its linear bound stands, and the sawtooth is evaluated only for the others
         candidates = q_base >= q_lower.max()
@@ -102,9 +108,11 @@ class ReferenceSearch:
     def backup(self, belief: np.ndarray) -> None:
         self._backup(*self.blocks.split(belief))
 
-    def _backup(self, x: int, b: np.ndarray) -> None:
-        expansion = self.expand(x, b)
-        self.upper[x].add(b, float(expansion.q_upper.max()))
+    def _backup(self, x: int, b: np.ndarray, with_upper: bool = True) -> None:
+        """Bellman backup at (x, b): the lower bound, and the upper one ``with_upper``."""
+        expansion = self.expand(x, b, with_upper)
+        if with_upper:
+            self.upper[x].add(b, float(expansion.q_upper.max()))
         a = int(expansion.q_lower.argmax())
         if expansion.q_lower[a] > float(self.lower[x].values(b[None, :])[0]) + 1e-12:
             alpha = self.blocks.rewards[x][a].copy()
@@ -117,9 +125,10 @@ class ReferenceSearch:
 
     def trial(
         self, b0: np.ndarray, epsilon: float, max_depth: int, follow_lower: bool = False
-    ) -> None:
+    ) -> int:
         """One HSVI trial from b0; with ``follow_lower`` it takes the lower bound's greedy
-        action instead of the upper bound's, refining the beliefs the current policy visits."""
+        action instead of the upper bound's, refining the beliefs the current policy visits.
+        The path's beliefs join :attr:`beliefs`; returns its length."""
         x, b = self.blocks.split(b0)
         path = [(x, b)]
         for depth in range(max_depth):
@@ -142,22 +151,55 @@ class ReferenceSearch:
             path.append((x, b))
         for x, b in reversed(path):
             self._backup(x, b)
+        for x, b in path:
+            self.beliefs.add(x, b)
+        return len(path)
 
-    def maintain(self) -> None:
-        """Prune a block's bounds once they have doubled since its last pruning: dominated
-        vectors, and points the others imply."""
+    def sweep(self, order: np.ndarray) -> int:
+        """Lower-bound backups at the collected beliefs ``order`` lists (indices into
+        :attr:`beliefs`), in that order, skipping a belief whose lower value has risen since
+        the sweep began (Perseus: a vector backed up elsewhere already improved it). Returns
+        the number of backups done."""
+        chosen = [(int(self.beliefs.block[i]), self.beliefs.point[i]) for i in order]
+        chosen = [(x, b[: len(self.blocks.states[x])]) for x, b in chosen]
+        start = [self._lower_value(x, b) for x, b in chosen]
+        done = 0
+        for (x, b), before in zip(chosen, start):
+            if self._lower_value(x, b) > before + 1e-12:
+                continue
+            self._backup(x, b, with_upper=False)
+            done += 1
+        return done
+
+    def _lower_value(self, x: int, b: np.ndarray) -> float:
+        return float(self.lower[x].values(b[None, :])[0])
+
+    def maintain(self, b0: np.ndarray) -> None:
+        """Prune the lower bound once it has doubled since its last pruning (see
+        :meth:`prune_lower`), and a block's points once they have (those the others imply)."""
+        if self.n_vectors > 2 * self._lower_pruned_at + 64:
+            self.prune_lower(b0)
+            self._lower_pruned_at = self.n_vectors
         for x in range(self.blocks.n_blocks):
-            if self.lower[x].n > 2 * self._lower_pruned_at[x] + 64:
-                self.lower[x].prune()
-                self._lower_pruned_at[x] = self.lower[x].n
             if self.upper[x].m > 2 * self._upper_pruned_at[x] + 256:
                 self.upper[x].prune()
                 self._upper_pruned_at[x] = self.upper[x].m
 
     def finalize(self, b0: np.ndarray) -> None:
-        """Drop every block's dominated vectors."""
-        for lower in self.lower:
-            lower.prune()
+        """Keep only the vectors the policy needs (see :meth:`prune_lower`)."""
+        self.prune_lower(b0)
+
+    def prune_lower(self, b0: np.ndarray) -> None:
+        """Keep the vectors best at b0 or at a collected belief
+        (:func:`~atpomdp.pomdp.solvers.bounds.supported`)."""
+        x0, start = self.blocks.split(b0)
+        beliefs = []
+        for x, xs in enumerate(self.blocks.states):
+            at = self.beliefs.point[self.beliefs.block == x, : len(xs)]
+            beliefs.append(np.vstack([at, start[None, :]]) if x == x0 else at)
+        keep = supported([lb.alphas for lb in self.lower], beliefs, self.n_initial)
+        for lb, mask in zip(self.lower, keep):
+            lb.compact(mask)
 
     def policy_vectors(self) -> tuple[np.ndarray, np.ndarray]:
         """Full-length vectors (N, S) and actions (N,): each block's vectors, padded elsewhere
