@@ -250,3 +250,31 @@ def test_interrupting_between_results_leaves_only_whole_files(tmp_path: Path) ->
     stop.set()
     reader.join()
     assert all(json.loads(text)["padding"] == "x" * 5000 for text in seen)
+
+
+def test_a_ray_executor_is_refused_naming_dask_and_why(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from atpomdp.cli.main import app
+
+    grid = tmp_path / "grid.yaml"
+    grid.write_text(GRID)
+    result = CliRunner().invoke(
+        app,
+        [
+            "study",
+            "sweep",
+            "--grid",
+            str(grid),
+            "--out",
+            str(tmp_path / "out"),
+            "--executor",
+            "ray://127.0.0.1:10001",
+        ],
+    )
+    assert result.exit_code == 2
+    text = " ".join(result.output.split())
+    assert "Ray is not supported" in text and "dask://HOST:8786" in text
+    assert not (tmp_path / "out").exists()  # refused before any work
+    help_text = " ".join(CliRunner().invoke(app, ["study", "sweep", "--help"]).output.split())
+    assert "dask://HOST:PORT" in help_text and "ray:// is refused" in help_text

@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
 
 from atpomdp.cli.common import console, fail
-from atpomdp.study.analysis import AnalysisError, StudyAnalysis, analyze_log
-from atpomdp.study.report import write_analysis
-from atpomdp.study.stats import ChiSquareResult, TTestResult, format_unit
+
+if TYPE_CHECKING:
+    from atpomdp.study.analysis import StudyAnalysis
 
 
 def analyze(
@@ -32,6 +32,10 @@ def analyze(
     Prints nlg per arm, the between-arm t-test, the action chi-square and the share of POMDP-arm
     actions that differ from the fixed policy's choice.
     """
+    # Imported when the command runs, so the other commands start without them.
+    from atpomdp.study.analysis import AnalysisError, analyze_log
+    from atpomdp.study.report import write_analysis
+
     try:
         analysis = analyze_log(source)
     except (AnalysisError, ValueError, OSError) as exc:  # ValueError: a malformed line of a log
@@ -43,6 +47,8 @@ def analyze(
 
 def summary_table(analysis: StudyAnalysis) -> Table:
     """The headline numbers of an analysis, one row per arm."""
+    from atpomdp.study.stats import ChiSquareResult, TTestResult, format_unit
+
     table = Table(title="study")
     for column in (
         "condition",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
@@ -13,8 +14,10 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from atpomdp.domain import ParamsError, build_model, load_params
 from atpomdp.pomdp.cassandra import DEFAULT_MAX_ENTRIES
 from atpomdp.pomdp.model import ModelValidationError, TabularPOMDP
-from atpomdp.pomdp.solvers import BoundsSnapshot
 from atpomdp.pomdp.sparse import SparsePOMDP
+
+if TYPE_CHECKING:
+    from atpomdp.pomdp.solvers import BoundsSnapshot
 
 console = Console()
 err_console = Console(stderr=True)

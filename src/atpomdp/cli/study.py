@@ -28,9 +28,7 @@ from atpomdp.cli.common import (
 from atpomdp.cli.sweep import sweep
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT
 from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
-from atpomdp.study.analysis import analyze_log
 from atpomdp.study.design import DIFFICULTIES, ENGINES, StudyConfig, StudyConfigError, build_context
-from atpomdp.study.report import ReportUnavailableError, write_analysis
 from atpomdp.study.simulate import run_study, summarize, write_study_files
 from atpomdp.tutoring.event_table import (
     LOG_FORMATS,
@@ -233,6 +231,10 @@ def simulate(
 
     if not report:
         return
+    # The report's modules (the analysis, its statistics and figures) only when it is written.
+    from atpomdp.study.analysis import analyze_log
+    from atpomdp.study.report import ReportUnavailableError, write_analysis
+
     try:
         report_path = write_analysis(analyze_log(log.path), out)
     except ReportUnavailableError as exc:

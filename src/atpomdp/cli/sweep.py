@@ -17,17 +17,6 @@ from rich.progress import (
 from rich.table import Table
 
 from atpomdp.cli.common import console, err_console, fail
-from atpomdp.study.design import StudyConfigError
-from atpomdp.study.sweep import (
-    GridError,
-    cell_text,
-    finished_results,
-    load_grid,
-    make_executor,
-    run_sweep,
-    summarize_cells,
-    write_sweep_report,
-)
 
 
 def sweep(
@@ -42,7 +31,8 @@ def sweep(
     executor_spec: str = typer.Option(
         "local",
         "--executor",
-        help="Where the tasks run: local (this process) or dask://HOST:PORT (a Dask scheduler).",
+        help="Where the tasks run: local (this process) or dask://HOST:PORT (a Dask distributed "
+        "scheduler, the supported cluster; ray:// is refused, with the reason).",
     ),
 ) -> None:
     """Run a design sweep: every cell of the grid simulated with every seed; then sweep.md, a
@@ -52,6 +42,19 @@ def sweep(
     Finished cells are kept in OUT/results as they arrive: run the same command again after an
     interruption (Ctrl-C, a killed process) and it goes on where it was.
     """
+    # Imported when the command runs (the sweep brings the study, the statistics and the plots).
+    from atpomdp.study.design import StudyConfigError
+    from atpomdp.study.sweep import (
+        GridError,
+        cell_text,
+        finished_results,
+        load_grid,
+        make_executor,
+        run_sweep,
+        summarize_cells,
+        write_sweep_report,
+    )
+
     try:
         grid = load_grid(grid_file)
         executor = make_executor(executor_spec)

@@ -11,12 +11,15 @@ import hashlib
 import os
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy, PolicyFileError
-from atpomdp.pomdp.solvers import BoundsSnapshot, PointBasedSolver
+
+if TYPE_CHECKING:
+    from atpomdp.pomdp.solvers import BoundsSnapshot
 
 #: Default solver settings for the tutor: enough for a gap well under SARSOP's after 60 s.
 DEFAULT_TIME_LIMIT = 20.0
@@ -69,6 +72,10 @@ def solve_cached(
             return policy, True
         except (PolicyFileError, ValueError):
             path.unlink(missing_ok=True)
+    # The solver (and scipy) only when there is something to solve: loading a cached policy,
+    # as a study or a tutor starting up usually does, needs neither.
+    from atpomdp.pomdp.solvers import PointBasedSolver
+
     policy = PointBasedSolver(target_gap=gap, time_limit=time_limit, progress=progress).solve(model)
     directory.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")

@@ -737,14 +737,6 @@ def analyze_events(events: Iterable[Event]) -> StudyAnalysis:
     return analyze_table(events_to_table(events))
 
 
-def in_sample(pretest: np.ndarray) -> np.ndarray:
-    """Who is in the analysis sample (the paper's rule): everyone whose learning gain is
-    defined, i.e. all but a perfect pretest (:func:`~atpomdp.tutoring.rules.learning_gains`);
-    a student without a pretest stays in (and out of the score analyses)."""
-    pre = np.asarray(pretest, dtype=float)
-    return np.isnan(pre) | ~np.isnan(rules.learning_gains(pre, np.zeros_like(pre)))
-
-
 def analyze_table(table: pa.Table) -> StudyAnalysis:
     """The paper's analysis of a study's event table (:mod:`atpomdp.tutoring.event_table`),
     computed on its columns."""
@@ -764,7 +756,7 @@ def analyze_pieces(pieces: Iterable[pa.Table]) -> StudyAnalysis:
     conditions = _ordered_conditions(set(log.condition.tolist()))
     order = _student_order(log, conditions)
     students = _summaries(log, order)
-    sample_mask = in_sample(log.pretest)
+    sample_mask = rules.in_sample(log.pretest)
     sample = [s for s in students if s.excluded is None]
     arms = (conditions[0], conditions[1]) if len(conditions) == 2 else None
     counts = _action_counts(log)  # (students, actions)
@@ -813,7 +805,7 @@ def _summaries(log: _Log, order: np.ndarray) -> list[StudentMeasures]:
     out = []
     for i in order.tolist():
         pre, post = _optional(log.pretest[i]), _optional(log.posttest[i])
-        excluded = None if in_sample(log.pretest[i]) else PERFECT_PRETEST
+        excluded = None if rules.in_sample(log.pretest[i]) else PERFECT_PRETEST
         nlg = None
         if pre is not None and post is not None and excluded is None:
             nlg = normalized_learning_gain(pre, post)

@@ -15,7 +15,7 @@ import os
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -23,12 +23,14 @@ from atpomdp.domain import ATPOMDPParams, ParamsError, build_model, load_params
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, solve_cached
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy
-from atpomdp.pomdp.solvers import BoundsSnapshot
 from atpomdp.study.student import StudentPopulation
 from atpomdp.tutoring.content.bank import ProblemBank
 from atpomdp.tutoring.params_fit import check_tutor_params
 from atpomdp.tutoring.session import SessionSettings
 from atpomdp.tutoring.vocabulary import CONDITIONS
+
+if TYPE_CHECKING:
+    from atpomdp.pomdp.solvers import BoundsSnapshot
 
 DIFFICULTIES = ("by-pretest", "easy", "hard")
 ENGINES = ("reference", "vectorized", "auto")

@@ -40,7 +40,6 @@ import numpy as np
 import pyarrow as pa
 
 from atpomdp.pomdp.policy import AlphaVectorPolicy, LookaheadPolicy
-from atpomdp.study.analysis import in_sample
 from atpomdp.study.design import (
     STUDENT_COLUMNS,
     StudentOutcome,
@@ -483,7 +482,7 @@ def write_study_files(
 class ArmSummary:
     """Per-arm means over the analysis sample, for the CLI's table: ``n`` children in the
     sample, ``excluded`` left out for a perfect pretest (the report's sample, see
-    :func:`atpomdp.study.analysis.in_sample`)."""
+    :func:`atpomdp.tutoring.rules.in_sample`)."""
 
     condition: str
     n: int
@@ -500,7 +499,7 @@ def summarize(students: Sequence[StudentOutcome], conditions: Sequence[str]) -> 
     out = []
     for condition in conditions:
         everyone = [s for s in students if s.condition == condition]
-        keep = in_sample(np.array([s.pretest_score for s in everyone], dtype=float))
+        keep = rules.in_sample(np.array([s.pretest_score for s in everyone], dtype=float))
         arm = [s for s, kept in zip(everyone, keep, strict=True) if kept]
         sessions = sum(s.sessions for s in arm)
         out.append(

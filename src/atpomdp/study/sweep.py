@@ -24,6 +24,13 @@ was, and a task computed twice (a worker lost after finishing it) is still recor
 Tasks run on an executor: ``local`` (this process, in order) or a Dask distributed scheduler
 (``dask://HOST:PORT``). A task depends only on its cell, seed and policy, so the results are
 the same whatever the executor.
+
+Dask is the distributed executor, and Ray is not offered (``ray://`` is refused with the
+reason, :data:`RAY_REFUSED`): Dask distributed is pure Python and installed with the package,
+its scheduler and workers are ordinary processes (``dask scheduler``, ``dask worker``) that a
+test starts on 127.0.0.1, and its scheduler reruns a task lost with its worker, which is what
+a sweep needs. Ray would be a second, much larger runtime (its own object store and node
+daemons) for the same map over independent tasks.
 """
 
 from __future__ import annotations
@@ -46,11 +53,11 @@ from atpomdp.domain import ParamsError, build_model, load_params
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, model_digest, solve_cached
 from atpomdp.pomdp.policy import AlphaVectorPolicy
 from atpomdp.readers import read_text, shown
-from atpomdp.study.analysis import in_sample
 from atpomdp.study.design import DIFFICULTIES, StudyConfig, StudyConfigError, build_context
 from atpomdp.study.plots import plot_sweep_factor
 from atpomdp.study.simulate import run_study
 from atpomdp.study.stats import StatsError, independent_ttest, n_per_arm_for_power, two_sample_power
+from atpomdp.tutoring import rules
 
 #: A cell's settings and their defaults.
 SETTINGS: dict[str, Any] = {
@@ -323,7 +330,7 @@ def run_task(task: Task, policy: AlphaVectorPolicy) -> dict[str, Any]:
     nlg: dict[str, np.ndarray] = {}
     for arm in config.conditions:
         everyone = [s for s in result.students if s.condition == arm]
-        keep = in_sample(np.array([s.pretest_score for s in everyone], dtype=float))
+        keep = rules.in_sample(np.array([s.pretest_score for s in everyone], dtype=float))
         nlg[arm] = np.array([s.nlg for s, k in zip(everyone, keep, strict=True) if k], dtype=float)
         row[f"nlg_{arm}"] = float(nlg[arm].mean()) if nlg[arm].size else math.nan
         row[f"n_{arm}"] = int(nlg[arm].size)
@@ -418,12 +425,23 @@ class DaskExecutor(Executor):
         self.client.close()
 
 
+#: Why ``ray://`` executors are refused (see the module docstring).
+RAY_REFUSED = (
+    "Ray is not supported: Dask distributed is the sweep's distributed executor (pure Python, "
+    "installed with atpomdp, with a scheduler that reruns a task lost with its worker). Start "
+    "a scheduler and workers ('dask scheduler', 'dask worker tcp://HOST:8786') and pass "
+    "--executor dask://HOST:8786."
+)
+
+
 def make_executor(spec: str) -> Executor:
-    """``local`` or ``dask://HOST:PORT``."""
+    """``local`` or ``dask://HOST:PORT``; ``ray://...`` is refused with :data:`RAY_REFUSED`."""
     if spec == "local":
         return Executor()
     if spec.startswith("dask://"):
         return DaskExecutor(spec[len("dask://") :])
+    if spec.startswith("ray://"):
+        raise ValueError(f"The executor {spec!r}: {RAY_REFUSED}")
     raise ValueError(f"The executor must be 'local' or 'dask://HOST:PORT'. Got {spec!r} instead.")
 
 

@@ -388,3 +388,13 @@ def learning_gains(pre: np.ndarray, post: np.ndarray) -> np.ndarray:
     pre, post = np.asarray(pre, dtype=float), np.asarray(post, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(pre >= 1.0, np.nan, (post - pre) / (1.0 - pre))
+
+
+def in_sample(pretest: np.ndarray) -> np.ndarray:
+    """Who is in a study's analysis sample (the paper's rule), (n,) bool: everyone whose
+    learning gain is defined, i.e. all but a perfect pretest (:func:`learning_gains`); a
+    student without a pretest (NaN) stays in (and out of the score analyses). The report, the
+    simulate summary and the sweep all use it, so they agree on the sample."""
+    pre = np.asarray(pretest, dtype=float)
+    kept: np.ndarray = np.isnan(pre) | ~np.isnan(learning_gains(pre, np.zeros_like(pre)))
+    return kept
