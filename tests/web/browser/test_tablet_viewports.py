@@ -3,7 +3,14 @@ needs (answer field, keypad, Check, the help panel's active content, the robot's
 inside the viewport without scrolling, nothing scrolls sideways, touch targets are at least
 44 x 44 CSS px and no text is under 16 px. One server and one page go through every screen
 (the problem, each help activity, the pre/post test); at each, every viewport is measured and
-photographed into ``artifacts/screenshots/``."""
+photographed into ``artifacts/screenshots/``. The robot stays inside the viewport, and inside
+its own picture, in every gesture it makes.
+
+The hard group's level-5 problems have the largest long-division layouts: their screens (the
+problem, a narrated worked example, a hint, the answer shown, a tutorial) are measured too, with
+text measured as drawn (a grid shrunk to fit its panel shrinks its digits). Where such a grid
+scrolls inside its panel, what counts is the part shown there, and a box to type into must be
+shown whole."""
 
 from __future__ import annotations
 
@@ -13,6 +20,8 @@ from typing import Any
 from playwright.sync_api import Page, expect
 
 from atpomdp.tutoring.actions import HelpAction
+from atpomdp.tutoring.content.division import long_division_layout
+from atpomdp.tutoring.script import GESTURES
 
 FAST_CAPTIONS = {"caption_ms_per_char": 2.0, "caption_min_ms": 120}
 #: (width, height): landscape tablets, portrait tablets, a 7" tablet, a laptop.
@@ -51,7 +60,23 @@ MEASURE = """(needed) => {
     const nodes = Array.from(document.querySelectorAll(selector)).filter(shown);
     if (!nodes.length) missing.push(selector);
     for (const n of nodes) {
-      const r = n.getBoundingClientRect();
+      let r = n.getBoundingClientRect();
+      // In a help panel that scrolls within itself, what counts is the part shown in it; a
+      // control there must be shown whole.
+      const scroller = n.closest(".help-content.is-scrolling");
+      if (scroller) {
+        const v = scroller.getBoundingClientRect();
+        const whole = r.top >= v.top - 0.5 && r.bottom <= v.bottom + 0.5;
+        if (n.matches("input, button") && !whole) {
+          outside.push(name(n) + " not shown whole in its scrolling panel");
+          continue;
+        }
+        r = {left: r.left, right: r.right, top: Math.max(r.top, v.top), bottom: Math.min(r.bottom, v.bottom)};
+        if (r.bottom <= r.top) {
+          outside.push(name(n) + " scrolled out of its panel");
+          continue;
+        }
+      }
       if (r.left < -0.5 || r.top < -0.5 || r.right > vw + 0.5 || r.bottom > vh + 0.5)
         outside.push(name(n) + " " + [r.left, r.top, r.right, r.bottom].map(Math.round).join(","));
     }
@@ -67,10 +92,36 @@ MEASURE = """(needed) => {
     const text = walker.currentNode;
     const parent = text.parentElement;
     if (!text.textContent.trim() || !parent || !shown(parent) || parent.closest(".skip-link, title, svg")) continue;
-    const size = parseFloat(getComputedStyle(parent).fontSize);
-    if (size < 15.95) tiny.push(name(parent) + " " + size + "px: " + text.textContent.trim().slice(0, 30));
+    // The size as drawn: a grid shrunk with a transform keeps its computed font size.
+    const scale = parent.offsetHeight ? parent.getBoundingClientRect().height / parent.offsetHeight : 1;
+    const size = parseFloat(getComputedStyle(parent).fontSize) * Math.min(1, scale);
+    if (size < 15.95) tiny.push(name(parent) + " " + size.toFixed(1) + "px: " + text.textContent.trim().slice(0, 30));
   }
   return {scrollWidth: document.documentElement.scrollWidth, innerWidth: vw, missing, outside, small, tiny};
+}"""  # noqa: E501 (the page script)
+
+#: The on-screen robot's parts, in each gesture it makes (the gesture's end pose: its animations
+#: finished), that are outside the viewport or poke out of the robot's picture (over the panels
+#: beside it).
+ROBOT_POSES = """(gestures) => {
+  const robot = document.querySelector(".robot-area .robot");
+  const picture = robot.getBoundingClientRect();
+  const outside = [];
+  const out = (r, box) => r.left < box.left - 0.5 || r.top < box.top - 0.5 || r.right > box.right + 0.5 || r.bottom > box.bottom + 0.5;
+  if (out(picture, {left: 0, top: 0, right: window.innerWidth, bottom: window.innerHeight}))
+    outside.push("the robot's picture " + [picture.left, picture.top, picture.right, picture.bottom].map(Math.round).join(","));
+  for (const gesture of [null, ...gestures]) {
+    if (gesture) robot.classList.add("gesture-" + gesture);
+    for (const animation of robot.getAnimations({subtree: true}))
+      if (animation.effect.getComputedTiming().endTime !== Infinity) animation.finish();
+    for (const part of robot.querySelectorAll("g")) {
+      const r = part.getBoundingClientRect();
+      if (out(r, picture))
+        outside.push((gesture || "still") + ": " + part.getAttribute("class") + " " + [r.left, r.top, r.right, r.bottom].map(Math.round).join(","));
+    }
+    if (gesture) robot.classList.remove("gesture-" + gesture);
+  }
+  return outside;
 }"""  # noqa: E501 (the page script)
 
 
@@ -90,6 +141,9 @@ def check_every_viewport(page: Page, shoot: Any, screen: str, needed: list[str])
         for kind in ("missing", "outside", "small", "tiny"):
             if found[kind]:
                 problems.append(f"{where}: {kind} {found[kind][:6]}")
+        robot = page.evaluate(ROBOT_POSES, sorted(GESTURES))
+        if robot:
+            problems.append(f"{where}: the robot pokes out {robot[:6]}")
     page.set_viewport_size({"width": 1024, "height": 768})
     return problems
 
@@ -195,4 +249,74 @@ def test_every_screen_fits_every_tablet_viewport(
         assert page.get_by_role("button", name=re.compile("^Next")).count() == 2
         problems += check_every_viewport(page, shoot, "test", TESTING)
         page.goto("about:blank")  # the tablet's socket closes before the server stops
+    assert problems == [], "\n".join(problems)
+
+
+def answer_right_until_level_5(page: Page) -> None:
+    """The hard group meets levels 3, 4, 5: answer the first two problems right."""
+    for _ in range(2):
+        before = page.locator("#expression").inner_text()
+        answer(page, right(page))
+        expect(page.locator("#expression")).not_to_have_text(before, timeout=20_000)
+    expect(page.locator("#answer-input")).to_be_enabled(timeout=20_000)
+
+
+def test_the_hard_groups_largest_layouts_fit_every_tablet_viewport(
+    make_rig, sqlite_db_url: str, thread_server, page: Page, shoot
+) -> None:
+    rig: Any = make_rig(sqlite_db_url, **FAST_CAPTIONS)
+    helped = rig.add_student("h01", difficulty_group="hard")
+    tutored = rig.add_student("h02", difficulty_group="hard")
+    problems: list[str] = []
+    with thread_server(rig.app) as server:
+        page.goto(f"{server.url}/tablet/{helped}")
+        page.locator("#start-button").click()
+        expect(page.locator("#answer-input")).to_be_enabled(timeout=20_000)
+        answer_right_until_level_5(page)
+        assert len(str(shown_problem(page)[0])) >= 3  # a level-5 problem
+        problems += check_every_viewport(page, shoot, "hard-problem", ANSWERING)
+
+        rig.policy.force(HelpAction.WORKED_EXAMPLE, HelpAction.HINT)
+        answer(page, wrong(page))
+        title(page, "Watch")
+        problems += check_every_viewport(
+            page, shoot, "hard-worked-example", ANSWERING + HELP_CONTENT["worked-example"]
+        )
+        answer(page, wrong(page))
+        title(page, "Hint")
+        problems += check_every_viewport(page, shoot, "hard-hint", ANSWERING + HELP_CONTENT["hint"])
+        answer(page, wrong(page))
+        title(page, "The answer")
+        problems += check_every_viewport(
+            page, shoot, "hard-answer-shown", ANSWERING + HELP_CONTENT["worked-example"]
+        )
+
+        page.goto(f"{server.url}/tablet/{tutored}")
+        page.locator("#start-button").click()
+        expect(page.locator("#answer-input")).to_be_enabled(timeout=20_000)
+        answer_right_until_level_5(page)
+        rig.policy.force(HelpAction.INTERACTIVE_TUTORIAL)
+        answer(page, wrong(page))
+        title(page, "solve one together")
+        expect(page.locator("#box-input")).to_be_enabled(timeout=10_000)
+        tutoring = ["#caption", ".key", "#enter-key"] + HELP_CONTENT["tutorial"]
+        problems += check_every_viewport(page, shoot, "hard-tutorial", tutoring)
+        # Far down the example's boxes, on the 7" tablet the grid scrolls inside its panel to
+        # keep the box being filled in view.
+        page.set_viewport_size({"width": 600, "height": 960})
+        example = re.findall(r"\d+", page.locator("#help-content .help-title").inner_text())
+        layout = long_division_layout(int(example[0]), int(example[1])).to_dict()
+        values = {box["id"]: str(box["value"]) for box in layout["boxes"]}
+        lowest = max(layout["boxes"], key=lambda box: box["row"])["id"]
+        while (current := page.locator(".box--current").get_attribute("data-box")) != lowest:
+            expect(page.locator("#box-input")).to_be_enabled(timeout=10_000)
+            page.locator("#box-input").fill(values[str(current)])
+            page.locator("#enter-key").click()
+            expect(page.locator(".box--current")).not_to_have_attribute(
+                "data-box", str(current), timeout=10_000
+            )
+        expect(page.locator("#box-input")).to_be_enabled(timeout=10_000)
+        assert page.evaluate("document.querySelector('#help-content').scrollTop") > 0
+        problems += check_every_viewport(page, shoot, "hard-tutorial-lower-box", tutoring)
+        page.goto("about:blank")
     assert problems == [], "\n".join(problems)

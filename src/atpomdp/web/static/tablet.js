@@ -44,6 +44,8 @@
   };
   const keys = Array.from(el.keypad.querySelectorAll(".key"));
   const REPLY_TIMEOUT_MS = 15000;
+  //: The smallest scale a long-division grid is drawn at: its 1.6rem digits at 16 px.
+  const GRID_MIN_SCALE = 0.625;
   //: A socket that has said nothing for this long (pings are answered) is given up and reopened.
   const SILENCE_MS = 60000;
   //: What the child reads when the server could not take an input (never the server's own words).
@@ -197,6 +199,7 @@
         state.revealed.add(id);
         const box = el.helpContent.querySelector('[data-box="' + id + '"]');
         if (box) fillBox(box, Number(box.dataset.value), "just-filled");
+        if (box) keepInView(el.helpContent, box);
       }
     }
     if (typeof utterance.reveal_cell === "number" && state.hiddenCell === utterance.reveal_cell) {
@@ -249,9 +252,14 @@
   }
 
   /** Shrink a long-division grid that is taller or wider than the room its panel has left,
-   *  so the whole structure stays on screen (large layouts on small tablets). */
+   *  so the whole structure stays on screen (large layouts on small tablets), but never below
+   *  GRID_MIN_SCALE (its digits stay at 16 px), and a grid the child types into not at all (its
+   *  boxes stay 44-px touch targets). A grid that still does not fit scrolls up and down inside
+   *  the help panel (never the page, never sideways), kept on the box being filled. */
   function fitGrids() {
-    for (const grid of el.helpContent.querySelectorAll(".division")) {
+    const content = el.helpContent;
+    content.classList.remove("is-scrolling");
+    for (const grid of content.querySelectorAll(".division")) {
       grid.style.transform = "";
       grid.style.marginBottom = "";
       const panel = grid.closest(".panel");
@@ -259,12 +267,28 @@
       const bottom = panel.getBoundingClientRect().bottom - parseFloat(style.paddingBottom) - parseFloat(style.borderBottomWidth);
       const room = bottom - grid.getBoundingClientRect().top - 8;
       const width = panel.clientWidth - parseFloat(style.paddingLeft) - parseFloat(style.paddingRight);
-      const scale = Math.min(1, room / grid.offsetHeight, width / grid.offsetWidth);
-      if (scale < 1 && scale > 0) {
+      const fit = Math.min(1, room / grid.offsetHeight, width / grid.offsetWidth);
+      const least = grid.querySelector(".box-input") ? 1 : GRID_MIN_SCALE;
+      const scale = Math.max(fit, least);
+      if (scale < 1) {
         grid.style.transform = "scale(" + scale.toFixed(3) + ")";
         grid.style.marginBottom = (-(1 - scale) * grid.offsetHeight).toFixed(1) + "px";
       }
+      if (fit < least) {
+        content.classList.add("is-scrolling");
+        const narrated = grid.querySelectorAll(".box--just-filled");
+        keepInView(content, grid.querySelector(".box--current") || narrated[narrated.length - 1]);
+      }
     }
+  }
+
+  /** Scroll ``container`` (not the page) just enough that ``node`` is inside it. */
+  function keepInView(container, node) {
+    if (!node || !container.classList.contains("is-scrolling")) return;
+    const box = node.getBoundingClientRect();
+    const view = container.getBoundingClientRect();
+    if (box.bottom > view.bottom) container.scrollTop += box.bottom - view.bottom + 8;
+    else if (box.top < view.top) container.scrollTop -= view.top - box.top + 8;
   }
   window.addEventListener("resize", () => window.requestAnimationFrame(fitGrids));
 
