@@ -231,3 +231,22 @@ def test_sorted_dominance_kernel_keeps_the_same_rows_as_the_reference(
     rng = np.random.default_rng(seed)
     vectors = rng.integers(-3, 3, (n, n_states)).astype(float)  # small integers: ties and copies
     assert kernels.undominated_rows(vectors).tolist() == pointwise_undominated(vectors).tolist()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 5), st.integers(1, 30), st.integers(0, 12))
+def test_pruned_vectors_keep_the_value_at_every_collected_belief(
+    seed: int, n_states: int, n: int, k: int
+) -> None:
+    from atpomdp.pomdp.solvers.bounds import supported
+
+    rng = np.random.default_rng(seed)
+    alphas = rng.integers(-3, 3, (n, n_states)).astype(float)  # small integers: ties and copies
+    beliefs = rng.dirichlet(np.ones(n_states), size=k)
+    (keep,) = supported([alphas], [beliefs], n_fixed=2)
+    assert keep[: min(2, n)].all()
+    if k:
+        np.testing.assert_allclose(
+            (beliefs @ alphas[keep].T).max(axis=1), (beliefs @ alphas.T).max(axis=1)
+        )
+    assert keep.sum() <= min(n, 2 + k)
