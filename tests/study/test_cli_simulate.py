@@ -93,7 +93,7 @@ def test_simulate_writes_the_logs_and_prints_a_summary_per_arm(
         (["--engine", "turbo"], "--engine"),
         (["--workers", "0"], "--workers"),
         (["--difficulty", "medium"], "--difficulty"),
-        (["--student-params", "nosuch"], "--student-params"),
+        (["--student-params", "nosuch"], "--students"),
         (["--planner-params", "nosuch"], "--planner-params"),
         (["--engine", "vectorized", "--db", "x.db"], "--db"),
     ],

@@ -16,6 +16,7 @@ from rich.progress import (
 from rich.table import Table
 
 from atpomdp.cli.analyze import analyze
+from atpomdp.cli.calibrate import calibrate_command
 from atpomdp.cli.common import (
     MAX_SESSION_MINUTES,
     MAX_TIME_LIMIT_S,
@@ -51,7 +52,7 @@ OPTION_OF_FIELD = {
     "minutes": "--minutes",
     "conditions": "--conditions",
     "planner_params": "--planner-params",
-    "student_params": "--student-params",
+    "student_params": "--students",
     "seed": "--seed",
     "variation": "--variation",
     "difficulty": "--difficulty",
@@ -94,12 +95,17 @@ def simulate(
         "paper", "--planner-params", help="The tutor's model: preset (paper, variant) or JSON file."
     ),
     student_params: str = typer.Option(
-        "variant", "--student-params", help="The children's model: preset or JSON file."
+        "variant",
+        "--students",
+        "--student-params",
+        help="The children: a parameter preset (paper, variant) or JSON file, a population "
+        "preset (paper-calibrated) or a population file (as study calibrate writes).",
     ),
     variation: float = typer.Option(
-        0.15,
+        None,
         "--variation",
-        help="Spread of each child's probabilities around the preset, in [0, 1).",
+        help="Spread of each child's probabilities around the preset, in [0, 1) (default: the "
+        "population's own; 0.15 for a parameter preset or file).",
     ),
     difficulty: str = typer.Option(
         "by-pretest", "--difficulty", help=f"Problem sequence: {', '.join(DIFFICULTIES)}."
@@ -242,6 +248,8 @@ def simulate(
     console.print(f"report: {report_path}")
 
 
-# `atpomdp study analyze` (the analysis of real or simulated logs) and `study sweep`.
+# `atpomdp study analyze` (the analysis of real or simulated logs), `study sweep` and
+# `study calibrate`.
 app.command("analyze")(analyze)
 app.command("sweep")(sweep)
+app.command("calibrate")(calibrate_command)

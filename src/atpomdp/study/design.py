@@ -23,6 +23,7 @@ from atpomdp.domain import ATPOMDPParams, ParamsError, build_model, load_params
 from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, solve_cached
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy
+from atpomdp.study.population import PopulationError, load_population
 from atpomdp.study.student import StudentPopulation
 from atpomdp.tutoring.content.bank import ProblemBank
 from atpomdp.tutoring.params_fit import check_tutor_params
@@ -73,12 +74,16 @@ class StudyConfig:
         Length of a session (15).
     conditions : tuple of str
         The arms, from ``pomdp`` and ``fixed``; children are assigned at random, ``per_arm`` each.
-    planner_params, student_params : str
-        The tutor's model and the children's: a preset name (``paper``, ``variant``) or a file.
+    planner_params : str
+        The tutor's model: a preset name (``paper``, ``variant``) or a parameter file.
+    student_params : str
+        The children: a parameter preset or file, a population preset (``paper-calibrated``)
+        or a population file (:mod:`atpomdp.study.population`).
     seed : int
         Everything random follows from it.
-    variation : float
-        In [0, 1): how much each child's probabilities vary around ``student_params``.
+    variation : float or None
+        In [0, 1): how much each child's probabilities vary around ``student_params``;
+        ``None``: the population's own (0.15 for a parameter preset or file).
     difficulty : str
         ``by-pretest`` (pretest level 0-1 get the easy sequence, 2-3 the hard one), ``easy`` or
         ``hard``.
@@ -99,7 +104,7 @@ class StudyConfig:
     planner_params: str = "paper"
     student_params: str = "variant"
     seed: int = 0
-    variation: float = 0.15
+    variation: float | None = None
     difficulty: str = "by-pretest"
     solver_time_limit: float = DEFAULT_TIME_LIMIT
     engine: str = "auto"
@@ -137,7 +142,9 @@ class StudyConfig:
             )
         object.__setattr__(self, "conditions", conditions)
         v = self.variation
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 1.0:
+        if v is not None and (
+            isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 1.0
+        ):
             raise StudyConfigError(
                 "variation",
                 f"The 'variation' study setting must be a number in [0, 1). Got {v!r} instead.",
@@ -271,8 +278,16 @@ def build_context(
 ) -> StudyContext:
     """Load both parameter sets, build the planner's model and solve it (cached) unless given."""
     planner_params = _load(config.planner_params, "planner_params", tutor=True)
-    student_params = _load(config.student_params, "student_params")
-    for name, params in (("planner_params", planner_params), ("student_params", student_params)):
+    try:
+        population = load_population(config.student_params, variation=config.variation)
+    except (ParamsError, PopulationError) as exc:
+        raise StudyConfigError(
+            "student_params", f"The 'student_params' study setting: {exc}"
+        ) from None
+    for name, params in (
+        ("planner_params", planner_params),
+        ("student_params", population.params),
+    ):
         if len(params.knowledge_states) != 4:
             raise StudyConfigError(
                 name,
@@ -295,7 +310,7 @@ def build_context(
         planner_params=planner_params,
         planner_model=planner_model,
         policy=policy,
-        population=StudentPopulation(student_params, variation=config.variation),
+        population=population,
         settings=SessionSettings(session_minutes=config.minutes),
         bank=ProblemBank.default(),
     )

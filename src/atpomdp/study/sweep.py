@@ -8,10 +8,12 @@ A grid file (YAML) names the settings every cell shares (``base``) and the facto
     axes:
       learning_rate: [1.0, 0.875, 0.75, 0.625, 0.5]
 
-A cell's settings (:data:`SETTINGS`): ``planner`` and ``students`` (a parameter preset or
-file), ``learning_rate`` (the children's ``prob_knowledge_gain`` scaled by it: 0.5 means they
-learn half as fast as their preset says, so half as fast as a planner with the same preset
-assumes), ``variation``, ``per_arm``, ``sessions``, ``minutes``, ``difficulty``.
+A cell's settings (:data:`SETTINGS`): ``planner`` (a parameter preset or file) and
+``students`` (that, or a population preset or file: :mod:`atpomdp.study.population`; the
+cell's ``variation`` replaces the population's own), ``learning_rate`` (the children's
+``prob_knowledge_gain`` scaled by it: 0.5 means they learn half as fast as their preset says,
+so half as fast as a planner with the same preset assumes), ``variation``, ``per_arm``,
+``sessions``, ``minutes``, ``difficulty``.
 
 Each planner is solved once (the domain's policy cache, keyed by the model's content) and the
 policy kept in ``DIR/policies/``; every (cell, seed) is one task: the study simulated on the
@@ -55,6 +57,7 @@ from atpomdp.pomdp.policy import AlphaVectorPolicy
 from atpomdp.readers import read_text, shown
 from atpomdp.study.design import DIFFICULTIES, StudyConfig, StudyConfigError, build_context
 from atpomdp.study.plots import plot_sweep_factor
+from atpomdp.study.population import PopulationError, load_population
 from atpomdp.study.simulate import run_study
 from atpomdp.study.stats import StatsError, independent_ttest, n_per_arm_for_power, two_sample_power
 from atpomdp.tutoring import rules
@@ -241,22 +244,25 @@ def parse_grid(text: str, origin: str = "<grid>", *, base_dir: Path | None = Non
         for name in ("planner", "students"):
             if (name, cell[name]) not in sources:
                 field = f"{where('axes' if name in levels else 'base')}, '{name}'"
-                sources[name, cell[name]] = _params_source(cell[name], base_dir, field)
+                sources[name, cell[name]] = _params_source(
+                    cell[name], base_dir, field, students=name == "students"
+                )
             cell[name] = sources[name, cell[name]]
         cells.append(cell)
     return Grid(tuple(cells), tuple(levels), tuple(seeds), float(time_limit))
 
 
-def _params_source(name: str, base_dir: Path | None, where: str) -> str:
-    """A preset name as it is; a file as an absolute path (checked to load)."""
+def _params_source(name: str, base_dir: Path | None, where: str, *, students: bool) -> str:
+    """A preset name as it is; a file as an absolute path (checked to load: the children's
+    may also be a population preset or file)."""
     try:
         is_file = base_dir is not None and (base_dir / name).is_file()
     except OSError:  # a name no file can have (too long): a preset name, or nothing
         is_file = False
     source = str((base_dir / name).resolve()) if is_file and base_dir is not None else name
     try:
-        load_params(source)
-    except ParamsError as exc:
+        load_population(source) if students else load_params(source)
+    except (ParamsError, PopulationError) as exc:
         raise GridError(f"{where}: {exc}") from None
     return source
 
