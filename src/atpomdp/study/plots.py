@@ -205,3 +205,43 @@ def plot_sweep_factor(
     if len(groups) > 1:
         left.legend(fontsize=8)
     return _save(fig, path)
+
+
+def plot_calibration(
+    targets: Sequence[str],
+    start: Sequence[float],
+    fitted: Sequence[float],
+    path_values: Sequence[float],
+    path: Path,
+) -> Path:
+    """A calibration at a glance. Left: each target's distance ((simulated - published) / se)
+    at the start and fitted, clipped at ±10, with the ±2 band; right: the objective at each
+    evaluation and the best so far (the optimiser's path)."""
+    fig = _figure((11.0, 0.32 * len(targets) + 2.0))
+    ax, path_ax = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.4, 1.0]})
+    y = np.arange(len(targets))[::-1]
+    clip = 10.0
+    ax.axvspan(-2, 2, color="#e8f0e8", zorder=0)
+    ax.axvline(0, color="#555555", lw=0.8)
+    ax.scatter(
+        np.clip(start, -clip, clip),
+        y,
+        marker="o",
+        facecolors="none",
+        edgecolors="#8c8c8c",
+        label="start",
+    )
+    ax.scatter(np.clip(fitted, -clip, clip), y, marker="o", color="#1f77b4", label="fitted")
+    ax.set_yticks(y, list(targets), fontsize=7)
+    ax.set_xlim(-clip - 0.5, clip + 0.5)
+    ax.set_xlabel("(simulated - published) / se   (clipped at ±10; band ±2)")
+    ax.legend(loc="lower right", fontsize=8)
+    j = np.asarray(path_values, dtype=float)
+    steps = np.arange(1, j.size + 1)
+    path_ax.plot(steps, j, ".", color="#bbbbbb", ms=3, label="evaluation")
+    path_ax.plot(steps, np.minimum.accumulate(j), color="#1f77b4", label="best so far")
+    path_ax.set_yscale("log")
+    path_ax.set_xlabel("evaluation")
+    path_ax.set_ylabel("J (sum of squared distances)")
+    path_ax.legend(fontsize=8)
+    return _save(fig, path)
