@@ -36,8 +36,9 @@ if TYPE_CHECKING:
     from atpomdp.pomdp.solvers.compiled_search import CompiledSearch
     from atpomdp.pomdp.solvers.reference_search import ReferenceSearch
 
-#: Shares of the time limit the initial upper and lower bounds may use at most.
-FIB_SHARE, BLOCK_POLICY_SHARE = 0.25, 0.4
+#: Shares of the time left after the structure is found by which the initial lower bound
+#: (block policies) and then the initial upper bound (FIB) stop.
+BLOCK_POLICY_SHARE, FIB_SHARE = 0.15, 0.4
 #: Seconds one chunk of lower-bound sweeps aims to last (the time limit is checked between).
 SWEEP_SECONDS = 0.02
 #: Largest policy (vectors x states) :meth:`PointBasedSolver.solve` writes out in full.
@@ -255,16 +256,21 @@ def build_search(
     target_gap: float = 1e-3,
 ) -> CompiledSearch | ReferenceSearch:
     """The search's initial state: structure, FIB corners and block-policy vectors, the
-    initial bounds each stopped at their share of ``time_limit`` counted from ``start``."""
+    initial bounds each stopped at their share of what is left of ``time_limit`` (counted
+    from ``start``) once the structure is found."""
     start = time.perf_counter() if start is None else start
     blocks = BlockedModel.from_model(model)
+    # the shares are of the time the structure left (on a large model it takes a good part
+    # of a short limit); the lower bound's policies come first, as they make the policy
+    after = time.perf_counter()
+    left = max(0.0, start + time_limit - after)
+    initial, initial_actions = block_policy_vectors(
+        model, blocks, deadline=after + BLOCK_POLICY_SHARE * left
+    )
     scale = max(1.0, float(np.abs(model.R_as).max()) / (1.0 - model.discount))
     corner = fib_vectors(
-        model, tol=min(1e-10 * scale, 0.01 * target_gap), deadline=start + FIB_SHARE * time_limit
+        model, tol=min(1e-10 * scale, 0.01 * target_gap), deadline=after + FIB_SHARE * left
     ).max(axis=0)
-    initial, initial_actions = block_policy_vectors(
-        model, blocks, deadline=start + BLOCK_POLICY_SHARE * time_limit
-    )
     if implementation == "reference":
         from atpomdp.pomdp.solvers.reference_search import ReferenceSearch
 
@@ -287,7 +293,7 @@ def block_policy_vectors(
     a valid lower bound in every block (the lower bound starts from them). With one block these
     are the blind policies. All A^blocks policies are evaluated when there are at most
     ``max_policies`` (else only the blind ones), blind ones first, until ``deadline`` (the
-    first one always). The ``keep`` best at b0
+    blind ones always: A solves, the least that makes a useful policy). The ``keep`` best at b0
     are returned, shapes (keep, S) and (keep, blocks): the action each policy takes per block.
     """
     sparse = as_sparse(model)
@@ -302,7 +308,7 @@ def block_policy_vectors(
     operators = MDPOperators(sparse)
     values, done = [], []
     for i, choice in enumerate(choices):
-        if deadline is not None and i and time.perf_counter() > deadline:
+        if deadline is not None and i >= n_a and time.perf_counter() > deadline:
             break
         values.append(operators.evaluate(choice[blocks.block_of]))
         done.append(choice)
