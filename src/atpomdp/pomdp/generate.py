@@ -101,3 +101,36 @@ def _random_rows(
         rows[empty, survivor[empty]] = 1.0
     normalised: np.ndarray = rows / rows.sum(axis=-1, keepdims=True)
     return normalised
+
+
+def random_observed_factor_pomdp(
+    rng: np.random.Generator,
+    n_visible: int,
+    n_hidden: int,
+    n_actions: int,
+    n_hidden_observations: int,
+    discount: float = 0.9,
+) -> TabularPOMDP:
+    """A POMDP whose state is (visible, hidden) and whose observation reveals the visible part.
+
+    State index = visible * n_hidden + hidden; observation index = visible' *
+    n_hidden_observations + o, with o a noisy reading of the hidden part. T, the readings and
+    b0 (over the hidden part, with visible = 0) are Dirichlet(1) draws from ``rng``; rewards
+    R[a, s] are uniform in :data:`REWARD_RANGE`. The observable blocks of such a model are the
+    visible values (mixed observability).
+    """
+    base = random_pomdp(rng, n_visible * n_hidden, n_actions, n_hidden_observations, discount)
+    readings = base.O.reshape(n_actions, n_visible, n_hidden, n_hidden_observations)
+    O = np.zeros((n_actions, n_visible, n_hidden, n_visible, n_hidden_observations))
+    for v in range(n_visible):
+        O[:, v, :, v, :] = readings[:, v]
+    b0 = np.zeros(n_visible * n_hidden)
+    b0[:n_hidden] = rng.dirichlet(np.ones(n_hidden))
+    R = rng.uniform(*REWARD_RANGE, size=(n_actions, n_visible * n_hidden))
+    return TabularPOMDP(
+        T=base.T,
+        O=O.reshape(n_actions, n_visible * n_hidden, n_visible * n_hidden_observations),
+        R=R,
+        b0=b0,
+        discount=float(discount),
+    )
