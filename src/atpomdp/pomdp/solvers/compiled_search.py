@@ -862,6 +862,16 @@ def warm_up() -> float:
     search.sweep(np.zeros(1, dtype=np.int64))
     search.backup(tiny.b0)
     search.bounds(tiny.b0)
-    search.prune_upper(0)
+    # prune_upper returns before its kernel with fewer than two points: compile it directly
+    _implied_points(
+        search.support_index[0],
+        search.support_value[0],
+        search.support_size[0],
+        search.delta[0],
+        search.point_value[0],
+        0,
+        search.corner[0],
+        search.width,
+    )
     search.simulate(2, 2, 0)
     return time.perf_counter() - start
