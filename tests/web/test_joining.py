@@ -128,3 +128,37 @@ def test_near_misses_of_one_code_from_many_addresses_crawl_while_right_codes_go_
 
     with thread_server(rig.app) as server:
         asyncio.run(scenario())
+
+
+def test_a_burst_of_wrong_codes_sent_at_once_from_one_address_is_slowed_past_the_limit(
+    make_rig, sqlite_db_url: str, thread_server
+) -> None:
+    """Tries are counted as they arrive (a right code's count is taken back), so a burst sent
+    before any answer comes back cannot all go at full speed."""
+    limit, burst = 3, 8
+    rig = make_rig(sqlite_db_url, join_failures_per_minute=limit, join_slow_seconds=0.2)
+    token = rig.add_student("s7", join_code="KQ4M7P")
+    school = {"x-forwarded-for": "203.0.113.9"}
+
+    async def scenario() -> list[int]:
+        async with httpx.AsyncClient(base_url=server.url, timeout=60) as http:
+            replies = await asyncio.gather(
+                *(
+                    http.post("/join", data={"code": f"NOPE{n:02d}"}, headers=school)
+                    for n in range(burst)
+                )
+            )
+            return [reply.status_code for reply in replies]
+
+    with thread_server(rig.app) as server:
+        statuses = asyncio.run(scenario())
+        assert sorted(statuses) == [404] * limit + [429] * (burst - limit)
+        # Right codes are not left counted: a class joining from the school address is not
+        # slowed by having joined.
+        rig.app.state.join_failures.reset("203.0.113.9")
+        with httpx.Client(base_url=server.url) as http:
+            for _ in range(limit + 2):
+                right = http.post("/join", data={"code": "KQ4M7P"}, headers=school)
+                assert right.headers["location"] == f"/tablet/{token}"
+            wrong = http.post("/join", data={"code": "NOPE99"}, headers=school)
+        assert wrong.status_code == 404

@@ -49,3 +49,18 @@ def test_the_limiter_memory_is_bounded() -> None:
 def test_a_limit_that_allows_nothing_is_refused() -> None:
     with pytest.raises(ValueError, match="at least 1 event"):
         SlidingWindowLimiter(0, 60)
+
+
+def test_an_event_counted_ahead_can_be_taken_back() -> None:
+    clock = FakeClock()
+    limiter = SlidingWindowLimiter(2, 60, clock=clock)
+    first = limiter.record("ip")
+    clock.now += 1
+    second = limiter.record("ip")
+    assert limiter.retry_after("ip") is not None
+    limiter.discard("ip", second)
+    assert limiter.retry_after("ip") is None
+    limiter.discard("ip", second)  # already gone: nothing changes
+    limiter.discard("elsewhere", first)
+    limiter.record("ip")
+    assert limiter.retry_after("ip") is not None

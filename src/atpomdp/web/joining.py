@@ -5,14 +5,19 @@ and neither ever refusing a correct code:
 
 - per client address (``join_failures_per_minute``): every wrong code counts against the
   address it came from. Past the limit the address's tries (right or wrong) go through its slow
-  lane, one at a time and each after ``join_slow_seconds``, so guessing from it crawls while a
-  child behind the same school address who types a correct code still gets in;
+  lane, one at a time and each after ``join_slow_seconds``, before they are looked up, so
+  guessing from it crawls while a child behind the same school address who types a correct code
+  still gets in. Each try is counted as it arrives and taken back if its code was right, so a
+  burst of tries sent at once sees itself: only the first ``join_failures_per_minute`` of them go
+  at full speed;
 - per join code (``join_near_misses_per_minute``): a wrong code does not say which code it aimed
   at, so it counts against every known code it is one typo away from (:func:`one_typo_apart`,
   after the lookup's own case folding). Past the limit, further near misses of that code go
-  through the code's own slow lane, whatever address they come from: guesses spread over many
-  addresses by someone who has seen most of a code over a child's shoulder crawl too. The code
-  itself, typed exactly, is never slowed by this count.
+  through the code's own slow lane, whatever address they come from: someone who has seen most
+  of a code over a child's shoulder and tries its neighbours one after another, from however
+  many addresses, crawls. The code itself, typed exactly, is never slowed by this count, so it
+  cannot hold back guesses sent all at once (the right one among them is answered at once);
+  those are held by the per-address limit.
 
 The child is told the same either way a code is unknown (the per-code lane only delays the
 answer; it never says that a code is near). The delay itself is noticeable, but only near a
@@ -139,14 +144,15 @@ async def try_join_code(request: Request, code: str) -> JoinAttempt:
     failures: SlidingWindowLimiter = state.join_failures
     client = client_address(request)
     slowed = failures.retry_after(client) is not None
+    counted = failures.record(client)  # with no wait since the check: a burst sees itself
     if slowed:
         async with state.join_lanes.through(client, settings.join_slow_seconds):
             student = await run_in_threadpool(hub.student_by_join_code, code)
     else:
         student = await run_in_threadpool(hub.student_by_join_code, code)
     if student is not None:
+        failures.discard(client, counted)
         return JoinAttempt(student, slowed)
-    failures.record(client)
     near = near_codes(code, await run_in_threadpool(hub.join_codes))
     near_misses: SlidingWindowLimiter = state.join_near_misses
     pressed = sorted(target for target in near if near_misses.retry_after(target) is not None)

@@ -48,12 +48,22 @@ class SlidingWindowLimiter:
                 return None
             return max(1.0, recent[-self.limit] + self.window_s - now)
 
-    def record(self, key: Hashable) -> None:
+    def record(self, key: Hashable) -> float:
+        """Count an event for ``key`` now; returns its time, for :meth:`discard`."""
         now = self.clock()
         with self._lock:
             if key not in self._events and len(self._events) >= self.max_keys:
                 self._prune(now)
             self._recent(key, now).append(now)
+        return now
+
+    def discard(self, key: Hashable, at: float) -> None:
+        """Take back the event recorded for ``key`` at ``at`` (counted ahead, it turned out not
+        to be one); nothing if it has left the window or been forgotten."""
+        with self._lock:
+            times = self._events.get(key)
+            if times is not None and at in times:
+                times.remove(at)
 
     def reset(self, key: Hashable) -> None:
         with self._lock:

@@ -79,8 +79,9 @@ class Settings(BaseSettings):
         Wrong join codes one typo away from a given code (one character changed, added or left
         out, or two swapped) that may be tried per minute at full speed, from any addresses.
         Beyond that such near misses are answered one at a time, each after
-        ``join_slow_seconds``: guessing at a code half seen over a child's shoulder crawls,
-        from however many addresses, while the code itself typed right is never slowed.
+        ``join_slow_seconds``: guessing one after another at a code half seen over a child's
+        shoulder crawls, from however many addresses, while the code itself typed right is
+        never slowed (guesses sent all at once are held by the per-address limit).
     join_slow_seconds
         How long each join attempt in a slow lane (a slowed address's, or a near miss of a
         slowed code) takes.
