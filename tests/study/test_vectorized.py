@@ -8,6 +8,7 @@ distribution test then compares whole studies run both ways.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import defaultdict
 
 import numpy as np
@@ -322,3 +323,41 @@ def test_reference_and_vectorised_studies_agree_in_distribution(context) -> None
     assert (
         a["fixed"]["think-aloud per session"].mean() > a["pomdp"]["think-aloud per session"].mean()
     )
+
+
+def test_the_lookahead_table_is_kept_on_disk_and_read_back_the_same(
+    table, context, tmp_path
+) -> None:
+    def cached() -> LookaheadTable:
+        return LookaheadTable.cached(
+            context.planner_model, context.policy, LAYOUT, 3, directory=tmp_path
+        )
+
+    first = cached()
+    (stored,) = tmp_path.glob("lookahead-*.npz")
+    again = cached()  # read from the file
+    for kept in (first, again):
+        assert kept.attempt_kinds == table.attempt_kinds
+        assert (kept.n_actions, kept.n_observations, kept.discount) == (
+            table.n_actions,
+            table.n_observations,
+            table.discount,
+        )
+        for kind in table.attempt_kinds:
+            np.testing.assert_array_equal(kept.faces[kind], table.faces[kind])
+            np.testing.assert_array_equal(kept.reward[kind], table.reward[kind])
+            assert len(kept.gain[kind]) == len(table.gain[kind])
+            for a, b in zip(kept.gain[kind], table.gain[kind], strict=True):
+                np.testing.assert_array_equal(a, b)
+    stored.write_bytes(b"not an npz archive")  # a damaged file is built again
+    np.testing.assert_array_equal(cached().gain[2][0], table.gain[2][0])
+    other = context.policy.alphas.copy()
+    other[0, 0] -= 1.0  # another policy: another file
+    LookaheadTable.cached(
+        context.planner_model,
+        dataclasses.replace(context.policy, alphas=other),
+        LAYOUT,
+        3,
+        directory=tmp_path,
+    )
+    assert len(list(tmp_path.glob("lookahead-*.npz"))) == 2

@@ -30,15 +30,20 @@ activities (``help_input``, ``help_finished``, ``break_result``).
 
 from __future__ import annotations
 
+import hashlib
+import os
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 
 from atpomdp.domain.model import A0R, A1, A2, NEXT_ATTEMPT_AFTER_WRONG, StateLayout
+from atpomdp.domain.solved import cache_dir, model_digest
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy
 from atpomdp.study.design import (
@@ -67,6 +72,9 @@ from atpomdp.tutoring.events import EventType
 #: Children per block; each block has its own random stream.
 BLOCK_SIZE = 2048
 _SPEED_LABELS = ("slow", "med", "fast")
+#: The version of :meth:`LookaheadTable.build`'s result, part of its cache key: bump it when
+#: the build changes what it keeps.
+_TABLE_FORMAT = 1
 #: Beliefs per product in :meth:`LookaheadTable.values`.
 _LOOKAHEAD_ROWS = 64
 
@@ -132,6 +140,66 @@ class LookaheadTable:
             reward[kind] = np.ascontiguousarray(model.R_as[:, face].T)
             gain[kind] = blocks
         return cls((A1, A2), faces, reward, gain, n_a, n_o, model.discount)
+
+    @classmethod
+    def cached(
+        cls,
+        model: TabularPOMDP,
+        policy: AlphaVectorPolicy,
+        layout: StateLayout,
+        correct_observations: int,
+        *,
+        directory: Path | None = None,
+    ) -> LookaheadTable:
+        """:meth:`build`, kept on disk beside the solved policies (the domain's
+        :func:`~atpomdp.domain.solved.cache_dir`, keyed by the model's and the policy's
+        content and :data:`_TABLE_FORMAT`): the pruning takes seconds, a study starting with
+        a cached policy should not pay it every time. An unreadable file is built again."""
+        key = hashlib.sha256()
+        key.update(model_digest(model).encode())
+        key.update(np.ascontiguousarray(policy.alphas, dtype=np.float64).tobytes())
+        key.update(repr((_TABLE_FORMAT, layout, correct_observations)).encode())
+        path = (directory or cache_dir()) / f"lookahead-{key.hexdigest()[:16]}.npz"
+        if path.is_file():
+            try:
+                with np.load(path) as stored:
+                    return cls._from_arrays(dict(stored))
+            except (OSError, ValueError, KeyError):
+                path.unlink(missing_ok=True)
+        table = cls.build(model, policy, layout, correct_observations)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
+        arrays: dict[str, Any] = table._arrays()
+        np.savez(tmp, **arrays)
+        tmp.replace(path)
+        return table
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        out = {
+            "shape": np.array([self.n_actions, self.n_observations]),
+            "discount": np.array(self.discount),
+        }
+        for kind in self.attempt_kinds:
+            out[f"face_{kind}"], out[f"reward_{kind}"] = self.faces[kind], self.reward[kind]
+            out.update({f"gain_{kind}_{i}": g for i, g in enumerate(self.gain[kind])})
+        return out
+
+    @classmethod
+    def _from_arrays(cls, arrays: dict[str, np.ndarray]) -> LookaheadTable:
+        n_actions, n_observations = (int(x) for x in arrays["shape"])
+        kinds = (A1, A2)
+        return cls(
+            kinds,
+            {kind: arrays[f"face_{kind}"] for kind in kinds},
+            {kind: arrays[f"reward_{kind}"] for kind in kinds},
+            {
+                kind: [arrays[f"gain_{kind}_{i}"] for i in range(n_actions * n_observations)]
+                for kind in kinds
+            },
+            n_actions,
+            n_observations,
+            float(arrays["discount"]),
+        )
 
     def values(self, belief: np.ndarray, attempt_kind: int) -> np.ndarray:
         """Lookahead values, shape (n, A), for beliefs (n, S) on ``attempt_kind``."""
@@ -558,7 +626,7 @@ def _init_worker(context: StudyContext, table: LookaheadTable) -> None:
 
 def _table_for(context: StudyContext) -> LookaheadTable:
     params = context.planner_params
-    return LookaheadTable.build(
+    return LookaheadTable.cached(
         context.planner_model, context.policy, StateLayout.of(params), len(params.speed_obs)
     )
 
