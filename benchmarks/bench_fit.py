@@ -9,7 +9,8 @@ observed-information intervals. Tables:
 - recovery, for the ``variant`` preset and a random draw around it, at 200 / 1,000 / 5,000
   children: the mean and largest error of the identified entries on the interval scale (logit
   or log), the share of 95% intervals covering the truth (nominal 95%), how many entries the
-  data did not identify, and the fit's time;
+  data did not identify, the fit's time, and the Newton steps taken after L-BFGS with the
+  Newton decrement they end at (intervals are given only below 0.01);
 - the two optimisers on the same 1,000 children: forward-backward passes, time, log-likelihood
   (the ratio is EM's time over direct's, measured in the same run);
 - wrong start: ``paper`` children fitted from ``variant``; the knowledge-gain multipliers'
@@ -28,43 +29,11 @@ from atpomdp.domain import ATPOMDPParams, load_params
 from atpomdp.fitting.estimator import ATPOMDPEstimator
 from atpomdp.fitting.parameters import from_display
 from atpomdp.fitting.sequences import sequences_from_events
-from atpomdp.fitting.simulate import simulate_model_children
+from atpomdp.fitting.simulate import random_truth, simulate_model_children
 
 SIZES = (200, 1_000, 5_000)
 QUICK_SIZES = (200, 1_000)
 SPEED_TARGET_S = 60.0
-
-
-def random_truth(base: ATPOMDPParams, rng: np.random.Generator) -> ATPOMDPParams:
-    """``base`` with every probability moved on the logit scale (sd 0.3) and every multiplier
-    scaled (lognormal sd 0.2), redrawn until valid."""
-    while True:
-        data = base.model_dump()
-        for name in (
-            "prob_engagement_loss",
-            "prob_correct_answer",
-            "prob_correct_answer_after_1_attempt",
-            "prob_engagement_gain",
-            "prob_knowledge_gain",
-        ):
-            p = np.asarray(data[name])
-            data[name] = [
-                float(x)
-                for x in 1 / (1 + np.exp(-(np.log(p / (1 - p)) + rng.normal(0, 0.3, p.shape))))
-            ]
-        p = data["prob_drop_for_low_engagement"]
-        data["prob_drop_for_low_engagement"] = float(
-            1 / (1 + np.exp(-(np.log(p / (1 - p)) + rng.normal(0, 0.3))))
-        )
-        for name in ("action_prob_knowledge_gain_mult", "action_prob_engagement_gain_mult"):
-            m = np.asarray(data[name])
-            data[name] = [float(m[0])] + [
-                float(x) for x in m[1:] * rng.lognormal(0, 0.2, len(m) - 1)
-            ]
-        try:
-            return ATPOMDPParams.model_validate(data)
-        except ValueError:
-            continue
 
 
 def _truth_on_display(truth: ATPOMDPParams, name: str, field: str) -> float:
@@ -81,8 +50,8 @@ def recovery_row(truth: ATPOMDPParams, n: int, seed: int) -> tuple[list[str], AT
     est = ATPOMDPEstimator("paper").fit(seqs)
     errors, covered = [], []
     for e in est.estimates_:
-        if e.name in est.not_identified_:
-            continue
+        if e.name in est.not_identified_ or e.low is None or e.high is None:
+            continue  # no interval: not identified, or the fit did not settle (see the decrement)
         display = float(
             np.log(e.fitted) if e.field.startswith("action_") else np.log(e.fitted / (1 - e.fitted))
         )
@@ -100,6 +69,7 @@ def recovery_row(truth: ATPOMDPParams, n: int, seed: int) -> tuple[list[str], AT
         str(len(est.not_identified_)),
         f"{est.fit_seconds_:.1f}",
         str(est.n_passes_),
+        f"{est.newton_steps_} ({est.newton_decrement_:.1e})",
     ]
     return row, est
 
@@ -123,6 +93,7 @@ def main(quick: bool = False, console: Console | None = None) -> None:
             "not identified",
             "fit s",
             "passes",
+            "Newton steps (decrement)",
         ):
             table.add_column(column, justify="right")
         for i, n in enumerate(sizes):

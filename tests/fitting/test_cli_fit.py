@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ from typer.testing import CliRunner
 
 from atpomdp.cli.main import app
 from atpomdp.domain import load_params
+from atpomdp.fitting.estimator import ATPOMDPEstimator
 from atpomdp.tutoring.events import write_csv
 
 
@@ -71,3 +73,28 @@ def test_bad_options_are_named(log_file: Path, args: list[str], message: str) ->
     result = CliRunner().invoke(app, ["fit", str(log_file), *args])
     assert result.exit_code == 2
     assert message in result.output
+
+
+def test_without_pybkt_the_comparison_says_so_and_keeps_the_others(
+    log_file: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # pyBKT is the optional extra atpomdp[bkt]: a None entry makes its import fail as if the
+    # package were not installed.
+    for name in ("pyBKT", "pyBKT.models"):
+        monkeypatch.setitem(sys.modules, name, None)
+    out = tmp_path / "fitted.json"
+    result = CliRunner().invoke(
+        app,
+        ["fit", str(log_file), "--from-preset", "paper", "--out", str(out), "--folds", "2"]
+        + ["--free", "prob_correct_answer", "--intervals", "none"],
+    )
+    assert result.exit_code == 0, result.output
+    assert "pip install 'atpomdp[bkt]'" in " ".join(result.output.split())  # lines wrapped
+    report = json.loads((tmp_path / "fit-report.json").read_text())
+    assert {s["model"] for s in report["held_out"]} == {"fitted", "start", "majority"}
+    assert "pyBKT is not installed" in (tmp_path / "fit-report.md").read_text()
+    from atpomdp.fitting.evaluate import _bkt_predictions
+
+    seqs = ATPOMDPEstimator("paper").sequences(str(log_file))
+    with pytest.raises(ModuleNotFoundError, match=r"atpomdp\[bkt\]"):
+        _bkt_predictions(seqs, seqs, load_params("paper"), 0)

@@ -8,8 +8,8 @@ import pytest
 from sklearn.base import clone
 
 from atpomdp.domain import load_params
-from atpomdp.fitting.estimator import ATPOMDPEstimator
-from atpomdp.fitting.simulate import simulate_model_children
+from atpomdp.fitting.estimator import NEWTON_DECREMENT, ATPOMDPEstimator, _Likelihood
+from atpomdp.fitting.simulate import random_truth, simulate_model_children
 
 
 def _truth(params, estimate) -> float:
@@ -31,6 +31,32 @@ def test_intervals_cover_the_true_values(fitted) -> None:
     covered = [e.low <= _truth(variant, e) <= e.high for e in fitted.estimates_]
     assert np.mean(covered) >= 0.8, [e.name for e, c in zip(fitted.estimates_, covered) if not c]
     assert all(e.low <= e.fitted <= e.high for e in fitted.estimates_)
+
+
+def test_the_fit_ends_at_the_maximum_before_its_intervals_are_given(
+    fitted, variant_sequences
+) -> None:
+    # The Newton steps leave a gradient that is small against the curvature: within a tenth of
+    # a standard error of the maximum in every direction.
+    assert fitted.information_trusted_
+    assert fitted.newton_decrement_ < NEWTON_DECREMENT
+    gradient = _Likelihood(fitted.space_, variant_sequences).value_and_gradient(fitted.theta_)[1]
+    assert gradient @ fitted.covariance_ @ gradient == pytest.approx(
+        fitted.newton_decrement_, rel=0.05, abs=1e-3
+    )
+
+
+def test_a_random_truth_is_recovered_within_its_intervals() -> None:
+    truth = random_truth(load_params("variant"), np.random.default_rng(7))
+    assert truth.prob_correct_answer != load_params("variant").prob_correct_answer
+    events = simulate_model_children(truth, 300, np.random.default_rng(21))
+    est = ATPOMDPEstimator("paper").fit(events)
+    assert est.information_trusted_
+    covered = [e.low <= _truth(truth, e) <= e.high for e in est.estimates_]
+    assert np.mean(covered) >= 0.8, [e.name for e, c in zip(est.estimates_, covered) if not c]
+    for e in est.estimates_:
+        if e.field == "prob_correct_answer":
+            assert abs(e.fitted - _truth(truth, e)) < 0.08, e
 
 
 def test_well_informed_entries_are_recovered(fitted) -> None:

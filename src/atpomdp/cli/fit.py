@@ -71,11 +71,11 @@ def fit(
     Each child's (help action, observation) steps are rebuilt with the deployed speed and
     carry-over rules; rewards and the discount are kept from the start file. Writes the fitted
     parameter file and a report (log-likelihood, AIC/BIC, every value with its interval, what
-    moved most, what was held, and the K-fold comparison against the start, pyBKT and a
-    majority baseline).
+    moved most, what was held, and the K-fold comparison against the start, pyBKT (with the
+    optional extra atpomdp[bkt]) and a majority baseline).
     """
     from atpomdp.fitting.estimator import ATPOMDPEstimator
-    from atpomdp.fitting.evaluate import cross_validate
+    from atpomdp.fitting.evaluate import BKT_MISSING, bkt_available, cross_validate
     from atpomdp.fitting.report import FitReport
     from atpomdp.fitting.sequences import FitDataError
     from atpomdp.study.analysis import AnalysisError
@@ -118,8 +118,12 @@ def fit(
             estimator.fit(seqs)
         held_out = []
         if folds:
+            with_bkt = bkt_available()
+            if not with_bkt:
+                err_console.print(BKT_MISSING, style="yellow", markup=False)
             with err_console.status(
-                f"held-out comparison, {folds}-fold over children (pyBKT included)"
+                f"held-out comparison, {folds}-fold over children "
+                f"({'pyBKT included' if with_bkt else 'without pyBKT'})"
             ):
                 held_out = cross_validate(
                     seqs,

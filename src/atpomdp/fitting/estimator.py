@@ -23,9 +23,12 @@ Both reach the same maximum; direct needs far fewer forward-backward passes beca
 linear convergence is slow along the weakly identified directions (the knowledge gains).
 ``python -m benchmarks fit`` measures both.
 
-**Intervals.** ``intervals="observed-information"``: the Hessian of log L by central
-differences of the exact gradient, inverted, carried to each entry by the delta method on the
-logit (probabilities) or log (multipliers) scale, so intervals stay inside the valid range.
+**Intervals.** ``intervals="observed-information"``: a few Newton steps from where L-BFGS
+stopped (:meth:`ATPOMDPEstimator._newton`), then the Hessian of log L by central
+differences of the exact gradient at the maximum, inverted (given only when the Newton
+decrement there is small: ``information_trusted_``), carried to each entry by the delta
+method on the logit (probabilities) or log (multipliers) scale, so intervals stay inside the
+valid range.
 ``intervals="bootstrap"``: refits on children resampled with replacement, percentile
 intervals. ``intervals=None``: none (cross-validation folds use this).
 """
@@ -33,6 +36,7 @@ intervals. ``intervals=None``: none (cross-validation folds use this).
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -51,7 +55,6 @@ from atpomdp.fitting.hmm import (
     StepTable,
     expected_counts,
     predictive,
-    step_grouping,
 )
 from atpomdp.fitting.parameters import (
     DEFAULT_FREE,
@@ -184,23 +187,65 @@ class ATPOMDPEstimator(BaseEstimator):
         )
         self.space_ = space
         self.start_params_ = start
-        self.theta_ = theta
-        self.params_ = space.params(theta)
         self.n_iter_ = n_iter
         self.n_passes_ = n_passes
         self.n_children_ = len(seqs)
         self.n_attempts_ = seqs.n_attempts
-        self.loglik_ = problem.loglik(theta)
-        self.start_loglik_ = problem.loglik(space.theta0)
         self.n_params_ = space.size
-        self.aic_ = 2 * self.n_params_ - 2 * self.loglik_
-        self.bic_ = self.n_params_ * np.log(self.n_attempts_) - 2 * self.loglik_
-        self.initial_distribution_ = space.initial_distribution(theta)
+        self.start_loglik_ = problem.loglik(space.theta0)
+        self._set_theta(problem, theta)
         self.covariance_: np.ndarray | None = None
+        self.newton_steps_ = 0
+        self.newton_decrement_: float | None = None
         self.not_identified_: list[str] = []
         self.estimates_ = self._estimates(problem, seqs)
         self.fit_seconds_ = time.perf_counter() - started
         return self
+
+    def _set_theta(self, problem: _Likelihood, theta: np.ndarray) -> None:
+        """Take ``theta`` as the fit, with everything that follows from it."""
+        self.theta_ = theta
+        self.params_ = self.space_.params(theta)
+        self.loglik_ = problem.loglik(theta)
+        self.aic_ = 2 * self.n_params_ - 2 * self.loglik_
+        self.bic_ = self.n_params_ * np.log(self.n_attempts_) - 2 * self.loglik_
+        self.initial_distribution_ = self.space_.initial_distribution(theta)
+
+    def _newton(self, problem: _Likelihood) -> tuple[np.ndarray, np.ndarray]:
+        """``(covariance, uninformed directions)`` at the maximum, after Newton steps from where
+        the optimiser stopped.
+
+        L-BFGS stops on a small mean gradient per attempt; with thousands of children the
+        total gradient is then still large against the curvature, and the observed information
+        where it stopped is not the one at the maximum. Each step solves with the observed
+        information there (halved until the likelihood rises). The fit is at the maximum, and
+        its information trusted, once the Newton decrement g' I^-1 g is below
+        :data:`NEWTON_DECREMENT`: it is then within a tenth of a standard error of the maximum
+        in every direction.
+        """
+        theta, loglik = self.theta_, self.loglik_
+        steps = 0
+        while True:
+            information, gradient = problem.information(theta)
+            covariance, uninformed = inverse_information(information)
+            direction = covariance @ gradient
+            decrement = float(gradient @ direction)
+            if decrement < NEWTON_DECREMENT or steps == NEWTON_STEPS:
+                break
+            for _ in range(NEWTON_HALVINGS):
+                value = problem.loglik(theta + direction)
+                if value > loglik:
+                    break
+                direction = direction / 2
+            else:
+                break  # no step along the direction helps
+            theta, loglik = theta + direction, value
+            steps += 1
+        self.newton_steps_ = steps
+        self.newton_decrement_ = decrement
+        if steps:
+            self._set_theta(problem, theta)
+        return covariance, uninformed
 
     def _estimates(self, problem: _Likelihood, seqs: ChildSequences) -> list[Estimate]:
         space, theta = self.space_, self.theta_
@@ -210,19 +255,9 @@ class ATPOMDPEstimator(BaseEstimator):
         low = high = se = None
         z = float(norm.ppf(0.5 + self.confidence / 2))
         if self.intervals == "observed-information":
-            information, gradient = problem.information(theta)
-            # One Newton step from where L-BFGS stopped (its gradient test leaves the mean
-            # log-likelihood per attempt within ~1e-5 of flat); kept only if it helps.
-            covariance, uninformed = inverse_information(information)
-            newton = theta + covariance @ gradient
-            if problem.loglik(newton) > self.loglik_:
-                theta = self.theta_ = newton
-                self.params_ = space.params(theta)
-                self.loglik_ = problem.loglik(theta)
-                self.aic_ = 2 * self.n_params_ - 2 * self.loglik_
-                self.bic_ = self.n_params_ * np.log(self.n_attempts_) - 2 * self.loglik_
-                self.initial_distribution_ = space.initial_distribution(theta)
-                fitted = from_display_all(names, np.asarray(space.natural(theta)))
+            covariance, uninformed = self._newton(problem)
+            theta = self.theta_
+            fitted = from_display_all(names, np.asarray(space.natural(theta)))
             self.covariance_ = covariance
             jac = autograd.jacobian(lambda th: space.natural(th, anp))(theta)
             display_cov = jac @ covariance @ jac.T
@@ -238,6 +273,15 @@ class ATPOMDPEstimator(BaseEstimator):
             se = np.where(
                 not_identified, np.nan, se_display * np.abs(_display_derivative(names, fitted))
             )
+            if not self.information_trusted_:
+                warnings.warn(
+                    f"The fit did not settle at the maximum after {NEWTON_STEPS} Newton steps "
+                    f"(Newton decrement {self.newton_decrement_:.3g}, wanted below "
+                    f"{NEWTON_DECREMENT}): its observed-information intervals are left out.",
+                    stacklevel=3,
+                )
+                self.covariance_ = None
+                low = high = se = None
         elif self.intervals == "bootstrap":
             draws = self._bootstrap(seqs)
             tail = (1 - self.confidence) / 2 * 100
@@ -266,6 +310,12 @@ class ATPOMDPEstimator(BaseEstimator):
             theta, _, _ = _maximise(problem, self.theta_, self.method, self.max_iter, self.tol)
             draws.append(from_display_all(names, np.asarray(self.space_.natural(theta))))
         return np.array(draws)
+
+    @property
+    def information_trusted_(self) -> bool:
+        """Whether the fit ended where its gradient is small against the observed information
+        (Newton decrement below :data:`NEWTON_DECREMENT`), so the intervals from it hold."""
+        return self.newton_decrement_ is not None and self.newton_decrement_ < NEWTON_DECREMENT
 
     # ------------------------------------------------------------------ using the fit
     def _require_fit(self) -> None:
@@ -319,7 +369,6 @@ class _Likelihood:
         self.layout = StateLayout.of(start)
         self.steps = StepTable(len(start.actions), self.layout, len(start.speed_obs))
         self.kinds, self.before = self.steps.index(seqs)
-        self.grouping = step_grouping(self.kinds, self.steps.n_kinds + 1)
         self.passes = 0
 
     def model(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -331,7 +380,7 @@ class _Likelihood:
 
     def e_step(self, theta: np.ndarray) -> tuple[ExpectedCounts, np.ndarray]:
         table, initial = self.model(theta)
-        counts = expected_counts(table, initial, self.kinds, self.grouping)
+        counts = expected_counts(table, initial, self.kinds)
         by_level = np.zeros((self.n_levels, initial.shape[1]))
         np.add.at(by_level, self.seqs.pretest_level, counts.initial)
         self.passes += 1
@@ -380,6 +429,13 @@ class _Likelihood:
         return -(hessian + hessian.T) / 2, self.value_and_gradient(theta)[1]
 
 
+#: Newton steps at most after the optimiser, before the observed information is given up.
+NEWTON_STEPS = 6
+#: Halvings of a Newton step before the direction is given up.
+NEWTON_HALVINGS = 6
+#: The Newton decrement g' I^-1 g (log-likelihood units) below which the fit counts as at the
+#: maximum: every direction is then within sqrt(0.01) = 0.1 standard errors of it.
+NEWTON_DECREMENT = 1e-2
 #: An information eigenvalue below this share of the largest marks a direction the data do
 #: not inform (a flat or numerically non-concave likelihood there).
 UNINFORMED = 1e-8

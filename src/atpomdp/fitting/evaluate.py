@@ -6,7 +6,9 @@ child's attempts one step ahead (from that child's earlier steps only):
 - ``fitted``: the AT-POMDP with the parameters fitted on the training children;
 - ``start``: the AT-POMDP with the starting parameters and the tutor's deployed initial belief;
 - ``pyBKT``: Bayesian Knowledge Tracing (pyBKT, the field's standard), one skill, a learning
-  rate per help action (``multilearn``), fitted by its EM on the same training children;
+  rate per help action (``multilearn``), fitted by its EM on the same training children. pyBKT
+  is the optional extra ``atpomdp[bkt]`` (it holds numpy and scikit-learn back); without it
+  the comparison has the other three models and says so (:func:`bkt_available`);
 - ``majority``: the training children's observation frequencies, the same for every attempt.
 
 Measures: ``observation_logloss``, the mean negative log-probability of the observation
@@ -34,6 +36,19 @@ from atpomdp.fitting.sequences import ATTEMPT, ChildSequences
 
 MODELS = ("fitted", "start", "pyBKT", "majority")
 _FLOOR = 1e-12
+#: How to install the pyBKT baseline.
+BKT_INSTALL = "pip install 'atpomdp[bkt]'"
+#: Said wherever the comparison is shown without pyBKT.
+BKT_MISSING = f"pyBKT is not installed, so the comparison leaves it out ({BKT_INSTALL})."
+
+
+def bkt_available() -> bool:
+    """Whether pyBKT can be imported (it is the optional extra ``atpomdp[bkt]``)."""
+    try:
+        import pyBKT.models  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 @dataclass(frozen=True)
@@ -57,7 +72,8 @@ def cross_validate(
     initial: InitialMode = "fit",
     method: Literal["direct", "em"] = "direct",
 ) -> list[HeldOutScore]:
-    """The four models' scores, each attempt predicted by a model that never saw its child."""
+    """The models' scores, each attempt predicted by a model that never saw its child (all four
+    of :data:`MODELS`, or all but pyBKT when it is not installed)."""
     if isinstance(folds, bool) or not isinstance(folds, int) or not 2 <= folds <= len(seqs):
         raise ValueError(
             f"The 'folds' of a cross-validation must be an integer in 2..{len(seqs)} (the number "
@@ -66,7 +82,9 @@ def cross_validate(
         )
     order = np.random.default_rng(seed).permutation(len(seqs))
     n_sp = len(start.speed_obs)
-    parts: dict[str, list[np.ndarray]] = {m: [] for m in MODELS}
+    with_bkt = bkt_available()
+    models = [m for m in MODELS if with_bkt or m != "pyBKT"]
+    parts: dict[str, list[np.ndarray]] = {m: [] for m in models}
     observed: list[np.ndarray] = []
     known: list[np.ndarray] = []
     for fold in np.array_split(order, folds):
@@ -78,17 +96,18 @@ def cross_validate(
         parts["fitted"].append(estimator.predict_proba(test)[0])
         start_space = ParameterSpace(start, free=(), initial="deployed")
         parts["start"].append(_predictions(start_space, start_space.theta0, test)[0])
-        speed_given_correct = _speed_frequencies(train, n_sp)
-        p_correct = _bkt_predictions(train, test, start, seed)[:, None]
-        parts["pyBKT"].append(
-            np.concatenate(
-                [
-                    p_correct * speed_given_correct[:n_sp],
-                    (1 - p_correct) * speed_given_correct[n_sp:],
-                ],
-                axis=1,
+        if with_bkt:
+            speed_given_correct = _speed_frequencies(train, n_sp)
+            p_correct = _bkt_predictions(train, test, start, seed)[:, None]
+            parts["pyBKT"].append(
+                np.concatenate(
+                    [
+                        p_correct * speed_given_correct[:n_sp],
+                        (1 - p_correct) * speed_given_correct[n_sp:],
+                    ],
+                    axis=1,
+                )
             )
-        )
         parts["majority"].append(
             np.broadcast_to(_observation_frequencies(train, 2 * n_sp), (test.n_attempts, 2 * n_sp))
         )
@@ -99,7 +118,7 @@ def cross_validate(
     speed_known = np.concatenate(known)
     right = obs < n_sp
     scores = []
-    for model in MODELS:
+    for model in models:
         probs = np.concatenate(parts[model])
         p_obs = np.clip(probs[np.arange(len(obs)), obs], _FLOOR, 1.0)
         p_right = np.clip(probs[:, :n_sp].sum(axis=1), _FLOOR, 1 - _FLOOR)
@@ -152,7 +171,12 @@ def _bkt_predictions(
     train: ChildSequences, test: ChildSequences, params: ATPOMDPParams, seed: int
 ) -> np.ndarray:
     """pyBKT's P(correct) for each held-out attempt, in the order of ``test``'s attempts."""
-    from pyBKT.models import Model
+    try:
+        from pyBKT.models import Model
+    except ImportError as exc:
+        raise ModuleNotFoundError(
+            f"The pyBKT baseline needs the pyBKT package, an optional extra: {BKT_INSTALL}."
+        ) from exc
 
     model = Model(seed=seed, num_fits=3, parallel=False)
     training = bkt_frame(train, params)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import sparse
+from numba import njit
 
 from atpomdp.domain.model import A0R, StateLayout
 from atpomdp.fitting.sequences import ATTEMPT, NEW_SESSION, ChildSequences
@@ -143,43 +143,78 @@ def forward(
     return alphas, scales
 
 
-def step_grouping(kinds: np.ndarray, n_table: int) -> sparse.csr_matrix:
-    """The one-hot matrix (n_table, L * N) that sums per-step quantities by step kind; the
-    kinds are fixed by the data, so it is built once per data set, not once per pass."""
-    flat = kinds.T.ravel()  # step-major, as expected_counts stores the steps
-    return sparse.csr_matrix(
-        (np.ones(flat.shape[0]), (flat, np.arange(flat.shape[0]))), shape=(n_table, flat.shape[0])
-    )
-
-
-def expected_counts(
-    table: np.ndarray,
-    initial: np.ndarray,
-    kinds: np.ndarray,
-    grouping: sparse.csr_matrix | None = None,
-) -> ExpectedCounts:
+def expected_counts(table: np.ndarray, initial: np.ndarray, kinds: np.ndarray) -> ExpectedCounts:
     """Forward-backward (scaled): log-likelihood and expected counts of the step entries.
 
-    ``grouping`` is :func:`step_grouping` of ``kinds`` (made here when not given).
+    One compiled pass over each child's steps (:func:`_forward_backward`); ``table`` includes
+    the identity, whose counts are dropped.
     """
-    alphas, scales = forward(table, initial, kinds)
-    n, length = kinds.shape
-    n_table, n_h = table.shape[0], table.shape[1]
-    if grouping is None:
-        grouping = step_grouping(kinds, n_table)
-    moves = np.empty((length, n, n_h * n_h))  # each step's expected move h -> h'
-    beta = np.ones((n, n_h))
-    for t in range(length - 1, -1, -1):
-        matrices = table[kinds[:, t]]  # (N, H, H)
-        weighted = beta / scales[:, t][:, None]
-        moves[t] = (alphas[t][:, :, None] * matrices * weighted[:, None, :]).reshape(n, -1)
-        beta = np.matmul(matrices, weighted[:, :, None])[:, :, 0]
-    counts = grouping @ moves.reshape(length * n, -1)
-    return ExpectedCounts(
-        loglik=np.log(scales).sum(axis=1),
-        table=np.asarray(counts).reshape(n_table, n_h, n_h)[:-1],
-        initial=initial * beta,
+    loglik, counts, posterior = _forward_backward(
+        np.ascontiguousarray(table, dtype=np.float64),
+        np.ascontiguousarray(initial, dtype=np.float64),
+        np.ascontiguousarray(kinds, dtype=np.int64),
+        table.shape[0] - 1,
     )
+    return ExpectedCounts(loglik=loglik, table=counts[:-1], initial=posterior)
+
+
+@njit(cache=True, nogil=True)
+def _forward_backward(
+    table: np.ndarray, initial: np.ndarray, kinds: np.ndarray, identity: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(loglik (N,), counts (n_table, H, H), initial * beta (N, H))``, child by child.
+
+    The forward pass keeps each step's normalised belief ``alpha[t]`` and normaliser
+    ``scale[t]`` = Pr(o_t | o_<t); the backward pass, with ``w = beta[t + 1] / scale[t]``,
+    adds ``alpha[t][h] table[k][h, h'] w[h']`` (the posterior of the move h -> h' at step t)
+    to the counts of the step's kind k. Steps of the identity kind (new sessions, padding)
+    leave both passes unchanged.
+    """
+    n, length = kinds.shape
+    h = table.shape[1]
+    loglik = np.zeros(n)
+    counts = np.zeros(table.shape)
+    posterior = np.empty((n, h))
+    alphas = np.empty((length + 1, h))
+    scales = np.ones(length)
+    beta = np.empty(h)
+    weighted = np.empty(h)
+    for i in range(n):
+        alphas[0] = initial[i]
+        for t in range(length):
+            k = kinds[i, t]
+            if k == identity:
+                alphas[t + 1] = alphas[t]
+                scales[t] = 1.0
+                continue
+            total = 0.0
+            for b in range(h):
+                acc = 0.0
+                for a in range(h):
+                    acc += alphas[t, a] * table[k, a, b]
+                alphas[t + 1, b] = acc
+                total += acc
+            scales[t] = total
+            for b in range(h):
+                alphas[t + 1, b] /= total
+            loglik[i] += np.log(total)
+        beta[:] = 1.0
+        for t in range(length - 1, -1, -1):
+            k = kinds[i, t]
+            if k == identity:
+                continue
+            for b in range(h):
+                weighted[b] = beta[b] / scales[t]
+            for a in range(h):
+                acc = 0.0
+                for b in range(h):
+                    move = table[k, a, b] * weighted[b]
+                    counts[k, a, b] += alphas[t, a] * move
+                    acc += move
+                beta[a] = acc
+        for a in range(h):
+            posterior[i, a] = initial[i, a] * beta[a]
+    return loglik, counts, posterior
 
 
 def predictive(

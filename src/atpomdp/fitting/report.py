@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from atpomdp.fitting.estimator import ATPOMDPEstimator
-from atpomdp.fitting.evaluate import HeldOutScore
+from atpomdp.fitting.evaluate import BKT_MISSING, HeldOutScore
 from atpomdp.fitting.parameters import FITTABLE_FIELDS, HELD_REASONS, Estimate
 
 #: How many of the entries that moved most the report names.
@@ -179,6 +179,8 @@ class FitReport:
                 "majority predict",
                 "correctness only, spread over the speeds by the training children's frequencies.",
             ]
+            if all(s.model != "pyBKT" for s in self.held_out):
+                lines += ["", BKT_MISSING]
         return "\n".join(lines) + "\n"
 
     def write(self, directory: Path) -> tuple[Path, Path]:

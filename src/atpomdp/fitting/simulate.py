@@ -146,3 +146,36 @@ def _seconds_for(
     placed = np.maximum(mean + target * spread, 0.0)
     warmup = np.isnan(z0)
     return np.where(warmup, TYPICAL_SECONDS * rng.lognormal(0.0, 0.3, size=n), placed)
+
+
+def random_truth(base: ATPOMDPParams, rng: np.random.Generator) -> ATPOMDPParams:
+    """A random truth for parameter recovery: ``base`` with every probability moved on the logit
+    scale (sd 0.3) and every free multiplier scaled (lognormal sd 0.2), redrawn until the
+    parameter file's validation accepts it. The speed distributions and held fields stay."""
+    while True:
+        data = base.model_dump()
+        for name in (
+            "prob_engagement_loss",
+            "prob_correct_answer",
+            "prob_correct_answer_after_1_attempt",
+            "prob_engagement_gain",
+            "prob_knowledge_gain",
+        ):
+            p = np.asarray(data[name])
+            data[name] = [
+                float(x)
+                for x in 1 / (1 + np.exp(-(np.log(p / (1 - p)) + rng.normal(0, 0.3, p.shape))))
+            ]
+        p = data["prob_drop_for_low_engagement"]
+        data["prob_drop_for_low_engagement"] = float(
+            1 / (1 + np.exp(-(np.log(p / (1 - p)) + rng.normal(0, 0.3))))
+        )
+        for name in ("action_prob_knowledge_gain_mult", "action_prob_engagement_gain_mult"):
+            m = np.asarray(data[name])
+            data[name] = [float(m[0])] + [
+                float(x) for x in m[1:] * rng.lognormal(0, 0.2, len(m) - 1)
+            ]
+        try:
+            return ATPOMDPParams.model_validate(data)
+        except ValueError:
+            continue
