@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from atpomdp.domain import ATPOMDPParams, build_model, load_params
-from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, solve_cached
+from atpomdp.domain.solved import DEFAULT_TIME_LIMIT, policy_digest, solve_cached
 from atpomdp.pomdp.model import TabularPOMDP
 from atpomdp.pomdp.policy import AlphaVectorPolicy, LookaheadPolicy
 from atpomdp.pomdp.solvers import BoundsSnapshot
@@ -24,7 +24,9 @@ DEFAULT_DB = "atpomdp.db"
 
 @dataclass(frozen=True)
 class Runtime:
-    """Everything a running tutor needs."""
+    """Everything a running tutor needs. ``params``, ``model`` and ``policy`` are the ones it
+    started with; the engine's current policy may be another one a researcher switched to
+    (:class:`~atpomdp.service.policies.PolicyService`)."""
 
     params: ATPOMDPParams
     model: TabularPOMDP
@@ -85,5 +87,6 @@ def build_runtime(
         bank=bank,
         settings=settings,
         clock=clock,
+        policy_id=policy_digest(model, policy),
     )
     return Runtime(p, model, policy, store, engine)

@@ -42,6 +42,15 @@ def model_digest(model: TabularPOMDP) -> str:
     return h.hexdigest()[:16]
 
 
+def policy_digest(model: TabularPOMDP, policy: AlphaVectorPolicy) -> str:
+    """A short name for a solved policy and the model it is for, from their content: the same
+    policy gets the same name across restarts, a different one another name."""
+    h = hashlib.sha256(model_digest(model).encode())
+    for array in (policy.alphas, policy.alpha_actions):
+        h.update(np.ascontiguousarray(array).tobytes())
+    return h.hexdigest()[:12]
+
+
 def cached_policy_path(
     model: TabularPOMDP,
     *,

@@ -25,8 +25,11 @@ from atpomdp.storage.tables import (
     AttemptTimeRow,
     BeliefRow,
     EventRow,
+    FitRow,
     LoginSessionRow,
     PendingTestRow,
+    PolicyRow,
+    PolicySwitchRow,
     ResearcherRow,
     SessionRow,
     SetupTokenRow,
@@ -94,6 +97,44 @@ class SessionRecord:
     session_number: int
     started_ms: int
     ended_ms: int | None
+    policy_id: str | None = None
+
+
+@dataclass(frozen=True)
+class FitRecord:
+    """Parameters fitted to the study's log: ``params`` the parameter file's JSON text,
+    ``report`` the fit report (:meth:`atpomdp.fitting.report.FitReport.to_dict`)."""
+
+    id: int
+    created_at: datetime
+    requested_by: str
+    start_policy_id: str
+    params: str
+    report: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class PolicyRecord:
+    """A stored policy: ``params`` the parameter file's JSON text it was solved for, ``policy``
+    its alpha vectors (:meth:`atpomdp.pomdp.policy.AlphaVectorPolicy.to_dict`)."""
+
+    id: str
+    created_at: datetime
+    label: str
+    params: str
+    policy: dict[str, Any]
+    fit_id: int | None
+
+
+@dataclass(frozen=True)
+class PolicySwitchRecord:
+    """Who switched the study from which policy to which, and when."""
+
+    id: int
+    switched_at: datetime
+    researcher: str
+    from_policy_id: str
+    to_policy_id: str
 
 
 @dataclass(frozen=True)
@@ -412,9 +453,21 @@ class SqlStore:
         )
         with Session(self._engine) as session:
             return [
-                SessionRecord(row.student_id, row.session_number, row.started_ms, row.ended_ms)
+                SessionRecord(
+                    row.student_id, row.session_number, row.started_ms, row.ended_ms, row.policy_id
+                )
                 for row in session.scalars(query)
             ]
+
+    def open_session_policies(self) -> dict[str, int]:
+        """How many sessions in progress run on each policy (of those that named one)."""
+        query = (
+            select(SessionRow.policy_id, func.count())
+            .where(SessionRow.ended_ms.is_(None), SessionRow.policy_id.is_not(None))
+            .group_by(SessionRow.policy_id)
+        )
+        with Session(self._engine) as session:
+            return {policy: int(n) for policy, n in session.execute(query) if policy is not None}
 
     def belief_history(self, student_id: str) -> list[BeliefRecord]:
         """Every belief logged with the student's observations, oldest first."""
@@ -668,6 +721,108 @@ class SqlStore:
         except IntegrityError:  # recorded by a concurrent call
             return self.study_setting(name)
 
+    # --- fitted parameters, policies and the switches between them -------------------------
+
+    def add_fit(
+        self, *, requested_by: str, start_policy_id: str, params: str, report: dict[str, Any]
+    ) -> FitRecord:
+        """Keep a fit of the study's log; returns it with its id."""
+        with Session(self._writer) as session, session.begin():
+            row = FitRow(
+                created_at=self._now(),
+                requested_by=requested_by,
+                start_policy_id=start_policy_id,
+                params=params,
+                report=json.dumps(report, allow_nan=False),
+            )
+            session.add(row)
+            session.flush()
+            return _fit_record(row)
+
+    def latest_fit(self) -> FitRecord | None:
+        with Session(self._engine) as session:
+            row = session.scalars(select(FitRow).order_by(FitRow.id.desc()).limit(1)).first()
+            return None if row is None else _fit_record(row)
+
+    def get_fit(self, fit_id: int) -> FitRecord | None:
+        with Session(self._engine) as session:
+            row = session.get(FitRow, fit_id)
+            return None if row is None else _fit_record(row)
+
+    def add_policy(
+        self,
+        *,
+        policy_id: str,
+        label: str,
+        params: str,
+        policy: dict[str, Any],
+        fit_id: int | None = None,
+    ) -> PolicyRecord:
+        """Keep a policy under its id; a policy already kept under that id stays as it is
+        (the id is its content digest)."""
+        try:
+            with Session(self._writer) as session, session.begin():
+                row = session.get(PolicyRow, policy_id)
+                if row is None:
+                    row = PolicyRow(
+                        id=policy_id,
+                        created_at=self._now(),
+                        label=label,
+                        params=params,
+                        policy=json.dumps(policy, allow_nan=False),
+                        fit_id=fit_id,
+                    )
+                    session.add(row)
+                    session.flush()
+                return _policy_record(row)
+        except IntegrityError:  # kept by a concurrent call
+            record = self.get_policy(policy_id)
+            assert record is not None
+            return record
+
+    def get_policy(self, policy_id: str) -> PolicyRecord | None:
+        with Session(self._engine) as session:
+            row = session.get(PolicyRow, policy_id)
+            return None if row is None else _policy_record(row)
+
+    def policy_labels(self) -> dict[str, str]:
+        """Every kept policy's label, by id (without the vectors)."""
+        with Session(self._engine) as session:
+            return {
+                row.id: row.label for row in session.execute(select(PolicyRow.id, PolicyRow.label))
+            }
+
+    def latest_policy_of_fit(self, fit_id: int) -> PolicyRecord | None:
+        with Session(self._engine) as session:
+            row = session.scalars(
+                select(PolicyRow)
+                .where(PolicyRow.fit_id == fit_id)
+                .order_by(PolicyRow.created_at.desc())
+                .limit(1)
+            ).first()
+            return None if row is None else _policy_record(row)
+
+    def add_policy_switch(
+        self, *, researcher: str, from_policy_id: str, to_policy_id: str
+    ) -> PolicySwitchRecord:
+        """Log a switch of the study's policy (both policies must be kept)."""
+        with Session(self._writer) as session, session.begin():
+            row = PolicySwitchRow(
+                switched_at=self._now(),
+                researcher=researcher,
+                from_policy_id=from_policy_id,
+                to_policy_id=to_policy_id,
+            )
+            session.add(row)
+            session.flush()
+            return _switch_record(row)
+
+    def policy_switches(self) -> list[PolicySwitchRecord]:
+        """The switch log, oldest first."""
+        with Session(self._engine) as session:
+            rows = session.scalars(select(PolicySwitchRow).order_by(PolicySwitchRow.id))
+            return [_switch_record(row) for row in rows]
+
     # --- tests taken on the tablet -----------------------------------------------------------
 
     def get_pending_test(self, student_id: str) -> PendingTestRecord | None:
@@ -897,6 +1052,29 @@ def _login_session_record(row: LoginSessionRow, username: str) -> LoginSessionRe
     )
 
 
+def _fit_record(row: FitRow) -> FitRecord:
+    return FitRecord(
+        row.id,
+        _as_utc(row.created_at),
+        row.requested_by,
+        row.start_policy_id,
+        row.params,
+        json.loads(row.report),
+    )
+
+
+def _policy_record(row: PolicyRow) -> PolicyRecord:
+    return PolicyRecord(
+        row.id, _as_utc(row.created_at), row.label, row.params, json.loads(row.policy), row.fit_id
+    )
+
+
+def _switch_record(row: PolicySwitchRow) -> PolicySwitchRecord:
+    return PolicySwitchRecord(
+        row.id, _as_utc(row.switched_at), row.researcher, row.from_policy_id, row.to_policy_id
+    )
+
+
 def _pending_test_record(row: PendingTestRow) -> PendingTestRecord:
     return PendingTestRecord(
         row.student_id,
@@ -1067,12 +1245,14 @@ def _start_session(session: Session, event: Event) -> None:
         session, update(SessionRow).where(*_session_where(event)).values(ended_ms=None)
     )
     if not reopened:
+        policy = event.data.get("policy")
         session.execute(
             insert(SessionRow).values(
                 student_id=event.student_id,
                 session_number=event.session_number,
                 started_ms=event.timestamp_ms,
                 ended_ms=None,
+                policy_id=policy if isinstance(policy, str) else None,
             )
         )
 

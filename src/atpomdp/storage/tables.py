@@ -79,7 +79,8 @@ class StudentStateRow(Base):
 
 
 class SessionRow(Base):
-    """One tutoring session, derived from SESSION_START / SESSION_END events."""
+    """One tutoring session, derived from SESSION_START / SESSION_END events. ``policy_id``:
+    the policy the session ran on (the start event's ``policy``; NULL when it named none)."""
 
     __tablename__ = "sessions"
     __table_args__ = (UniqueConstraint("student_id", "session_number"),)
@@ -89,6 +90,7 @@ class SessionRow(Base):
     session_number: Mapped[int] = mapped_column(Integer)
     started_ms: Mapped[int] = mapped_column(BigInteger)
     ended_ms: Mapped[int | None] = mapped_column(BigInteger)
+    policy_id: Mapped[str | None] = mapped_column(String)
 
 
 class EventRow(Base):
@@ -202,6 +204,50 @@ class PendingTestRow(Base):
     version: Mapped[int] = mapped_column(Integer)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+
+
+class FitRow(Base):
+    """Parameters fitted to the study's event log: the parameter file (JSON text, the format
+    ``--params`` reads), the fit report (JSON text) and the policy whose parameters it started
+    from."""
+
+    __tablename__ = "fits"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    requested_by: Mapped[str] = mapped_column(String)
+    start_policy_id: Mapped[str] = mapped_column(String)
+    params: Mapped[str] = mapped_column(Text)
+    report: Mapped[str] = mapped_column(Text)
+
+
+class PolicyRow(Base):
+    """A solved policy the study's sessions may run on. ``id`` is its content digest (the
+    ``policy`` the sessions log); ``params`` the parameter file it was solved for and
+    ``policy`` its alpha vectors (both JSON text); ``fit_id`` the fit it was solved from (NULL:
+    the policy a server started with)."""
+
+    __tablename__ = "policies"
+
+    id: Mapped[str] = mapped_column(String, primary_key=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    label: Mapped[str] = mapped_column(String)
+    params: Mapped[str] = mapped_column(Text)
+    policy: Mapped[str] = mapped_column(Text)
+    fit_id: Mapped[int | None] = mapped_column(ForeignKey("fits.id"))
+
+
+class PolicySwitchRow(Base):
+    """A researcher switching the study to another policy (for the sessions that start from
+    then on)."""
+
+    __tablename__ = "policy_switches"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    switched_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    researcher: Mapped[str] = mapped_column(String)
+    from_policy_id: Mapped[str] = mapped_column(ForeignKey("policies.id"))
+    to_policy_id: Mapped[str] = mapped_column(ForeignKey("policies.id"))
 
 
 metadata = Base.metadata

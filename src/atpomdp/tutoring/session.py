@@ -180,8 +180,28 @@ class WrongPhaseError(RuntimeError):
     """Input of the wrong kind for the session's phase (an answer during a tutorial...)."""
 
 
+@dataclass(frozen=True)
+class SessionPolicy:
+    """A solved policy sessions run on: ``model`` (the one it was solved for, which the
+    session's belief updates use) and ``policy`` (which chooses the help). ``policy_id`` names
+    it in the log (``None``: an unnamed policy, whose sessions log no id)."""
+
+    policy_id: str | None
+    model: TabularPOMDP
+    policy: Policy
+
+
+class UnknownPolicyError(LookupError):
+    """A saved session names a policy the engine was not given."""
+
+
 class TutorEngine:
-    """What all sessions share; opens sessions for students."""
+    """What all sessions share; opens sessions for students.
+
+    A session runs on the policy that was the engine's current one when it started, to its end
+    (the id is kept in the session's state): :meth:`use_policy` changes the policy of the
+    sessions that start from then on, never of one in progress.
+    """
 
     def __init__(
         self,
@@ -193,15 +213,54 @@ class TutorEngine:
         bank: ProblemBank | None = None,
         settings: SessionSettings | None = None,
         clock: Clock | None = None,
+        policy_id: str | None = None,
     ) -> None:
         self.params = params
-        self.model = model
         self.layout = StateLayout.of(params)
-        self.policy = policy
         self.store = store
         self.bank = bank or ProblemBank.default()
         self.settings = settings or SessionSettings()
         self.clock: Clock = clock or SystemClock()
+        self._states = model.states  # every policy's model has these
+        self._policies: dict[str | None, SessionPolicy] = {}
+        self.use_policy(SessionPolicy(policy_id, model, policy))
+
+    @property
+    def current_policy(self) -> SessionPolicy:
+        """The policy sessions starting now run on."""
+        return self._current
+
+    @property
+    def model(self) -> TabularPOMDP:
+        return self._current.model
+
+    @property
+    def policy(self) -> Policy:
+        return self._current.policy
+
+    def add_policy(self, policy: SessionPolicy) -> None:
+        """Know ``policy`` by its id, for sessions in progress that started on it."""
+        if policy.model.states != self._states:
+            raise ValueError(
+                f"Policy {policy.policy_id!r} is for a model with other states than the engine's."
+            )
+        self._policies[policy.policy_id] = policy
+
+    def use_policy(self, policy: SessionPolicy) -> None:
+        """Make ``policy`` the one sessions starting from now on run on (those in progress keep
+        theirs)."""
+        self.add_policy(policy)
+        self._current = policy
+
+    def policy_for(self, policy_id: str | None) -> SessionPolicy:
+        """The policy named ``policy_id``; ``UnknownPolicyError`` if the engine has not got it."""
+        try:
+            return self._policies[policy_id]
+        except KeyError:
+            raise UnknownPolicyError(
+                f"A session in progress runs on policy {policy_id!r}, which this tutor was not "
+                "given."
+            ) from None
 
     def open_session(self, student_id: str) -> TutorSession:
         """The student's session in progress, or a new one (the next session number)."""
@@ -254,7 +313,14 @@ class TutorSession:
     # ------------------------------------------------------------------ state
     def _load(self, state: dict[str, Any] | None) -> None:
         engine, settings = self.engine, self.engine.settings
-        self.pomdp = POMDPTutorPolicy(engine.model, engine.policy)
+        active = None if state is None else state["active"]
+        # A session in progress goes on with the policy it started on; otherwise the current.
+        self.runs_on = (
+            engine.current_policy
+            if active is None or "policy" not in active
+            else engine.policy_for(active["policy"])
+        )
+        self.pomdp = POMDPTutorPolicy(self.runs_on.model, self.runs_on.policy)
         if state is None:
             self.sessions_completed = 0
             self.problem_index = 0
@@ -463,9 +529,10 @@ class TutorSession:
 
     def _start(self) -> None:
         number = self.sessions_completed + 1
-        self.pomdp.reset(
-            rules.carry_over_beliefs(self.pomdp.belief[None, :], self.engine.layout)[0]
-        )
+        belief = rules.carry_over_beliefs(self.pomdp.belief[None, :], self.engine.layout)[0]
+        self.runs_on = self.engine.current_policy
+        self.pomdp = POMDPTutorPolicy(self.runs_on.model, self.runs_on.policy)
+        self.pomdp.reset(belief)
         self.fixed.start_session()
         self.active = {
             "session_number": number,
@@ -476,11 +543,13 @@ class TutorSession:
             "help": None,
             "turn": 0,
         }
-        self._event(
-            EventType.SESSION_START,
-            belief=[float(x) for x in self.pomdp.belief],
-            pretest_level=self.student.pretest_level,
-        )
+        data: dict[str, Any] = {
+            "belief": [float(x) for x in self.pomdp.belief],
+            "pretest_level": self.student.pretest_level,
+        }
+        if self.runs_on.policy_id is not None:  # logged, and kept to the session's end
+            self.active["policy"] = data["policy"] = self.runs_on.policy_id
+        self._event(EventType.SESSION_START, **data)
         self._greeting = as_kind("greeting", script.greeting(number, variant=number))
         self._show_problem()
         self._commit()
@@ -602,7 +671,7 @@ class TutorSession:
         o = int(
             rules.observation_indices(np.array([correct]), np.array([speed.index]), n_speeds)[0]
         )
-        observation = self.engine.model.observations[o]
+        observation = self.runs_on.model.observations[o]
         last_action = HelpAction.from_label(self.active["last_action"])
         belief = self.pomdp.observe(last_action, observation)
         self._event(

@@ -5,10 +5,10 @@ engine built once at start-up.
 the engine; ``create_app(runtime=...)`` uses a runtime built elsewhere (tests build one whose
 policy they control). Shared objects live on ``app.state``: ``settings`` (with the secret key
 resolved), ``runtime`` (store, engine, params, model, policy), ``hub`` (the live sessions),
-``study`` (the study service), ``dashboard_auth`` (cookie signer, login limiter) and the
-start page's limiters (``join_failures`` per address, ``join_near_misses`` per join code,
-``demo_starts``) with the join form's slow lanes (``join_lanes`` per address,
-``join_code_lanes`` per join code).
+``study`` (the study service), ``policies`` (the study's policies: fit, solve, switch),
+``dashboard_auth`` (cookie signer, login limiter) and the start page's limiters
+(``join_failures`` per address, ``join_near_misses`` per join code, ``demo_starts``) with the
+join form's slow lanes (``join_lanes`` per address, ``join_code_lanes`` per join code).
 
 Forwarded headers (``X-Forwarded-Proto``, ``X-Forwarded-For``) are believed only from the
 proxies in ``forwarded_allow_ips``; then the request's scheme and client address are the
@@ -28,6 +28,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
 from atpomdp.runtime import Runtime
+from atpomdp.service.policies import PolicyService
 from atpomdp.service.study import StudyService
 from atpomdp.web import STATIC_DIR, dashboard, robot, tablet
 from atpomdp.web.auth import DashboardAuth
@@ -113,6 +114,15 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None)
         runtime.store, runtime.engine.clock, allocation_seed=settings.randomisation_seed
     )
     hub = SessionHub(runtime, settings, study)
+    policies = PolicyService(
+        runtime.store,
+        runtime.engine,
+        params=runtime.params,
+        policy=runtime.policy,
+        label=str(settings.policy_file or settings.params),
+        study_events=study.study_events,
+        solver_time_limit=settings.solver_time_limit,
+    )
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
@@ -129,6 +139,7 @@ def create_app(settings: Settings | None = None, runtime: Runtime | None = None)
     app.state.runtime = runtime
     app.state.hub = hub
     app.state.study = study
+    app.state.policies = policies
     app.state.dashboard_auth = DashboardAuth(
         settings.secret(), secure_cookies=settings.secure_cookies
     )

@@ -22,6 +22,12 @@ Live view
 Export
     The event log as CSV in the deployed tutor's columns or as JSON lines, and the study
     analysis report as a zip where the server has the study package.
+Model and policy
+    The policy the study runs on, its parameters next to those fitted to the study's own log
+    (each entry's solved value, fitted value and interval, the changed ones marked), fitting
+    and solving a policy from the fit in the background (progress polled from
+    ``/dashboard/api/policy-job``), switching the study to it for the sessions that start
+    from then on, and the switch log (:mod:`atpomdp.service.policies`).
 Account
     A researcher's own login sessions (where and when each was last seen; end any of the
     others), and changing the password (which ends them all).
@@ -53,6 +59,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from atpomdp.runtime import Runtime
 from atpomdp.service import accounts
+from atpomdp.service.policies import PolicyRuleError, PolicyService
 from atpomdp.service.study import DEMO_PREFIX, StudyRuleError, StudyService, TestResult, is_demo
 from atpomdp.storage.repository import PendingTestRecord
 from atpomdp.study.report import report_available, write_report
@@ -63,7 +70,7 @@ from atpomdp.tutoring.events import Event, EventType, write_csv, write_jsonl
 from atpomdp.tutoring.store import StudentRecord
 from atpomdp.web import PAGE_SECURITY_HEADERS, STATIC_DIR, auth, templates
 from atpomdp.web.auth import FormFields, ResearcherDep
-from atpomdp.web.deps import HubDep, RuntimeDep, StoreDep, StudyDep
+from atpomdp.web.deps import HubDep, PoliciesDep, RuntimeDep, StoreDep, StudyDep
 
 STUDENT_ID_MAX = 32
 STUDENT_ID_CHARACTERS = frozenset(string.ascii_letters + string.digits + "_-")
@@ -226,6 +233,14 @@ class NewStudentForm(_TestEntry):
                 f"a student code must not start with {DEMO_PREFIX!r} (kept for demo sessions)"
             )
         return value
+
+
+class SolveForm(_StudyForm):
+    fit_id: int = Field(ge=1)
+
+
+class SwitchForm(_StudyForm):
+    policy_id: str = Field(min_length=1, max_length=64)
 
 
 class BatchForm(_StudyForm):
@@ -702,6 +717,117 @@ async def stop_session(
     student = await run_in_threadpool(_student_or_404, study, student_id)
     await hub.end_session(student.student_id, "stopped by researcher")
     return _back_to_student(student.student_id)
+
+
+# --- the study's model and policy -------------------------------------------------------------
+
+
+def _policy_page(
+    request: Request,
+    policies: PolicyService,
+    *,
+    errors: Sequence[str] = (),
+    status_code: int = 200,
+) -> HTMLResponse:
+    state = policies.state()
+    context = {
+        "state": state,
+        "changed": sum(row.changed for row in state.comparison),
+        "errors": list(errors),
+        "fit_summary": None if state.fit is None else _fit_summary(state.fit.report),
+    }
+    return render(request, "dashboard/policy.html", context, status_code)
+
+
+def _fit_summary(report: dict[str, Any]) -> dict[str, Any]:
+    return {
+        key: report.get(key)
+        for key in ("children", "attempts", "loglik", "start_loglik", "confidence", "intervals")
+    }
+
+
+def _back_to_policy() -> RedirectResponse:
+    return RedirectResponse("/dashboard/policy", status_code=303)
+
+
+@router.get("/policy", response_class=HTMLResponse)
+def policy_page(request: Request, researcher: ResearcherDep, policies: PoliciesDep) -> HTMLResponse:
+    """The policy the study runs on, its parameters against those fitted to the study's log,
+    solving a policy from the fit, switching to it, and the switch log."""
+    return _policy_page(request, policies)
+
+
+@router.post("/policy/fit", response_class=HTMLResponse)
+def start_fit(
+    request: Request, researcher: ResearcherDep, fields: FormFields, policies: PoliciesDep
+) -> Response:
+    """Fit the model to the study's log, in the background."""
+    try:
+        policies.start_fit(researcher.username)
+    except PolicyRuleError as exc:
+        return _policy_page(request, policies, errors=[str(exc)], status_code=409)
+    return _back_to_policy()
+
+
+@router.post("/policy/solve", response_class=HTMLResponse)
+def start_solve(
+    request: Request, researcher: ResearcherDep, fields: FormFields, policies: PoliciesDep
+) -> Response:
+    """Solve a policy from a kept fit, in the background."""
+    _, form, errors = _validated(fields, SolveForm)
+    if form is None:
+        return _policy_page(request, policies, errors=errors, status_code=422)
+    try:
+        policies.start_solve(researcher.username, form.fit_id)
+    except PolicyRuleError as exc:
+        return _policy_page(request, policies, errors=[str(exc)], status_code=409)
+    return _back_to_policy()
+
+
+@router.post("/policy/switch", response_class=HTMLResponse)
+def switch_policy(
+    request: Request, researcher: ResearcherDep, fields: FormFields, policies: PoliciesDep
+) -> Response:
+    """Switch the study to a kept policy for the sessions that start from now on."""
+    _, form, errors = _validated(fields, SwitchForm)
+    if form is None:
+        return _policy_page(request, policies, errors=errors, status_code=422)
+    try:
+        policies.switch(researcher.username, form.policy_id)
+    except PolicyRuleError as exc:
+        return _policy_page(request, policies, errors=[str(exc)], status_code=409)
+    return _back_to_policy()
+
+
+class PolicyJob(BaseModel):
+    kind: Literal["fit", "solve"]
+    started_by: str
+    message: str
+    fraction: float | None
+    running: bool
+    error: str | None
+
+
+class PolicyJobState(BaseModel):
+    job: PolicyJob | None
+
+
+@router.get("/api/policy-job", response_model=PolicyJobState)
+def policy_job(researcher: ResearcherDep, policies: PoliciesDep) -> PolicyJobState:
+    """The fit or solve in the background (or the last one), for the policy page's progress."""
+    job = policies.job()
+    if job is None:
+        return PolicyJobState(job=None)
+    return PolicyJobState(
+        job=PolicyJob(
+            kind=job.kind,
+            started_by=job.started_by,
+            message=job.message,
+            fraction=job.fraction,
+            running=job.running,
+            error=job.error,
+        )
+    )
 
 
 # --- the researcher's own account ------------------------------------------------------------

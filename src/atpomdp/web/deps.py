@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import Depends, Request
 
 from atpomdp.runtime import Runtime
+from atpomdp.service.policies import PolicyService
 from atpomdp.service.study import StudyService
 from atpomdp.storage import SqlStore
 from atpomdp.web.hub import SessionHub
@@ -30,6 +31,10 @@ def app_study(request: Request) -> StudyService:
     return request.app.state.study
 
 
+def app_policies(request: Request) -> PolicyService:
+    return request.app.state.policies
+
+
 def app_hub(request: Request) -> SessionHub:
     return request.app.state.hub
 
@@ -39,3 +44,4 @@ RuntimeDep = Annotated[Runtime, Depends(app_runtime)]
 StoreDep = Annotated[SqlStore, Depends(app_store)]
 StudyDep = Annotated[StudyService, Depends(app_study)]
 HubDep = Annotated[SessionHub, Depends(app_hub)]
+PoliciesDep = Annotated[PolicyService, Depends(app_policies)]

@@ -272,7 +272,37 @@
     update();
   }
 
+  // The policy page: the fit or solve in the background, until it ends (then the page is
+  // reloaded, to show the new fit or policy).
+  function policyJob(section) {
+    const status = document.getElementById("job-status");
+    const bar = document.getElementById("job-progress");
+    let wasRunning = !bar.hidden;
+    const tick = async () => {
+      let data;
+      try {
+        data = await getJSON(section.dataset.jobUrl);
+      } catch (error) {
+        status.textContent = error instanceof LoggedOut ? "Logged out: reload the page to log in again." : `Could not read the progress (${error.message}).`;
+        return;
+      }
+      const job = data.job;
+      if (job && job.running) {
+        wasRunning = true;
+        status.textContent = `${job.kind === "fit" ? "Fit" : "Solve"} (started by ${job.started_by}): ${job.message}`;
+        bar.hidden = false;
+        if (job.fraction === null) bar.removeAttribute("value"); else bar.value = job.fraction;
+        setTimeout(tick, 1000);
+      } else if (wasRunning) {
+        window.location.reload();
+      }
+    };
+    if (wasRunning) tick();
+  }
+
   document.addEventListener("DOMContentLoaded", () => {
+    const job = document.getElementById("policy-job");
+    if (job) policyJob(job);
     const live = document.getElementById("live-sessions");
     if (live) liveSessions(live);
     const student = document.getElementById("student-live");
