@@ -264,7 +264,8 @@ class ATPOMDPEstimator(BaseEstimator):
             se_display = np.sqrt(np.clip(np.diag(display_cov), 0.0, None))
             # An entry that moves along an uninformed direction is not identified: its interval
             # is the whole range (and no standard error).
-            not_identified = np.abs(jac @ uninformed).max(axis=1, initial=0.0) > 1e-3
+            loading = np.abs(jac @ uninformed).max(axis=1, initial=0.0)
+            not_identified = loading > NOT_IDENTIFIED_LOADING
             se_display = np.where(not_identified, np.inf, se_display)
             self.not_identified_ = [name for (name, _), flag in zip(names, not_identified) if flag]
             centre = np.asarray(space.natural(theta))
@@ -436,6 +437,12 @@ NEWTON_HALVINGS = 6
 #: The Newton decrement g' I^-1 g (log-likelihood units) below which the fit counts as at the
 #: maximum: every direction is then within sqrt(0.01) = 0.1 standard errors of it.
 NEWTON_DECREMENT = 1e-2
+#: An entry moving by more than this (logit or log) per unit step along an uninformed direction
+#: of theta is not identified. Even 5,000 children leave a ridge (a direction of near-zero or
+#: slightly negative curvature, ``python -m benchmarks fit``); entries it barely moves
+#: (loadings of 1e-3..1e-2: a shift of a few hundredths along the whole ridge) keep their
+#: intervals from the informed directions.
+NOT_IDENTIFIED_LOADING = 0.05
 #: An information eigenvalue below this share of the largest marks a direction the data do
 #: not inform (a flat or numerically non-concave likelihood there).
 UNINFORMED = 1e-8
