@@ -51,16 +51,23 @@ TIME = "/usr/bin/time"
 
 @dataclass(frozen=True)
 class Measured:
-    """One command: wall seconds, the largest process's peak RSS and the tree's (MB)."""
+    """One command: wall seconds, the largest process's peak RSS and the tree's (MB), and the
+    CPU seconds (user + system) of the command and its worker processes, which, unlike the
+    wall time, other work on a shared machine does not stretch."""
 
     wall: float
     peak_mb: float
     tree_peak_mb: float
+    cpu: float
 
 
 def _tree_rss(root: psutil.Process) -> float:
     total = 0
-    for process in [root, *root.children(recursive=True)]:
+    try:
+        children = root.children(recursive=True)
+    except psutil.Error:  # a process of the tree ended while it was listed
+        children = []
+    for process in [root, *children]:
         try:
             total += process.memory_info().rss
         except psutil.Error:
@@ -114,10 +121,13 @@ def measure(command: list[str], env: dict[str, str] | None = None) -> Measured:
         r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): (?:(\d+):)?(\d+):([\d.]+)", text
     )
     rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", text)
-    if wall is None or rss is None:
+    user = re.search(r"User time \(seconds\): ([\d.]+)", text)
+    system = re.search(r"System time \(seconds\): ([\d.]+)", text)
+    if wall is None or rss is None or user is None or system is None:
         raise SystemExit(f"could not read {TIME}'s report:\n{text}")
     seconds = int(wall.group(1) or 0) * 3600 + int(wall.group(2)) * 60 + float(wall.group(3))
-    return Measured(seconds, int(rss.group(1)) / 1024, peak)
+    cpu = float(user.group(1)) + float(system.group(1))
+    return Measured(seconds, int(rss.group(1)) / 1024, peak, cpu)
 
 
 def both_commands(
@@ -171,6 +181,7 @@ def end_to_end(
     for column in (
         "part",
         "seconds",
+        "CPU s",
         "target s",
         "ratio to target",
         "peak MB (largest process)",
@@ -178,13 +189,14 @@ def end_to_end(
         "target MB",
     ):
         table.add_column(column, justify="left" if column == "part" else "right")
-    table.add_row("  simulating (in simulate)", f"{simulating:.1f}", "", "", "", "", "")
+    table.add_row("  simulating (in simulate)", f"{simulating:.1f}", "", "", "", "", "", "")
     table.add_row(
-        "  writing the log (in simulate)", f"{meta['log_seconds']:.1f}", "", "", "", "", ""
+        "  writing the log (in simulate)", f"{meta['log_seconds']:.1f}", "", "", "", "", "", ""
     )
     table.add_row(
         "  start-up, policy, students.csv (in simulate)",
         f"{simulate.wall - meta['seconds']:.1f}",
+        "",
         "",
         "",
         "",
@@ -198,6 +210,7 @@ def end_to_end(
         table.add_row(
             name,
             f"{m.wall:.1f}",
+            f"{m.cpu:.1f}",
             "",
             "",
             f"{m.peak_mb:,.0f}",
@@ -210,6 +223,7 @@ def end_to_end(
     table.add_row(
         "[bold]both commands",
         f"[bold]{total:.1f}",
+        f"{simulate.cpu + analyze.cpu:.1f}",
         f"{TARGET_SECONDS:.0f}",
         f"{total / TARGET_SECONDS:.2f}",
         f"{peak:,.0f}",
@@ -239,6 +253,7 @@ def end_to_end(
         "simulate s",
         "analyze s",
         "both s",
+        "both CPU s",
         "peak MB (largest process)",
     ):
         table.add_column(column, justify="left" if column in ("revision", "log") else "right")
@@ -249,6 +264,7 @@ def end_to_end(
             f"{sim.wall:.1f}",
             f"{ana.wall:.1f}",
             f"{sim.wall + ana.wall:.1f}",
+            f"{sim.cpu + ana.cpu:.1f}",
             f"{max(sim.peak_mb, ana.peak_mb):,.0f}",
         )
     console.print(table)
@@ -257,6 +273,7 @@ def end_to_end(
         "baseline / this revision, both commands: "
         f"{(theirs[0].wall + theirs[1].wall) / (ours[0].wall + ours[1].wall):.1f}x "
         "the time, "
+        f"{(theirs[0].cpu + theirs[1].cpu) / (ours[0].cpu + ours[1].cpu):.1f}x the CPU time, "
         f"{max(theirs[0].peak_mb, theirs[1].peak_mb) / max(ours[0].peak_mb, ours[1].peak_mb):.1f}x "
         "the memory"
     )
