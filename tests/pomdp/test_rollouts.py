@@ -25,6 +25,13 @@ def test_returns_agree_in_distribution_with_the_compiled_simulator(name: str) ->
     assert together.mean() >= outcome.metadata["lower_bound"] - 4 * se - 1e-3
 
 
+def test_wide_blocks_are_simulated_by_the_search_itself() -> None:
+    outcome = PointBasedSolver(target_gap=1e-2, time_limit=1).run(load_problem("cheese"))
+    first = simulate_returns(outcome.search, 300, 40, np.random.default_rng(2), dense_width=1)
+    seed = int(np.random.default_rng(2).integers(2**31))
+    assert np.array_equal(first, outcome.simulate(300, 40, seed))
+
+
 def test_the_same_seed_gives_the_same_returns() -> None:
     outcome = PointBasedSolver(target_gap=1e-2, time_limit=2).run(load_problem("tiger"))
     first = simulate_returns(outcome.search, 500, 50, 11)

@@ -7,6 +7,9 @@ vectors, where the time goes), then one compiled pass over the episodes draws ea
 and observation (from uniforms the generator drew) and moves each belief along the search's
 own (block, action, observation class) step.
 An episode stops after ``horizon`` steps or in a state that every action keeps with reward 0.
+Dense beliefs pay for a block's full width at every step, so for models with blocks wider than
+``dense_width`` states (whose beliefs usually have small supports) the search's own
+per-episode simulator, which follows each belief's support, runs instead.
 Rewards are the expected ``R_as[a, s]``, which leaves the mean unchanged.
 
 It draws from a :class:`numpy.random.Generator`, so it agrees with the search's own per-episode
@@ -28,13 +31,22 @@ if TYPE_CHECKING:
 
 #: Episodes whose action values are computed in one product (bounds its memory).
 _CHUNK = 4096
+#: Widest block (states) simulated with dense beliefs.
+DENSE_WIDTH = 128
 
 
 def simulate_returns(
-    search: CompiledSearch, episodes: int, horizon: int, rng: np.random.Generator | int
+    search: CompiledSearch,
+    episodes: int,
+    horizon: int,
+    rng: np.random.Generator | int,
+    dense_width: int = DENSE_WIDTH,
 ) -> np.ndarray:
-    """Discounted returns, shape (episodes,), of the policy ``search``'s vectors define."""
+    """Discounted returns, shape (episodes,), of the policy ``search``'s vectors define
+    (blocks wider than ``dense_width``: the search's per-episode simulator, seeded from ``rng``)."""
     generator = as_generator(rng)
+    if search.width > dense_width:
+        return search.simulate(episodes, horizon, int(generator.integers(2**31)))
     model, blocks = search.model, search.blocks
     n_s, gamma = model.n_states, float(model.discount)
     T = sp.vstack(model.T, format="csr")  # row a * S + s
