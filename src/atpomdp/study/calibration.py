@@ -65,6 +65,8 @@ UNDEFINED_PENALTY = 100.0
 #: The largest per-child variation the fit may reach (the Beta degenerates towards 1).
 MAX_VARIATION = 0.9
 ARMS = (*CONDITIONS, "all")
+#: Simulated studies of the published size drawn to measure each statistic's spread.
+SPREAD_REPLICATES = 400
 #: The longest targets file.
 MAX_TARGETS_CHARS = 64 * 1024
 
@@ -98,7 +100,7 @@ class Children:
     def __len__(self) -> int:
         return int(self.pretest.shape[0])
 
-    def subset(self, index: np.ndarray | slice) -> Children:
+    def subset(self, index: np.ndarray) -> Children:
         return Children(
             self.pretest[index],
             self.posttest[index],
@@ -595,19 +597,24 @@ def moments(runs: list[dict[str, Children]], targets: Sequence[Target]) -> np.nd
 
 
 def study_spread(
-    runs: list[dict[str, Children]], targets: Sequence[Target], per_arm: int
+    runs: list[dict[str, Children]],
+    targets: Sequence[Target],
+    per_arm: int,
+    replicates: int = SPREAD_REPLICATES,
 ) -> np.ndarray:
-    """Each statistic's SD over simulated studies of ``per_arm`` children per arm, cut from the
-    runs (shape (targets,); NaN where fewer than two such studies could compute it)."""
+    """Each statistic's SD over simulated studies of ``per_arm`` children per arm, shape
+    (targets,): ``replicates`` studies drawn with replacement from the runs' children of each
+    arm (a fixed seed, so the same runs give the same spread); NaN where fewer than two of
+    them could compute it."""
+    rng = np.random.default_rng(0)
+    pools = {arm: Children.joined([arms[arm] for arms in runs]) for arm in runs[0] if arm != "all"}
     values = []
-    for arms in runs:
-        n = min(len(arms[arm]) for arm in arms if arm != "all")
-        for start in range(0, n - per_arm + 1, per_arm):
-            part = {
-                arm: arms[arm].subset(slice(start, start + per_arm)) for arm in arms if arm != "all"
-            }
-            part["all"] = Children.joined(list(part.values()))
-            values.append([t.of(part) for t in targets])
+    for _ in range(replicates):
+        part = {
+            arm: pool.subset(rng.integers(len(pool), size=per_arm)) for arm, pool in pools.items()
+        }
+        part["all"] = Children.joined(list(part.values()))
+        values.append([t.of(part) for t in targets])
     return _column_sds(np.array(values, dtype=float).reshape(-1, len(targets)))
 
 
