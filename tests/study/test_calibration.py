@@ -93,6 +93,17 @@ def test_a_targets_file_that_is_no_list_of_targets_is_refused(text: str) -> None
         parse_targets(text, "here")
 
 
+def test_a_json_targets_file_reads_like_the_yaml_one(tmp_path: Path) -> None:
+    path = tmp_path / "targets.json"
+    path.write_text(
+        '{"study": {"per_arm": 20}, "targets": [{"moment": "posttest_sd", "arm": "pomdp", '
+        '"value": 0.3, "se": 0.05}]}'
+    )
+    targets = load_targets(path)
+    assert targets.per_arm == 20 and targets.sessions == 5
+    assert targets.targets == (Target("posttest_sd", 0.3, "pomdp", None, 0.05),)
+
+
 def test_a_missing_targets_file_names_the_file(tmp_path: Path) -> None:
     with pytest.raises(TargetsError, match="nosuch.yaml"):
         load_targets(tmp_path / "nosuch.yaml")

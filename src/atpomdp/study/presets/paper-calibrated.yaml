@@ -1,5 +1,7 @@
 # paper-calibrated: simulated children fitted to the AT-POMDP study's published figures
-# (paper-targets.yaml) by `atpomdp study calibrate --targets paper`; see calibration below.
+# (paper-targets.yaml) by `atpomdp study calibrate --targets paper`, in three runs each started
+# from the last fit (the first from the `paper` preset with the default population settings),
+# 80 children per arm and seeds 0 and 1; what the last run reached is under calibration below.
 params: paper
 scales:
   knowledge_gain: 0.398878
