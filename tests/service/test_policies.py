@@ -15,7 +15,7 @@ from atpomdp.pomdp.policy import LookaheadPolicy
 from atpomdp.service.policies import PolicyRuleError, PolicyService, comparison
 from atpomdp.service.study import StudyService
 from atpomdp.storage import SqlStore
-from atpomdp.tutoring.events import EventType
+from atpomdp.tutoring.events import Event, EventType
 from atpomdp.tutoring.session import ManualClock, TutorEngine
 from atpomdp.tutoring.store import StudentRecord
 
@@ -206,3 +206,17 @@ def test_the_table_marks_an_entry_changed_when_its_interval_leaves_out_the_solve
     assert [row.changed for row in rows] == [True, False, True, False, False]
     assert [row.informative for row in rows] == [True, True, False, False, False]
     assert rows[2].moved == pytest.approx(np.log(3.0))
+
+
+def test_a_fit_that_fails_says_why_and_keeps_nothing(sql_store, paper_model, paper_policy) -> None:
+    _, _, policies = tutor(sql_store, paper_model, paper_policy)
+    # A child with an attempt but neither a pretest nor a session start: no level to start from.
+    attempt = Event("X1", "pomdp", 1, START_MS, EventType.ATTEMPT_RIGHT, "p1", {"seconds": 12.0})
+    sql_store.add_student(StudentRecord("X1", "pomdp"), events=[attempt])
+    policies.start_fit("ada")
+    job = policies.wait(JOB_TIMEOUT)
+    assert job is not None and not job.running
+    assert job.error is not None and "pretest" in job.error and "X1" in job.error
+    assert policies.state().fit is None
+    policies.start_fit("ada")  # a failed job does not block the next one
+    policies.wait(JOB_TIMEOUT)

@@ -27,6 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from multiprocessing.queues import Queue
+from queue import Empty
 from typing import Any, Literal
 
 from atpomdp.domain import ATPOMDPParams, build_model
@@ -253,7 +254,7 @@ class PolicyService:
         while True:
             try:
                 kind, value = queue.get(timeout=1.0)
-            except Exception:  # queue.Empty: the process may have died without a word
+            except Empty:  # the process may have died without a word
                 if not process.is_alive():
                     error = f"the job stopped unexpectedly (exit code {process.exitcode})"
                     break
