@@ -154,12 +154,14 @@ def test_bad_settings_are_refused() -> None:
 
 def _run(search, model, trials: int) -> list[tuple[float, float, int]]:
     """Bounds at b0 and backups done after each trial and each sweep (every third trial is
-    followed by a sweep over the collected beliefs, newest first)."""
+    followed by a sweep over the collected beliefs, newest first; every tenth by pruning)."""
     out = []
     for k in range(trials):
         lower, upper = search.bounds(model.b0)
         search.trial(model.b0, max(1e-4, 0.9 * (upper - lower)), 60, follow_lower=k % 2 == 1)
         search.maintain(model.b0)
+        if k % 10 == 9:
+            search.prune_lower(model.b0)
         out.append((*search.bounds(model.b0), 0))
         if k % 3 == 2:
             done = search.sweep(np.arange(search.beliefs.n)[::-1])
@@ -186,10 +188,14 @@ def test_compiled_search_agrees_with_reference(seed: int) -> None:
     assert sum(done for *_, done in ref) > 0  # the sweeps did back up
     assert compiled.beliefs.n == reference.beliefs.n
     assert compiled.n_vectors == reference.n_vectors and compiled.n_points == reference.n_points
-    alphas_r, actions_r = reference.policy_vectors()
-    alphas_c, actions_c = compiled.policy_vectors()
-    np.testing.assert_allclose(alphas_c, alphas_r, atol=1e-9)
-    np.testing.assert_array_equal(actions_c, actions_r)
+    assert any(compiled.pruned) and any(reference.pruned)
+    for _ in range(2):  # the search's vectors, then the policy's (with the pruned ones)
+        alphas_r, actions_r = reference.policy_vectors()
+        alphas_c, actions_c = compiled.policy_vectors()
+        np.testing.assert_allclose(alphas_c, alphas_r, atol=1e-9)
+        np.testing.assert_array_equal(actions_c, actions_r)
+        reference.finalize(model.b0)
+        compiled.finalize(model.b0)
 
 
 @settings(max_examples=12, deadline=None)

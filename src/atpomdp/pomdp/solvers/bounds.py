@@ -170,11 +170,11 @@ def supported(
     initial policies' values) and those best at one of the block's ``beliefs``; one bool
     mask (n_x,) per block x, for ``alphas[x]`` (n_x, S_x) and ``beliefs[x]`` (K_x, S_x).
 
-    The bound at those beliefs is unchanged, and each kept vector is still the value of a
-    plan, so the bound stays below V* everywhere. What it gives up is the guarantee that the
-    max-vector policy achieves the bound at beliefs far from the collected ones (a kept
-    vector's plan may continue with a dropped one); the solver benchmark checks by Monte
-    Carlo that the returned policy achieves the bound at b0.
+    The bound at those beliefs is unchanged and the search's backups get faster; but a kept
+    vector is the value of a plan that may continue with a dropped one, so the max-vector
+    policy over the kept vectors alone can fall below the bound (measured on TagAvoid). The
+    searches set the dropped vectors aside and return them with the policy: over all vectors
+    made, each one's successors are still there, so the policy achieves its bound everywhere.
     """
     keep = []
     for a, b in zip(alphas, beliefs):

@@ -117,6 +117,8 @@ class CompiledSearch:
         self.path_block = np.zeros(1, dtype=np.int64)
         self.path_belief = np.zeros((1, width))
         self.beliefs = BeliefSet(width)
+        # per block, (vectors (k, size), actions (k,)) pruned from the search, kept for the policy
+        self.pruned: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in range(nb)]
 
     # ------------------------------------------------------------------ capacity
     def reserve(self, extra: int) -> None:
@@ -287,12 +289,25 @@ class CompiledSearch:
 
     # ------------------------------------------------------------------ pruning (Python)
     def finalize(self, b0: np.ndarray) -> None:
-        """Keep only the vectors the policy needs (see :meth:`prune_lower`)."""
-        self.prune_lower(b0)
+        """Put the vectors pruned during the search back beside the kept ones: together
+        they are the policy (see :func:`~atpomdp.pomdp.solvers.bounds.supported`)."""
+        total = self.n_alpha + np.array([sum(len(a) for a, _ in part) for part in self.pruned])
+        if int(total.max()) > self.alpha.shape[1]:
+            self.alpha = _grow(self.alpha, int(total.max()))
+            self.alpha_action = _grow(self.alpha_action, int(total.max()))
+        for x, part in enumerate(self.pruned):
+            size, n = int(self.size[x]), int(self.n_alpha[x])
+            for vectors, actions in part:
+                self.alpha[x, n : n + len(vectors), :size] = vectors
+                self.alpha_action[x, n : n + len(vectors)] = actions
+                n += len(vectors)
+            self.n_alpha[x] = n
+        self.pruned = [[] for _ in self.pruned]
 
     def prune_lower(self, b0: np.ndarray) -> None:
-        """Keep the vectors best at b0 or at a collected belief
-        (:func:`~atpomdp.pomdp.solvers.bounds.supported`)."""
+        """Keep the vectors best at b0 or at a collected belief for the search
+        (:func:`~atpomdp.pomdp.solvers.bounds.supported`); the others wait in
+        :attr:`pruned` for :meth:`finalize`."""
         x0, start = self.split(b0)
         alphas, beliefs = [], []
         for x in range(self.blocks.n_blocks):
@@ -301,6 +316,12 @@ class CompiledSearch:
             at = self.beliefs.point[self.beliefs.block == x, :size]
             beliefs.append(np.vstack([at, start[None, :size]]) if x == x0 else at)
         for x, mask in enumerate(supported(alphas, beliefs, self.n_initial)):
+            n, size = int(self.n_alpha[x]), int(self.size[x])
+            dropped = np.flatnonzero(~mask)
+            if len(dropped):
+                self.pruned[x].append(
+                    (self.alpha[x, dropped, :size].copy(), self.alpha_action[x, dropped].copy())
+                )
             rows = np.flatnonzero(mask)
             self.alpha[x, : len(rows)] = self.alpha[x, rows]
             self.alpha_action[x, : len(rows)] = self.alpha_action[x, rows]

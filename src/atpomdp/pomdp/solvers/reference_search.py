@@ -45,6 +45,8 @@ class ReferenceSearch:
         self._lower_pruned_at = self.n_vectors
         self._upper_pruned_at = [1 for _ in self.upper]
         self.beliefs = BeliefSet(max(len(xs) for xs in self.blocks.states))
+        # per block, (vectors, actions) pruned from the search, kept for the policy
+        self.pruned: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in self.lower]
 
     @property
     def n_vectors(self) -> int:
@@ -186,19 +188,27 @@ class ReferenceSearch:
                 self._upper_pruned_at[x] = self.upper[x].m
 
     def finalize(self, b0: np.ndarray) -> None:
-        """Keep only the vectors the policy needs (see :meth:`prune_lower`)."""
-        self.prune_lower(b0)
+        """Put the vectors pruned during the search back beside the kept ones: together
+        they are the policy (see :func:`~atpomdp.pomdp.solvers.bounds.supported`)."""
+        for lb, part in zip(self.lower, self.pruned):
+            for vectors, actions in part:
+                for alpha, action in zip(vectors, actions):
+                    lb.add(alpha, int(action))
+        self.pruned = [[] for _ in self.pruned]
 
     def prune_lower(self, b0: np.ndarray) -> None:
-        """Keep the vectors best at b0 or at a collected belief
-        (:func:`~atpomdp.pomdp.solvers.bounds.supported`)."""
+        """Keep the vectors best at b0 or at a collected belief for the search
+        (:func:`~atpomdp.pomdp.solvers.bounds.supported`); the others wait in
+        :attr:`pruned` for :meth:`finalize`."""
         x0, start = self.blocks.split(b0)
         beliefs = []
         for x, xs in enumerate(self.blocks.states):
             at = self.beliefs.point[self.beliefs.block == x, : len(xs)]
             beliefs.append(np.vstack([at, start[None, :]]) if x == x0 else at)
         keep = supported([lb.alphas for lb in self.lower], beliefs, self.n_initial)
-        for lb, mask in zip(self.lower, keep):
+        for lb, mask, part in zip(self.lower, keep, self.pruned):
+            if not mask.all():
+                part.append((lb.alphas[~mask].copy(), lb.actions[~mask].copy()))
             lb.compact(mask)
 
     def policy_vectors(self) -> tuple[np.ndarray, np.ndarray]:
