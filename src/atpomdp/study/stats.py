@@ -9,6 +9,10 @@ returning NaN.
 Sign convention: every two-sample result is about ``a - b``. The study analysis passes the
 fixed arm as ``a`` and the POMDP arm as ``b``, and the pretest as ``a`` and the posttest as
 ``b``, which gives the paper's signs (``t(26) = -2.326`` when the POMDP arm gains more).
+
+The distributions are scipy.special's functions (``stdtr``/``stdtrit`` for Student's t,
+``ndtri``, ``nctdtr``, ``chdtrc``), the same ones ``scipy.stats`` evaluates underneath, so the
+analysis does not import ``scipy.stats``, which takes longer than the analysis of a small log.
 """
 
 from __future__ import annotations
@@ -20,7 +24,6 @@ from typing import Any, Literal
 
 import numpy as np
 from scipy import optimize, special
-from scipy import stats as sps
 
 TTestKind = Literal["paired", "student", "welch"]
 
@@ -173,7 +176,7 @@ def paired_ttest(
     mean_diff = float(diff.mean())
     se = sd / math.sqrt(n)
     t = mean_diff / se
-    half = float(sps.t.ppf(0.5 + confidence / 2, df)) * se
+    half = float(special.stdtrit(df, 0.5 + confidence / 2)) * se
     d = mean_diff / sd
     d_low, d_high, method = _d_interval(t, df, math.sqrt(n), d, n, n, confidence, paired=True)
     return TTestResult(
@@ -229,7 +232,7 @@ def independent_ttest(
         se = math.sqrt(va + vb)
         df = (va + vb) ** 2 / (va**2 / (n_a - 1) + vb**2 / (n_b - 1))
     t = mean_diff / se
-    half = float(sps.t.ppf(0.5 + confidence / 2, df)) * se
+    half = float(special.stdtrit(df, 0.5 + confidence / 2)) * se
     d = mean_diff / pooled_sd
     scale = math.sqrt(1 / n_a + 1 / n_b)
     t_pooled = d / scale
@@ -269,7 +272,7 @@ def hedges_correction(df: int) -> float:
 
 
 def _two_sided_p(t: float, df: float) -> float:
-    return float(2 * sps.t.sf(abs(t), df))
+    return float(2 * special.stdtr(df, -abs(t)))
 
 
 def _d_interval(
@@ -295,7 +298,7 @@ def _d_interval(
             se = math.sqrt(1 / n_a + d**2 / (2 * n_a))
         else:
             se = math.sqrt((n_a + n_b) / (n_a * n_b) + d**2 / (2 * (n_a + n_b)))
-        z = float(sps.norm.ppf(1 - tail))
+        z = float(special.ndtri(1 - tail))
         return d - z * se, d + z * se, "normal approximation"
 
 
@@ -303,7 +306,7 @@ def _noncentrality_for_cdf(t: float, df: int, target: float) -> float:
     """The noncentrality nc with P(T <= t | df, nc) = target (the cdf falls as nc grows)."""
 
     def gap(nc: float) -> float:
-        return float(sps.nct.cdf(t, df, nc)) - target
+        return float(special.nctdtr(df, nc, t)) - target
 
     width = 2.0 + abs(t)
     for _ in range(60):
@@ -413,7 +416,7 @@ def chi_square_independence(
     return ChiSquareResult(
         statistic=statistic,
         dof=dof,
-        p_value=float(sps.chi2.sf(statistic, dof)),
+        p_value=float(special.chdtrc(dof, statistic)),
         n_observations=int(total),
         n_reported=int(total) if n_reported is None else int(n_reported),
         cramers_v=math.sqrt(statistic / (total * (min(kept.shape) - 1))),
@@ -460,10 +463,12 @@ def two_sample_power(effect_size: float, n_per_arm: int, *, alpha: float = 0.05)
         )
     _check_probability("alpha", alpha)
     df = 2 * n_per_arm - 2
-    critical = float(sps.t.ppf(1 - alpha / 2, df))
+    critical = float(special.stdtrit(df, 1 - alpha / 2))
     noncentrality = abs(effect_size) * math.sqrt(n_per_arm / 2)
     return float(
-        sps.nct.sf(critical, df, noncentrality) + sps.nct.cdf(-critical, df, noncentrality)
+        1.0
+        - special.nctdtr(df, noncentrality, critical)
+        + special.nctdtr(df, noncentrality, -critical)
     )
 
 
@@ -481,7 +486,7 @@ def n_per_arm_for_power(
             "instead."
         )
     # Start from the normal approximation, then step to the exact smallest n.
-    z = float(sps.norm.ppf(1 - alpha / 2) + sps.norm.ppf(power))
+    z = float(special.ndtri(1 - alpha / 2) + special.ndtri(power))
     n = max(2, math.ceil(2 * (z / d) ** 2))
     if n > MAX_N_PER_ARM:
         raise StatsError(
