@@ -7,9 +7,11 @@ vectors, where the time goes), then one compiled pass over the episodes draws ea
 and observation (from uniforms the generator drew) and moves each belief along the search's
 own (block, action, observation class) step.
 An episode stops after ``horizon`` steps or in a state that every action keeps with reward 0.
-Dense beliefs pay for a block's full width at every step, so for models with blocks wider than
-``dense_width`` states (whose beliefs usually have small supports) the search's own
-per-episode simulator, which follows each belief's support, runs instead.
+This pays off for blocks of a few dozen states. Outside ``dense_widths`` the search's own
+per-episode simulator runs instead: in narrower blocks writing the episodes x vectors product
+costs more than its running maximum over the vectors (AT-POMDP, blocks of 8: 9.5 s against
+2.4 s), and in wider ones dense beliefs pay the block's full width at every step where the
+per-episode simulator follows each belief's support (TagAvoid, one block of 870).
 Rewards are the expected ``R_as[a, s]``, which leaves the mean unchanged.
 
 It draws from a :class:`numpy.random.Generator`, so it agrees with the search's own per-episode
@@ -31,8 +33,8 @@ if TYPE_CHECKING:
 
 #: Episodes whose action values are computed in one product (bounds its memory).
 _CHUNK = 4096
-#: Widest block (states) simulated with dense beliefs.
-DENSE_WIDTH = 128
+#: Narrowest and widest largest block (states) simulated with all episodes together.
+DENSE_WIDTHS = (32, 128)
 
 
 def simulate_returns(
@@ -40,12 +42,13 @@ def simulate_returns(
     episodes: int,
     horizon: int,
     rng: np.random.Generator | int,
-    dense_width: int = DENSE_WIDTH,
+    dense_widths: tuple[int, int] = DENSE_WIDTHS,
 ) -> np.ndarray:
-    """Discounted returns, shape (episodes,), of the policy ``search``'s vectors define
-    (blocks wider than ``dense_width``: the search's per-episode simulator, seeded from ``rng``)."""
+    """Discounted returns, shape (episodes,), of the policy ``search``'s vectors define (a
+    largest block outside ``dense_widths``: the search's per-episode simulator, seeded from
+    ``rng``)."""
     generator = as_generator(rng)
-    if search.width > dense_width:
+    if not dense_widths[0] <= search.width <= dense_widths[1]:
         return search.simulate(episodes, horizon, int(generator.integers(2**31)))
     model, blocks = search.model, search.blocks
     n_s, gamma = model.n_states, float(model.discount)
