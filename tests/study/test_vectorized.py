@@ -361,3 +361,22 @@ def test_the_lookahead_table_is_kept_on_disk_and_read_back_the_same(
         directory=tmp_path,
     )
     assert len(list(tmp_path.glob("lookahead-*.npz"))) == 2
+
+
+def test_a_study_simulated_in_this_process_uses_one_blas_thread(context) -> None:
+    from threadpoolctl import threadpool_info
+
+    config = StudyConfig(
+        per_arm=2, sessions=1, minutes=2.0, seed=3, solver_time_limit=3.0, engine="vectorized"
+    )
+    seen: list[set[int]] = []
+
+    def on_events(table) -> None:  # called while the blocks are simulated, in this process
+        seen.append(
+            {pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"}
+        )
+
+    run_vectorized(
+        build_context(config, context.policy), plan_study(config), workers=1, on_events=on_events
+    )
+    assert seen and all(threads == {1} for threads in seen)

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+from threadpoolctl import threadpool_limits
 
 from atpomdp.domain.model import A0R, A1, A2, NEXT_ATTEMPT_AFTER_WRONG, StateLayout
 from atpomdp.domain.solved import cache_dir, model_digest
@@ -725,10 +726,13 @@ def run_vectorized(
             done += 1
 
     if workers <= 1 or len(jobs) == 1:
-        for i, job in enumerate(jobs):
-            waiting[i] = _simulate_and_finish(context, job, table)
-            release()
-            advance(len(job[0]))
+        # One BLAS thread, as in the workers: the products are small, and a second thread
+        # spinning for a shared core made a block four times slower on a loaded machine.
+        with threadpool_limits(limits=1, user_api="blas"):
+            for i, job in enumerate(jobs):
+                waiting[i] = _simulate_and_finish(context, job, table)
+                release()
+                advance(len(job[0]))
     else:
         with (
             single_threaded_children(),
