@@ -29,7 +29,7 @@ from numba import njit
 
 from atpomdp.pomdp.solvers.belief_set import BeliefSet
 from atpomdp.pomdp.solvers.bounds import supported
-from atpomdp.pomdp.solvers.kernels import sawtooth, step_bounds
+from atpomdp.pomdp.solvers.kernels import sawtooth, step_bounds, undominated_rows
 from atpomdp.pomdp.solvers.kernels import sawtooth_value as _upper_value
 from atpomdp.pomdp.solvers.structure import BlockedModel
 from atpomdp.pomdp.sparse import SparsePOMDP
@@ -290,7 +290,8 @@ class CompiledSearch:
     # ------------------------------------------------------------------ pruning (Python)
     def finalize(self, b0: np.ndarray) -> None:
         """Put the vectors pruned during the search back beside the kept ones: together
-        they are the policy (see :func:`~atpomdp.pomdp.solvers.bounds.supported`)."""
+        they are the policy (see :func:`~atpomdp.pomdp.solvers.bounds.supported`), less those
+        another one dominates entry by entry (which the policy does not need)."""
         total = self.n_alpha + np.array([sum(len(a) for a, _ in part) for part in self.pruned])
         if int(total.max()) > self.alpha.shape[1]:
             self.alpha = _grow(self.alpha, int(total.max()))
@@ -301,7 +302,10 @@ class CompiledSearch:
                 self.alpha[x, n : n + len(vectors), :size] = vectors
                 self.alpha_action[x, n : n + len(vectors)] = actions
                 n += len(vectors)
-            self.n_alpha[x] = n
+            rows = undominated_rows(self.alpha[x, :n, :size])
+            self.alpha[x, : len(rows)] = self.alpha[x, rows]
+            self.alpha_action[x, : len(rows)] = self.alpha_action[x, rows]
+            self.n_alpha[x] = len(rows)
         self.pruned = [[] for _ in self.pruned]
 
     def prune_lower(self, b0: np.ndarray) -> None:

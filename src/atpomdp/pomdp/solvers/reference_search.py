@@ -13,6 +13,7 @@ import numpy as np
 
 from atpomdp.pomdp.solvers.belief_set import BeliefSet
 from atpomdp.pomdp.solvers.bounds import LowerBound, UpperBound, supported
+from atpomdp.pomdp.solvers.exact import pointwise_undominated
 from atpomdp.pomdp.solvers.kernels import step_bounds
 from atpomdp.pomdp.solvers.structure import BlockedModel, BlockTransitions
 from atpomdp.pomdp.sparse import SparsePOMDP
@@ -189,11 +190,15 @@ class ReferenceSearch:
 
     def finalize(self, b0: np.ndarray) -> None:
         """Put the vectors pruned during the search back beside the kept ones: together
-        they are the policy (see :func:`~atpomdp.pomdp.solvers.bounds.supported`)."""
+        they are the policy (see :func:`~atpomdp.pomdp.solvers.bounds.supported`), less those
+        another one dominates entry by entry (which the policy does not need)."""
         for lb, part in zip(self.lower, self.pruned):
             for vectors, actions in part:
                 for alpha, action in zip(vectors, actions):
                     lb.add(alpha, int(action))
+            keep = np.zeros(lb.n, dtype=bool)
+            keep[pointwise_undominated(lb.alphas)] = True
+            lb.compact(keep)
         self.pruned = [[] for _ in self.pruned]
 
     def prune_lower(self, b0: np.ndarray) -> None:
