@@ -13,8 +13,14 @@ observed-information intervals. Tables:
   Newton decrement they end at (intervals are given only below 0.01);
 - the two optimisers on the same 1,000 children: forward-backward passes, time, log-likelihood
   (the ratio is EM's time over direct's, measured in the same run);
-- wrong start: ``paper`` children fitted from ``variant``; the knowledge-gain multipliers'
-  distance (log scale) to ``paper`` before and after.
+- wrong start: ``paper`` children fitted from ``variant`` (which differs from ``paper`` in 5
+  multipliers), freeing the multipliers (10 entries) or every fittable field (35), with
+  observed-information intervals (so the fit is at the maximum and the identified entries are
+  known). What the verdict is based on is printed beside it
+  (:func:`~atpomdp.fitting.recovery.compare_to_truth`): the held-out log-likelihood of 2,000
+  fresh ``paper`` children under the start and the fit, relative to the truth's, and the
+  distance to ``paper`` over the identified entries the start had wrong, before and after
+  (with the fit's distance over the entries the start had right: its noise).
 """
 
 from __future__ import annotations
@@ -28,20 +34,20 @@ from rich.table import Table
 from atpomdp.domain import ATPOMDPParams, load_params
 from atpomdp.fitting.estimator import ATPOMDPEstimator
 from atpomdp.fitting.parameters import from_display
+from atpomdp.fitting.recovery import compare_to_truth
 from atpomdp.fitting.sequences import sequences_from_events
 from atpomdp.fitting.simulate import random_truth, simulate_model_children
 
 SIZES = (200, 1_000, 5_000)
 QUICK_SIZES = (200, 1_000)
 SPEED_TARGET_S = 60.0
-
-
-def _truth_on_display(truth: ATPOMDPParams, name: str, field: str) -> float:
-    values = np.atleast_1d(np.asarray(getattr(truth, field), dtype=float))
-    if "speeds" in field:
-        values = values / values.sum()
-    value = values[int(name.split("[")[1][:-1])] if "[" in name else values[0]
-    return float(np.log(value) if field.startswith("action_") else np.log(value / (1 - value)))
+#: The fields a wrong-start fit frees: the multipliers (where ``variant`` differs from
+#: ``paper``), or every fittable field.
+WRONG_START_FREE = {
+    "multipliers": ["action_prob_knowledge_gain_mult", "action_prob_engagement_gain_mult"],
+    "all": None,
+}
+HELD_OUT_CHILDREN = 2_000
 
 
 def recovery_row(truth: ATPOMDPParams, n: int, seed: int) -> tuple[list[str], ATPOMDPEstimator]:
@@ -49,17 +55,12 @@ def recovery_row(truth: ATPOMDPParams, n: int, seed: int) -> tuple[list[str], AT
     seqs = sequences_from_events(events, truth)
     est = ATPOMDPEstimator("paper").fit(seqs)
     errors, covered = [], []
-    for e in est.estimates_:
+    fitted, at_truth = np.asarray(est.space_.natural(est.theta_)), est.space_.natural_of(truth)
+    for e, display, true_display in zip(est.estimates_, fitted, at_truth):
         if e.name in est.not_identified_ or e.low is None or e.high is None:
             continue  # no interval: not identified, or the fit did not settle (see the decrement)
-        display = float(
-            np.log(e.fitted) if e.field.startswith("action_") else np.log(e.fitted / (1 - e.fitted))
-        )
-        errors.append(abs(display - _truth_on_display(truth, e.name, e.field)))
-        true_value = float(
-            from_display(e.field, np.array(_truth_on_display(truth, e.name, e.field)))
-        )
-        covered.append(e.low <= true_value <= e.high)
+        errors.append(abs(display - true_display))
+        covered.append(e.low <= float(from_display(e.field, np.array(true_display))) <= e.high)
     row = [
         f"{n:,}",
         f"{seqs.n_attempts:,}",
@@ -77,7 +78,7 @@ def recovery_row(truth: ATPOMDPParams, n: int, seed: int) -> tuple[list[str], AT
 def main(quick: bool = False, console: Console | None = None) -> None:
     console = console or Console()
     sizes = QUICK_SIZES if quick else SIZES
-    variant, paper = load_params("variant"), load_params("paper")
+    variant = load_params("variant")
     truths = {"variant": variant, "random draw": random_truth(variant, np.random.default_rng(7))}
     speed_seconds = None
     for label, truth in truths.items():
@@ -137,22 +138,60 @@ def main(quick: bool = False, console: Console | None = None) -> None:
         )
     console.print(table)
 
-    table = Table(title="wrong start: paper children fitted from the variant start")
-    for column in ("children", "distance before", "distance after", "moved towards paper"):
+    wrong_start_table(sizes[1:], console)
+
+
+def wrong_start_table(sizes: tuple[int, ...], console: Console) -> None:
+    """``paper`` children fitted from the ``variant`` start, and what says whether the fit moved
+    towards ``paper``."""
+    variant, paper = load_params("variant"), load_params("paper")
+    held_out = sequences_from_events(
+        simulate_model_children(paper, HELD_OUT_CHILDREN, np.random.default_rng(12)), variant
+    )
+    table = Table(
+        title="wrong start: paper children fitted from the variant start. Held-out: log-lik of "
+        f"{HELD_OUT_CHILDREN:,} fresh paper children minus the truth's (nats). Distance to "
+        "paper: logit / log scale, identified entries"
+    )
+    for column in (
+        "free",
+        "children",
+        "held-out: start",
+        "held-out: fit",
+        "gap closed",
+        "entries start had wrong",
+        "distance before",
+        "distance after",
+        "entries start had right: distance after",
+        "not identified",
+        "moved towards paper",
+    ):
         table.add_column(column, justify="right")
-    target = np.log(paper.action_prob_knowledge_gain_mult)
-    before = np.log(variant.action_prob_knowledge_gain_mult)
-    for n in sizes[1:]:
-        events = simulate_model_children(paper, n, np.random.default_rng(11))
-        est = ATPOMDPEstimator("variant", intervals=None).fit(events)
-        after = np.log(est.params_.action_prob_knowledge_gain_mult)
-        table.add_row(
-            f"{n:,}",
-            f"{np.linalg.norm(before - target):.3f}",
-            f"{np.linalg.norm(after - target):.3f}",
-            "yes" if (after - before) @ (target - before) > 0 else "no",
+    for n in sizes:
+        train = sequences_from_events(
+            simulate_model_children(paper, n, np.random.default_rng(11)), variant
         )
+        for label, free in WRONG_START_FREE.items():
+            est = ATPOMDPEstimator("variant", free=free).fit(train)
+            c = compare_to_truth(est, paper, train, held_out)
+            table.add_row(
+                f"{label} ({est.space_.n_file_parameters})",
+                f"{n:,}",
+                f"{c.held_out_start - c.held_out_truth:+.1f}",
+                f"{c.held_out_fit - c.held_out_truth:+.1f}",
+                f"{c.gap_closed:.2f}",
+                str(c.wrong_entries),
+                f"{c.distance_before:.3f}",
+                f"{c.distance_after:.3f}",
+                f"{c.distance_right:.3f} ({c.right_entries})",
+                str(c.not_identified),
+                "yes" if c.moved_towards else "no",
+            )
     console.print(table)
+    console.print(
+        "moved towards paper: the fit's held-out log-lik beats the start's and its distance over "
+        "the entries the start had wrong shrank (both columns above)"
+    )
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ from sklearn.base import clone
 
 from atpomdp.domain import load_params
 from atpomdp.fitting.estimator import NEWTON_DECREMENT, ATPOMDPEstimator, _Likelihood
+from atpomdp.fitting.recovery import compare_to_truth
 from atpomdp.fitting.simulate import random_truth, simulate_model_children
 
 
@@ -82,20 +83,23 @@ def test_the_fit_beats_its_start_and_keeps_what_it_cannot_learn(fitted, variant_
 
 
 def test_paper_children_fitted_from_variant_move_towards_paper() -> None:
-    paper, variant = load_params("paper"), load_params("variant")
-    # The two presets differ only in multipliers; the knowledge ones differ most (9.9/7.5/6.0
-    # against 8.4/6.0/4.5).
-    events = simulate_model_children(paper, 1000, np.random.default_rng(5))
-    est = ATPOMDPEstimator("variant", free=["action_prob_knowledge_gain_mult"], intervals=None).fit(
-        events
-    )
-
-    def log_mult(p) -> np.ndarray:
-        return np.log(p.action_prob_knowledge_gain_mult)
-
-    # 1,000 children inform these multipliers only to a factor of about 1.5 (the benchmark
-    # shows the distance shrinking with more children); the move is towards paper.
-    assert (log_mult(est.params_) - log_mult(variant)) @ (log_mult(paper) - log_mult(variant)) > 0
+    # A wrong model must be detectable. variant differs from paper in 5 multipliers, by little:
+    # freeing all 35 fittable entries, their sampling noise costs more held-out likelihood than
+    # the start's error below about 1,500 children (the benchmark's wrong-start table), so the
+    # knowledge-gain multipliers alone are freed here (3 of their 5 entries are wrong).
+    paper = load_params("paper")
+    train = simulate_model_children(paper, 1000, np.random.default_rng(5))
+    held_out = simulate_model_children(paper, 2000, np.random.default_rng(6))
+    est = ATPOMDPEstimator("variant", free=["action_prob_knowledge_gain_mult"]).fit(train)
+    c = compare_to_truth(est, paper, train, held_out)
+    assert (c.wrong_entries, c.right_entries, c.not_identified) == (3, 2, 0)
+    # Fresh paper children are predicted better by the fit than by the start, and the fit makes
+    # up a good part of the start's shortfall against the truth.
+    assert c.held_out_start < c.held_out_fit
+    assert c.gap_closed > 0.25
+    # The identified entries the start had wrong come nearer paper.
+    assert c.distance_after < c.distance_before
+    assert c.moved_towards
 
 
 def test_em_and_direct_reach_the_same_maximum(variant_sequences) -> None:

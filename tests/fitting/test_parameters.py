@@ -32,6 +32,13 @@ def test_any_vector_is_a_valid_parameter_file(theta: np.ndarray) -> None:
     assert np.allclose(initial.sum(axis=1), 1.0) and (initial >= 0).all()
 
 
+@settings(max_examples=25, deadline=None)
+@given(arrays(np.float64, SPACE.size, elements=st.floats(-6, 6)))
+def test_a_file_read_back_has_the_entries_of_its_vector(theta: np.ndarray) -> None:
+    # A truth or another start is compared with a fit on the fit's own scale.
+    assert np.allclose(SPACE.natural_of(SPACE.params(theta)), SPACE.natural(theta), atol=1e-6)
+
+
 def test_held_fields_and_anchors_are_not_in_the_vector() -> None:
     space = ParameterSpace(
         PAPER, free=["prob_correct_answer", "action_prob_knowledge_gain_mult"], initial="deployed"

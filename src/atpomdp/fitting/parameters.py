@@ -264,6 +264,19 @@ class ParameterSpace:
         """The fitted file entries as one vector, on the scale where intervals are built
         (logit for probabilities, log for multipliers): see :meth:`entry_names`."""
         fields, _ = self.arrays(theta, xp)
+        return self._on_display(fields, xp)
+
+    def natural_of(self, params: ATPOMDPParams) -> np.ndarray:
+        """The same entries of another parameter file (a known truth, another start) on the
+        same scale as :meth:`natural`, so that fits from different starts compare entry by
+        entry."""
+        fields = {name: np.asarray(getattr(params, name), dtype=float) for name in self.free}
+        for name in _SIMPLEX:
+            if name in fields:
+                fields[name] = fields[name] / fields[name].sum()
+        return np.asarray(self._on_display(fields, np))
+
+    def _on_display(self, fields: dict[str, Any], xp: Any) -> Any:
         parts = []
         for name in self.free:
             value = xp.reshape(fields[name], (-1,))
