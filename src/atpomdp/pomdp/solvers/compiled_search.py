@@ -749,6 +749,19 @@ def _trial(
 
 
 @njit(cache=True, nogil=True)
+def _draw(ptr: np.ndarray, col: np.ndarray, val: np.ndarray, row: int) -> int:  # pragma: no cover
+    """A column drawn from CSR row ``row`` by its values (a probability row); the last
+    nonzero column when rounding leaves the draw past the row's sum."""
+    u = np.random.random()
+    acc = 0.0
+    for q in range(ptr[row], ptr[row + 1]):
+        acc += val[q]
+        if u < acc:
+            return int(col[q])
+    return int(col[ptr[row + 1] - 1])
+
+
+@njit(cache=True, nogil=True)
 def _simulate(
     arr: SearchArrays,
     gamma: float,
@@ -806,24 +819,8 @@ def _simulate(
                     a = arr.alpha_action[x, i]
             ret += weight * R_as[a, s]
             weight *= gamma
-            row = a * n_states + s
-            u = np.random.random()
-            acc = 0.0
-            s2 = T_col[T_ptr[row + 1] - 1]
-            for q in range(T_ptr[row], T_ptr[row + 1]):
-                acc += T_val[q]
-                if u < acc:
-                    s2 = T_col[q]
-                    break
-            row = a * n_states + s2
-            u = np.random.random()
-            acc = 0.0
-            o = O_col[O_ptr[row + 1] - 1]
-            for q in range(O_ptr[row], O_ptr[row + 1]):
-                acc += O_val[q]
-                if u < acc:
-                    o = O_col[q]
-                    break
+            s2 = _draw(T_ptr, T_col, T_val, a * n_states + s)
+            o = _draw(O_ptr, O_col, O_val, a * n_states + s2)
             p = pair_of[x, a, class_of[a, o]]
             # b' = b @ step_p, normalised; the old entries are zeroed as they are read
             m = 0
