@@ -16,6 +16,8 @@ import psutil
 import pytest
 
 from atpomdp.domain.solved import model_digest
+from atpomdp.study.design import build_context
+from atpomdp.study.population import load_population
 from atpomdp.study.sweep import (
     DaskExecutor,
     Executor,
@@ -23,6 +25,7 @@ from atpomdp.study.sweep import (
     finished_results,
     parse_grid,
     run_sweep,
+    study_config,
     summarize_cells,
     tasks_of,
     write_sweep_report,
@@ -68,6 +71,24 @@ def test_the_grid_is_validated_with_file_line_and_field() -> None:
         parse_grid("seeds: [1, 1]\n", "grid.yaml")
     with pytest.raises(GridError, match=r"'students'.*nosuch: no such parameter file"):
         parse_grid("axes: {students: [paper, nosuch]}\n", "grid.yaml")
+
+
+def test_a_cell_without_a_variation_keeps_its_populations_own(paper_policy) -> None:
+    grid = parse_grid(
+        "seeds: 1\nbase: {students: paper-calibrated, per_arm: 4}\naxes: {variation: [0.05]}\n",
+        "grid.yaml",
+    )
+    spread = {
+        task.cell["variation"]: build_context(study_config(task), paper_policy).population.variation
+        for task in tasks_of(grid)
+    }
+    assert spread == {0.05: 0.05}
+    own = parse_grid("seeds: 1\nbase: {students: paper-calibrated, per_arm: 4}\n", "grid.yaml")
+    (task,) = tasks_of(own)
+    assert task.cell["variation"] is None
+    calibrated = load_population("paper-calibrated").variation
+    assert calibrated != 0.15
+    assert build_context(study_config(task), paper_policy).population.variation == calibrated
 
 
 @pytest.mark.parametrize(

@@ -9,10 +9,12 @@ A grid file (YAML) names the settings every cell shares (``base``) and the facto
       learning_rate: [1.0, 0.875, 0.75, 0.625, 0.5]
 
 A cell's settings (:data:`SETTINGS`): ``planner`` (a parameter preset or file) and
-``students`` (that, or a population preset or file: :mod:`atpomdp.study.population`; the
-cell's ``variation`` replaces the population's own), ``learning_rate`` (the children's
+``students`` (that, or a population preset or file: :mod:`atpomdp.study.population`),
+``learning_rate`` (the children's
 ``prob_knowledge_gain`` scaled by it: 0.5 means they learn half as fast as their preset says,
-so half as fast as a planner with the same preset assumes), ``variation``, ``per_arm``,
+so half as fast as a planner with the same preset assumes), ``variation`` (the spread of
+the children's probabilities; unset, the population's own: 0.15 for a parameter preset or
+file), ``per_arm``,
 ``sessions``, ``minutes``, ``difficulty``.
 
 Each planner is solved once (the domain's policy cache, keyed by the model's content) and the
@@ -67,12 +69,14 @@ SETTINGS: dict[str, Any] = {
     "planner": "paper",
     "students": "paper",
     "learning_rate": 1.0,
-    "variation": 0.15,
+    "variation": None,  # the population's own
     "per_arm": 1000,
     "sessions": 5,
     "minutes": 15.0,
     "difficulty": "by-pretest",
 }
+#: The type of each setting's values, where its default (``None``) does not tell.
+SETTING_TYPES: dict[str, type] = {"variation": float}
 #: The paper's children per arm, at which the sweep reports a study's power.
 PAPER_PER_ARM = 14
 POWER = 0.8
@@ -95,7 +99,7 @@ class Grid:
 
 
 def _check_setting(name: str, value: Any, where: str) -> Any:
-    expected = type(SETTINGS[name])
+    expected: type[Any] = SETTING_TYPES.get(name) or type(SETTINGS[name])
     if expected is float and isinstance(value, int) and not isinstance(value, bool):
         if abs(value) > 2**53:
             raise GridError(f"{where}: '{name}' is too large. Got {shown(value)} instead.")
@@ -302,10 +306,10 @@ def solve_planner(planner: str, time_limit: float) -> AlphaVectorPolicy:
     return solve_cached(build_model(load_params(planner)), time_limit=time_limit)[0]
 
 
-def run_task(task: Task, policy: AlphaVectorPolicy) -> dict[str, Any]:
-    """Simulate one (cell, seed) and summarise it (the numbers of one row of the results)."""
+def study_config(task: Task) -> StudyConfig:
+    """The study one (cell, seed) simulates: on the vectorised path, in the calling process."""
     cell = task.cell
-    config = StudyConfig(
+    return StudyConfig(
         per_arm=cell["per_arm"],
         sessions=cell["sessions"],
         minutes=cell["minutes"],
@@ -318,6 +322,12 @@ def run_task(task: Task, policy: AlphaVectorPolicy) -> dict[str, Any]:
         workers=1,
         solver_time_limit=task.solver_time_limit,
     )
+
+
+def run_task(task: Task, policy: AlphaVectorPolicy) -> dict[str, Any]:
+    """Simulate one (cell, seed) and summarise it (the numbers of one row of the results)."""
+    cell = task.cell
+    config = study_config(task)
     context = build_context(config, policy)
     students = context.population.params
     if cell["learning_rate"] != 1.0:
