@@ -256,3 +256,17 @@ def test_pruned_vectors_keep_the_value_at_every_collected_belief(
             (beliefs @ alphas[keep].T).max(axis=1), (beliefs @ alphas.T).max(axis=1)
         )
     assert keep.sum() <= min(n, 2 + k)
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_compacting_keeps_the_policy_on_the_episodes_it_met(seed: int) -> None:
+    model = random_pomdp(np.random.default_rng(seed), 8, 3, 4, discount=0.9, sparsity=0.3)
+    outcome = PointBasedSolver(target_gap=1e-6, time_limit=0.3, compact_episodes=0).run(model)
+    search = outcome.search
+    before = search.simulate(25, 40, seed)
+    n_before, at_b0 = search.n_vectors, search.bounds(model.b0)[0]
+    assert search.compact(model.b0, 25, 40, seed, seconds=60.0) == 25
+    assert search.n_vectors <= n_before
+    assert search.bounds(model.b0)[0] == pytest.approx(at_b0, abs=1e-12)
+    np.testing.assert_array_equal(search.simulate(25, 40, seed), before)

@@ -247,11 +247,14 @@ class CompiledSearch:
             self.n_actions,
         )
 
-    def simulate(self, episodes: int, horizon: int, seed: int) -> np.ndarray:
+    def simulate(
+        self, episodes: int, horizon: int, seed: int, used: np.ndarray | None = None
+    ) -> np.ndarray:
         """Discounted returns (episodes,) of the policy the current vectors define (the action
         of the best vector of the belief's block), each episode at most ``horizon`` steps and
         ended early in a state every action keeps with reward 0. Rewards are the expected
-        ``R_as[a, s]``, which leaves the mean unchanged."""
+        ``R_as[a, s]``, which leaves the mean unchanged. ``used`` (bool, like ``n_alpha``
+        by capacity), if given, gets every vector that chose an action marked."""
         model = self.model
         T = sp.vstack(model.T, format="csr")
         O = sp.vstack(model.O, format="csr")
@@ -284,6 +287,7 @@ class CompiledSearch:
             int(episodes),
             int(horizon),
             int(seed),
+            np.zeros(self.alpha.shape[:2], dtype=np.bool_) if used is None else used,
         )
         return returns
 
@@ -308,10 +312,35 @@ class CompiledSearch:
             self.n_alpha[x] = len(rows)
         self.pruned = [[] for _ in self.pruned]
 
-    def prune_lower(self, b0: np.ndarray) -> None:
-        """Keep the vectors best at b0 or at a collected belief for the search
-        (:func:`~atpomdp.pomdp.solvers.bounds.supported`); the others wait in
-        :attr:`pruned` for :meth:`finalize`."""
+    def compact(
+        self, b0: np.ndarray, episodes: int, horizon: int, seed: int, seconds: float
+    ) -> int:
+        """Keep, of the policy :meth:`finalize` made, the vectors best at b0 or a collected
+        belief and those that chose an action in up to ``episodes`` simulated episodes (drawn
+        in chunks, until ``seconds`` have passed; at least one chunk); returns how many.
+
+        The finalized set holds every vector the search made (each plan's successors, so its
+        bound is achieved everywhere) and grows with the search's length; the compacted policy
+        acts as the finalized one at every belief the episodes met, so it achieves the same
+        value up to the episodes that were not drawn (the Monte-Carlo check measures it)."""
+        deadline = time.perf_counter() + seconds
+        masks = self._supported(b0)
+        used = np.zeros(self.alpha.shape[:2], dtype=np.bool_)
+        done = 0
+        while done < episodes and (done == 0 or time.perf_counter() < deadline):
+            chunk = min(COMPACT_CHUNK, episodes - done)
+            self.simulate(chunk, horizon, seed + done, used)
+            done += chunk
+        for x, mask in enumerate(masks):
+            n = int(self.n_alpha[x])
+            rows = np.flatnonzero(mask | used[x, :n])
+            self.alpha[x, : len(rows)] = self.alpha[x, rows]
+            self.alpha_action[x, : len(rows)] = self.alpha_action[x, rows]
+            self.n_alpha[x] = len(rows)
+        return done
+
+    def _supported(self, b0: np.ndarray) -> list[np.ndarray]:
+        """Per block, which vectors are best at b0 or at a collected belief (or initial)."""
         x0, start = self.split(b0)
         alphas, beliefs = [], []
         for x in range(self.blocks.n_blocks):
@@ -319,8 +348,14 @@ class CompiledSearch:
             alphas.append(self.alpha[x, :n, :size])
             at = self.beliefs.point[self.beliefs.block == x, :size]
             beliefs.append(np.vstack([at, start[None, :size]]) if x == x0 else at)
-        for x, mask in enumerate(supported(alphas, beliefs, self.n_initial)):
-            n, size = int(self.n_alpha[x]), int(self.size[x])
+        return supported(alphas, beliefs, self.n_initial)
+
+    def prune_lower(self, b0: np.ndarray) -> None:
+        """Keep the vectors best at b0 or at a collected belief for the search
+        (:func:`~atpomdp.pomdp.solvers.bounds.supported`); the others wait in
+        :attr:`pruned` for :meth:`finalize`."""
+        for x, mask in enumerate(self._supported(b0)):
+            size = int(self.size[x])
             dropped = np.flatnonzero(~mask)
             if len(dropped):
                 self.pruned[x].append(
@@ -377,6 +412,10 @@ def _grow(array: np.ndarray, rows: int) -> np.ndarray:
     out = np.zeros((array.shape[0], rows, *array.shape[2:]), dtype=array.dtype)
     out[:, : array.shape[1]] = array
     return out
+
+
+#: Episodes :meth:`CompiledSearch.compact` simulates between looks at its clock.
+COMPACT_CHUNK = 25
 
 
 @njit(cache=True, nogil=True)
@@ -781,9 +820,11 @@ def _simulate(
     episodes: int,
     horizon: int,
     seed: int,
+    used: np.ndarray,
 ) -> np.ndarray:  # pragma: no cover
     """Discounted returns (E,) of the max-vector policy: the true state moves by the model's
-    T and O (stacked CSR, row a*S + s), the belief by the block steps it was solved with."""
+    T and O (stacked CSR, row a*S + s), the belief by the block steps it was solved with.
+    ``used[x, i]`` (bool, n_blocks x capacity) is set for every vector that chose an action."""
     np.random.seed(seed)
     n_states = b0_cum.shape[0]
     width = arr.scratch.shape[1]
@@ -809,14 +850,16 @@ def _simulate(
             if terminal[s]:
                 break
             best = -np.inf
-            a = 0
+            chosen = 0
             for i in range(arr.n_alpha[x]):
                 v = 0.0
                 for j in range(n):
                     v += arr.alpha[x, i, held[j]] * b[held[j]]
                 if v > best:
                     best = v
-                    a = arr.alpha_action[x, i]
+                    chosen = i
+            used[x, chosen] = True
+            a = arr.alpha_action[x, chosen]
             ret += weight * R_as[a, s]
             weight *= gamma
             s2 = _draw(T_ptr, T_col, T_val, a * n_states + s)

@@ -19,6 +19,7 @@ and each bound lives on one block's states.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -41,6 +42,10 @@ if TYPE_CHECKING:
 BLOCK_POLICY_SHARE, FIB_SHARE = 0.15, 0.4
 #: Seconds one chunk of lower-bound sweeps aims to last (the time limit is checked between).
 SWEEP_SECONDS = 0.02
+#: Seconds the compacting episodes may take after the time limit (at least one chunk runs).
+COMPACT_SECONDS = 0.5
+#: A compacting episode ends once the discount has shrunk the rest to this share of a step.
+COMPACT_WEIGHT = 0.01
 #: Largest policy (vectors x states) :meth:`PointBasedSolver.solve` writes out in full.
 MAX_POLICY_ENTRIES = 50_000_000
 
@@ -123,8 +128,14 @@ class PointBasedSolver:
         Share of the search's time given to Perseus-style lower-bound backups over the
         beliefs the trials collected (in random order, a chunk between trials); 0 turns them
         off.
+    compact_episodes : int
+        The returned policy keeps, of every vector the search made, those best at a collected
+        belief and those that chose an action in up to this many simulated episodes, as many
+        as :data:`COMPACT_SECONDS` allow (compiled search: :meth:`CompiledSearch.compact`).
+        The whole set grows with the search (about 75,000 vectors after 20 s on the AT-POMDP)
+        while the policy acts from a few thousand. 0 returns the whole set.
     seed : int
-        Seeds the order of those backups.
+        Seeds the order of those backups and the compacting episodes.
     implementation : {"compiled", "reference"}
         The numba search (:mod:`.compiled_search`) or the plain reference
         (:mod:`.reference_search`) it is tested against; both compute the same bounds.
@@ -138,6 +149,7 @@ class PointBasedSolver:
     gap_fraction: float = 0.9
     lower_trial_every: int = 2
     sweep_share: float = 0.5
+    compact_episodes: int = 1000
     seed: int = 0
     implementation: Literal["compiled", "reference"] = "compiled"
     progress: Callable[[BoundsSnapshot], None] | None = None
@@ -196,6 +208,19 @@ class PointBasedSolver:
         # final backup at b0 so the root's own vector is in the set
         search.backup(b0)
         search.finalize(b0)
+        compact_seconds, compact_done = 0.0, 0
+        if self.compact_episodes > 0 and self.implementation == "compiled":
+            began = time.perf_counter()
+            gamma = float(sparse.discount)
+            steps = (
+                self.max_depth
+                if gamma >= 1.0
+                else max(1, math.ceil(math.log(COMPACT_WEIGHT) / math.log(max(gamma, 1e-12))))
+            )
+            compact_done = search.compact(  # type: ignore[union-attr]
+                b0, self.compact_episodes, min(self.max_depth, steps), self.seed, COMPACT_SECONDS
+            )
+            compact_seconds = time.perf_counter() - began
         snap = snapshot()
         metadata = {
             "solver": "point-based (HSVI, sawtooth upper bound)",
@@ -205,6 +230,8 @@ class PointBasedSolver:
             "seconds": snap.seconds,
             "setup_seconds": setup_seconds,
             "compile_seconds": compile_seconds,
+            "compact_seconds": compact_seconds,
+            "compact_episodes": compact_done,
             "trials": snap.trials,
             "sweep_backups": sweeps.backups,
             "n_upper_points": snap.n_points,
