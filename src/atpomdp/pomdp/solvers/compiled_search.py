@@ -100,6 +100,7 @@ class CompiledSearch:
         self.alpha = np.zeros((nb, cap, width))
         self.alpha_action = np.zeros((nb, cap), dtype=np.int64)
         self.n_alpha = np.full(nb, k, dtype=np.int64)
+        self.n_kept = self.n_alpha.copy()  # (n_blocks,) the search's own vectors, set by finalize
         self.n_initial = k
         for x, xs in enumerate(blocks.states):
             self.alpha[x, :k, : len(xs)] = initial_alphas[:, xs]
@@ -292,10 +293,13 @@ class CompiledSearch:
         return returns
 
     # ------------------------------------------------------------------ pruning (Python)
-    def finalize(self, b0: np.ndarray) -> None:
+    def finalize(self, b0: np.ndarray, drop_dominated: bool = True) -> None:
         """Put the vectors pruned during the search back beside the kept ones: together
         they are the policy (see :func:`~atpomdp.pomdp.solvers.bounds.supported`), less those
-        another one dominates entry by entry (which the policy does not need)."""
+        another one dominates entry by entry (which the policy does not need), unless
+        ``drop_dominated`` is off (:meth:`compact` follows, which keeps none of them: the
+        dominance check costs the kept vectors times all, seconds at 100,000 vectors)."""
+        self.n_kept = self.n_alpha.copy()
         total = self.n_alpha + np.array([sum(len(a) for a, _ in part) for part in self.pruned])
         if int(total.max()) > self.alpha.shape[1]:
             self.alpha = _grow(self.alpha, int(total.max()))
@@ -306,6 +310,9 @@ class CompiledSearch:
                 self.alpha[x, n : n + len(vectors), :size] = vectors
                 self.alpha_action[x, n : n + len(vectors)] = actions
                 n += len(vectors)
+            if not drop_dominated:
+                self.n_alpha[x] = n
+                continue
             rows = undominated_rows(self.alpha[x, :n, :size])
             self.alpha[x, : len(rows)] = self.alpha[x, rows]
             self.alpha_action[x, : len(rows)] = self.alpha_action[x, rows]
@@ -315,25 +322,27 @@ class CompiledSearch:
     def compact(
         self, b0: np.ndarray, episodes: int, horizon: int, seed: int, seconds: float
     ) -> int:
-        """Keep, of the policy :meth:`finalize` made, the vectors best at b0 or a collected
-        belief and those that chose an action in up to ``episodes`` simulated episodes (drawn
-        in chunks, until ``seconds`` have passed; at least one chunk); returns how many.
+        """Keep, of the policy :meth:`finalize` made, the vectors the search kept (best at b0
+        or a collected belief at its last pruning, or made since) and those that chose an
+        action in up to ``episodes`` simulated episodes (drawn in chunks, until ``seconds``
+        have passed; at least one chunk); returns how many episodes ran.
 
         The finalized set holds every vector the search made (each plan's successors, so its
         bound is achieved everywhere) and grows with the search's length; the compacted policy
         acts as the finalized one at every belief the episodes met, so it achieves the same
         value up to the episodes that were not drawn (the Monte-Carlo check measures it)."""
         deadline = time.perf_counter() + seconds
-        masks = self._supported(b0)
         used = np.zeros(self.alpha.shape[:2], dtype=np.bool_)
         done = 0
         while done < episodes and (done == 0 or time.perf_counter() < deadline):
             chunk = min(COMPACT_CHUNK, episodes - done)
             self.simulate(chunk, horizon, seed + done, used)
             done += chunk
-        for x, mask in enumerate(masks):
+        for x in range(self.blocks.n_blocks):
             n = int(self.n_alpha[x])
-            rows = np.flatnonzero(mask | used[x, :n])
+            keep = used[x, :n].copy()
+            keep[: int(self.n_kept[x])] = True
+            rows = np.flatnonzero(keep)
             self.alpha[x, : len(rows)] = self.alpha[x, rows]
             self.alpha_action[x, : len(rows)] = self.alpha_action[x, rows]
             self.n_alpha[x] = len(rows)
@@ -415,7 +424,7 @@ def _grow(array: np.ndarray, rows: int) -> np.ndarray:
 
 
 #: Episodes :meth:`CompiledSearch.compact` simulates between looks at its clock.
-COMPACT_CHUNK = 25
+COMPACT_CHUNK = 5
 
 
 @njit(cache=True, nogil=True)

@@ -207,9 +207,10 @@ class PointBasedSolver:
             snap = snapshot()
         # final backup at b0 so the root's own vector is in the set
         search.backup(b0)
-        search.finalize(b0)
+        compacting = self.compact_episodes > 0 and self.implementation == "compiled"
+        search.finalize(b0, drop_dominated=not compacting)
         compact_seconds, compact_done = 0.0, 0
-        if self.compact_episodes > 0 and self.implementation == "compiled":
+        if compacting:
             began = time.perf_counter()
             gamma = float(sparse.discount)
             steps = (

@@ -188,14 +188,17 @@ class ReferenceSearch:
                 self.upper[x].prune()
                 self._upper_pruned_at[x] = self.upper[x].m
 
-    def finalize(self, b0: np.ndarray) -> None:
+    def finalize(self, b0: np.ndarray, drop_dominated: bool = True) -> None:
         """Put the vectors pruned during the search back beside the kept ones: together
         they are the policy (see :func:`~atpomdp.pomdp.solvers.bounds.supported`), less those
-        another one dominates entry by entry (which the policy does not need)."""
+        another one dominates entry by entry (which the policy does not need), unless
+        ``drop_dominated`` is off."""
         for lb, part in zip(self.lower, self.pruned):
             for vectors, actions in part:
                 for alpha, action in zip(vectors, actions):
                     lb.add(alpha, int(action))
+            if not drop_dominated:
+                continue
             keep = np.zeros(lb.n, dtype=bool)
             keep[pointwise_undominated(lb.alphas)] = True
             lb.compact(keep)
