@@ -29,7 +29,12 @@ from numba import njit
 
 from atpomdp.pomdp.solvers.belief_set import BeliefSet
 from atpomdp.pomdp.solvers.bounds import supported
-from atpomdp.pomdp.solvers.kernels import sawtooth, step_bounds, undominated_rows
+from atpomdp.pomdp.solvers.kernels import (
+    draw_column,
+    sawtooth,
+    step_bounds,
+    undominated_rows,
+)
 from atpomdp.pomdp.solvers.kernels import sawtooth_value as _upper_value
 from atpomdp.pomdp.solvers.structure import BlockedModel
 from atpomdp.pomdp.sparse import SparsePOMDP
@@ -797,19 +802,6 @@ def _trial(
 
 
 @njit(cache=True, nogil=True)
-def _draw(ptr: np.ndarray, col: np.ndarray, val: np.ndarray, row: int) -> int:  # pragma: no cover
-    """A column drawn from CSR row ``row`` by its values (a probability row); the last
-    nonzero column when rounding leaves the draw past the row's sum."""
-    u = np.random.random()
-    acc = 0.0
-    for q in range(ptr[row], ptr[row + 1]):
-        acc += val[q]
-        if u < acc:
-            return int(col[q])
-    return int(col[ptr[row + 1] - 1])
-
-
-@njit(cache=True, nogil=True)
 def _simulate(
     arr: SearchArrays,
     gamma: float,
@@ -871,8 +863,8 @@ def _simulate(
             a = arr.alpha_action[x, chosen]
             ret += weight * R_as[a, s]
             weight *= gamma
-            s2 = _draw(T_ptr, T_col, T_val, a * n_states + s)
-            o = _draw(O_ptr, O_col, O_val, a * n_states + s2)
+            s2 = draw_column(T_ptr, T_col, T_val, a * n_states + s, np.random.random())
+            o = draw_column(O_ptr, O_col, O_val, a * n_states + s2, np.random.random())
             p = pair_of[x, a, class_of[a, o]]
             # b' = b @ step_p, normalised; the old entries are zeroed as they are read
             m = 0

@@ -170,3 +170,17 @@ def step_bounds(
         best[p] = arg
         best_score[p] = top
     return G, prob, best, best_score, base
+
+
+@njit(cache=True, nogil=True)
+def draw_column(
+    ptr: np.ndarray, col: np.ndarray, val: np.ndarray, row: int, u: float
+) -> int:  # pragma: no cover
+    """Column of CSR row ``row`` (a probability row) drawn by the uniform ``u``; the last
+    nonzero column when rounding leaves ``u`` past the row's sum."""
+    acc = 0.0
+    for q in range(ptr[row], ptr[row + 1]):
+        acc += val[q]
+        if u < acc:
+            return int(col[q])
+    return int(col[ptr[row + 1] - 1])

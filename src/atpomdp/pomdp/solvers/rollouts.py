@@ -27,6 +27,7 @@ import scipy.sparse as sp
 from numba import njit
 
 from atpomdp.pomdp.simulate import as_generator
+from atpomdp.pomdp.solvers.kernels import draw_column
 
 if TYPE_CHECKING:
     from atpomdp.pomdp.solvers.compiled_search import CompiledSearch
@@ -116,17 +117,6 @@ def simulate_returns(
 
 
 @njit(cache=True, nogil=True)
-def _draw(ptr: np.ndarray, col: np.ndarray, val: np.ndarray, row: int, u: float) -> int:
-    """Column of CSR row ``row`` drawn with its entries' probabilities, by the uniform ``u``."""
-    acc = 0.0
-    for q in range(ptr[row], ptr[row + 1]):
-        acc += val[q]
-        if u < acc:
-            return int(col[q])
-    return int(col[ptr[row + 1] - 1])
-
-
-@njit(cache=True, nogil=True)
 def _advance(
     live: np.ndarray,
     actions: np.ndarray,
@@ -163,8 +153,8 @@ def _advance(
         a = actions[i]
         s = state[e]
         returns[e] += weight * R_as[a, s]
-        s2 = _draw(T_ptr, T_col, T_val, a * n_s + s, uniforms[i, 0])
-        o = _draw(O_ptr, O_col, O_val, a * n_s + s2, uniforms[i, 1])
+        s2 = draw_column(T_ptr, T_col, T_val, a * n_s + s, uniforms[i, 0])
+        o = draw_column(O_ptr, O_col, O_val, a * n_s + s2, uniforms[i, 1])
         x = block[e]
         p = pair_of[x, a, class_of[a, o]]
         total = 0.0
