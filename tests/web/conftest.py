@@ -178,16 +178,30 @@ class ThreadServer:
     ``send_buffer_bytes`` sets the kernel's send buffer of the connections it accepts (they
     inherit the listening socket's): a small one makes replies back up after a few kilobytes
     instead of megabytes, so a test of a client that stops reading needs not flood for long.
+    ``ws_ping_interval_s=None`` turns uvicorn's websocket keepalive off, so that only the app
+    closes a socket.
     """
 
-    def __init__(self, app: FastAPI, port: int = 0, send_buffer_bytes: int | None = None) -> None:
+    def __init__(
+        self,
+        app: FastAPI,
+        port: int = 0,
+        send_buffer_bytes: int | None = None,
+        ws_ping_interval_s: float | None = 20.0,
+    ) -> None:
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         if send_buffer_bytes is not None:
             self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, send_buffer_bytes)
         self.socket.bind(("127.0.0.1", port))
         self.port = self.socket.getsockname()[1]
-        config = uvicorn.Config(app, log_level="warning", ws_max_size=1 << 16, lifespan="on")
+        config = uvicorn.Config(
+            app,
+            log_level="warning",
+            ws_max_size=1 << 16,
+            ws_ping_interval=ws_ping_interval_s,
+            lifespan="on",
+        )
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(
             target=self.server.run, kwargs={"sockets": [self.socket]}, daemon=True

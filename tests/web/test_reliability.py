@@ -293,13 +293,17 @@ def test_a_tablet_socket_that_stops_reading_is_closed_by_the_server(
     rig = make_rig(sqlite_db_url)
     token = rig.add_student("s1")
     closed: ConnectionClosed | None = None
+    warning = "closing a stuck tablet socket of student s1"
+    # No keepalive on either side: the server's own give-up is the only way the socket ends.
     with (
-        thread_server(rig.app, send_buffer_bytes=4096) as server,
+        thread_server(rig.app, send_buffer_bytes=4096, ws_ping_interval_s=None) as server,
         caplog.at_level(logging.WARNING, logger="atpomdp.web.hub"),
     ):
         raw = socket.create_connection(("127.0.0.1", server.port))
         raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)  # a small window fills quickly
-        with connect(f"{server.ws_url}/ws/tablet/{token}", sock=raw, max_queue=1) as ws:
+        with connect(
+            f"{server.ws_url}/ws/tablet/{token}", sock=raw, max_queue=1, ping_interval=None
+        ) as ws:
             deadline = time.monotonic() + 120
             try:
                 while (
@@ -310,6 +314,7 @@ def test_a_tablet_socket_that_stops_reading_is_closed_by_the_server(
                     time.sleep(0.001)
             except ConnectionClosed as exc:
                 closed = exc
-    assert closed is not None, "the server kept a socket it could not deliver to"
-    # Given up once: what the session sends it afterwards is dropped, not another close.
-    assert caplog.text.count("closing a stuck tablet socket of student s1") == 1
+        assert closed is not None, "the server kept a socket it could not deliver to"
+        # Given up once: what the session sends it afterwards is dropped, not another close.
+        time.sleep(0.5)  # time for a second give-up to be logged, were there one
+        assert caplog.text.count(warning) == 1, (closed, caplog.text)

@@ -89,25 +89,22 @@ def main():
         log("tablet_inactivity_msg", message)
         say(inactivity, message.robotSpeech)
 
-    rospy.Subscriber("tablet_msg", tablet_cls, on_tablet)
-    rospy.Subscriber("model_decision_msg", control_cls, on_decision)
-    rospy.Subscriber("tablet_lesson_msg", tablet_cls, on_lesson)
-    rospy.Subscriber("tablet_inactivity_msg", tablet_cls, on_inactivity)
+    subscribers = [
+        rospy.Subscriber("tablet_msg", tablet_cls, on_tablet),
+        rospy.Subscriber("model_decision_msg", control_cls, on_decision),
+        rospy.Subscriber("tablet_lesson_msg", tablet_cls, on_lesson),
+        rospy.Subscriber("tablet_inactivity_msg", tablet_cls, on_inactivity),
+    ]
     print(
         json.dumps({"md5": {"TabletMsg": tablet_cls._md5sum, "ControlMsg": control_cls._md5sum}}),
         flush=True,
     )
-    while True:
-        time.sleep(0.2)
-        names = {topic for topic, _ in rospy.get_published_topics()}
-        if {
-            "/tablet_msg",
-            "/model_decision_msg",
-            "/tablet_lesson_msg",
-            "/tablet_inactivity_msg",
-        } <= names:
-            break
-    time.sleep(1.0)  # the subscribers' connections to the adapter's publishers
+    # Ready once every topic is connected both ways (ROS 1 drops what is published before a
+    # connection is made): the adapter's publishers to these subscribers, and the adapter's
+    # subscribers to these publishers. A fixed wait is not enough on a loaded machine.
+    topics = [*subscribers, speech, lesson, inactivity]
+    while not all(topic.get_num_connections() > 0 for topic in topics):
+        time.sleep(0.05)
     print("READY", flush=True)
     rospy.spin()
 
