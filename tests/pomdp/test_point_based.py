@@ -154,11 +154,18 @@ def test_bad_settings_are_refused() -> None:
 
 def _run(search, model, trials: int) -> list[tuple[float, float, int]]:
     """Bounds at b0 and backups done after each trial and each sweep (every third trial is
-    followed by a sweep over the collected beliefs, newest first; every tenth by pruning)."""
+    followed by a sweep over the collected beliefs, newest first; every tenth by pruning;
+    every fourth is a sampled trial, with draws seeded alike for every search)."""
     out = []
+    rng = np.random.default_rng(7)
     for k in range(trials):
         lower, upper = search.bounds(model.b0)
-        search.trial(model.b0, max(1e-4, 0.9 * (upper - lower)), 60, follow_lower=k % 2 == 1)
+        if k % 4 == 3:
+            start = int(search.dynamics.start_states(rng.random(1))[0])
+            length = search.sampled_trial(start, rng.random(2 * 30), 30)
+            out.append((*search.bounds(model.b0), length))
+        else:
+            search.trial(model.b0, max(1e-4, 0.9 * (upper - lower)), 60, follow_lower=k % 2 == 1)
         search.maintain(model.b0)
         if k % 10 == 9:
             search.prune_lower(model.b0)

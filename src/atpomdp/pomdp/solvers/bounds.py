@@ -146,6 +146,12 @@ class UpperBound:
                 keep[i] = True
         self._compact(np.flatnonzero(keep))
 
+    def lower_corners(self, values: np.ndarray) -> None:
+        """Lower the corner values to ``values`` (S,) where those are below them (each a
+        valid upper bound at its state, as a later FIB iterate is)."""
+        self.corner = np.minimum(self.corner, values)
+        self._refresh_deltas()
+
     def _refresh_deltas(self) -> None:
         self._delta[: self.m] = np.minimum(
             self._value[: self.m] - self._points[: self.m] @ self.corner, 0.0

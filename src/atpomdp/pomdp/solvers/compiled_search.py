@@ -21,6 +21,7 @@ grows the arrays between trials (a skipped addition loses nothing but tightness)
 from __future__ import annotations
 
 import time
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -29,6 +30,7 @@ from numba import njit
 
 from atpomdp.pomdp.solvers.belief_set import BeliefSet
 from atpomdp.pomdp.solvers.bounds import supported
+from atpomdp.pomdp.solvers.dynamics import SampledDynamics
 from atpomdp.pomdp.solvers.kernels import (
     draw_column,
     sawtooth,
@@ -52,9 +54,11 @@ class CompiledSearch:
         initial_alphas: np.ndarray,
         initial_actions: np.ndarray,
         corner: np.ndarray,
+        mdp_action: np.ndarray,
         capacity: int = 0,
     ) -> None:
         self.model = model
+        self.mdp_action = np.ascontiguousarray(mdp_action, dtype=np.int64)  # (S,)
         self.blocks = blocks
         self.gamma = float(model.discount)
         nb = blocks.n_blocks
@@ -183,6 +187,10 @@ class CompiledSearch:
                 self.prune_upper(x)
                 upper_at[x] = self.n_point[x]
 
+    @cached_property
+    def dynamics(self) -> SampledDynamics:
+        return SampledDynamics.of(self.model, self.blocks)
+
     @property
     def nbytes(self) -> int:
         """Bytes held by the search's arrays."""
@@ -194,14 +202,66 @@ class CompiledSearch:
         """One trial from ``belief`` (see :meth:`ReferenceSearch.trial`); its beliefs join
         :attr:`beliefs`. Returns the path's length."""
         self.reserve(min(max_depth + 2, 64))
-        if self.path_block.shape[0] < max_depth + 2:
-            self.path_block = np.zeros(max_depth + 2, dtype=np.int64)
-            self.path_belief = np.zeros((max_depth + 2, self.width))
+        self._path_room(max_depth)
         x, b = self.split(belief)
         length = int(_trial(self.arrays(), x, b, epsilon, max_depth, follow_lower, self.gamma))
         for i in range(length):
             self.beliefs.add(int(self.path_block[i]), self.path_belief[i])
         return length
+
+    def lower_corners(self, corner: np.ndarray) -> None:
+        """Lower the upper bound's corners to ``corner`` (S,, valid upper bounds on V* at
+        each state) where those are below them; the points' deltas follow."""
+        for x, xs in enumerate(self.blocks.states):
+            size, n = len(xs), int(self.n_point[x])
+            self.corner[x, :size] = np.minimum(self.corner[x, :size], corner[xs])
+            if n == 0:
+                continue
+            listed = np.arange(self.width) < self.support_size[x, :n, None]  # (n, width)
+            base = (
+                np.where(listed, self.support_value[x, :n], 0.0)
+                * self.corner[x][self.support_index[x, :n]]
+            ).sum(axis=1)
+            self.delta[x, :n] = np.minimum(self.point_value[x, :n] - base, 0.0)
+
+    def sampled_trial(self, start_state: int, uniforms: np.ndarray, max_depth: int) -> int:
+        """One sampled trial (see :meth:`ReferenceSearch.sampled_trial`) from ``start_state``,
+        drawn from b0, each step's next state and observation drawn by the next two of
+        ``uniforms`` (at least 2 * ``max_depth``); its beliefs join :attr:`beliefs`. Returns
+        the path's length."""
+        self.reserve(min(max_depth + 2, 64))
+        self._path_room(max_depth)
+        x, b = self.split(self.model.b0)
+        d = self.dynamics
+        length = int(
+            _sampled_trial(
+                self.arrays(),
+                x,
+                b,
+                int(start_state),
+                self.mdp_action,
+                d.T_ptr,
+                d.T_col,
+                d.T_val,
+                d.O_ptr,
+                d.O_col,
+                d.O_val,
+                d.class_of,
+                self.pair_of,
+                d.terminal,
+                np.ascontiguousarray(uniforms, dtype=float),
+                max_depth,
+                self.gamma,
+            )
+        )
+        for i in range(length):
+            self.beliefs.add(int(self.path_block[i]), self.path_belief[i])
+        return length
+
+    def _path_room(self, max_depth: int) -> None:
+        if self.path_block.shape[0] < max_depth + 2:
+            self.path_block = np.zeros(max_depth + 2, dtype=np.int64)
+            self.path_belief = np.zeros((max_depth + 2, self.width))
 
     def sweep(self, order: np.ndarray) -> int:
         """Lower-bound backups at ``beliefs`` ``order`` (indices), skipping those already
@@ -261,35 +321,24 @@ class CompiledSearch:
         ended early in a state every action keeps with reward 0. Rewards are the expected
         ``R_as[a, s]``, which leaves the mean unchanged. ``used`` (bool, like ``n_alpha``
         by capacity), if given, gets every vector that chose an action marked."""
-        model = self.model
-        T = sp.vstack(model.T, format="csr")
-        O = sp.vstack(model.O, format="csr")
-        n_s = model.n_states
-        stays = np.ones(n_s, dtype=bool)
-        for a in range(model.n_actions):
-            stays &= np.isclose(model.T[a].diagonal(), 1.0, rtol=0.0, atol=1e-12)
-        terminal = stays & np.all(model.R_as == 0.0, axis=0)
+        model, d = self.model, self.dynamics
         x0, start = self.split(model.b0)
-        class_of = np.zeros((model.n_actions, model.n_observations), dtype=np.int64)
-        for a, groups in enumerate(self.blocks.classes):
-            for c, group in enumerate(groups):
-                class_of[a, group] = c
         returns: np.ndarray = _simulate(
             self.arrays(),
             self.gamma,
-            T.indptr.astype(np.int64),
-            T.indices.astype(np.int64),
-            T.data,
-            O.indptr.astype(np.int64),
-            O.indices.astype(np.int64),
-            O.data,
+            d.T_ptr,
+            d.T_col,
+            d.T_val,
+            d.O_ptr,
+            d.O_col,
+            d.O_val,
             np.ascontiguousarray(model.R_as),
-            np.cumsum(model.b0),
+            d.b0_cumulative,
             x0,
             start,
-            class_of,
+            d.class_of,
             self.pair_of,
-            terminal,
+            d.terminal,
             int(episodes),
             int(horizon),
             int(seed),
@@ -802,6 +851,59 @@ def _trial(
 
 
 @njit(cache=True, nogil=True)
+def _sampled_trial(
+    m: SearchArrays,
+    x0: int,
+    b0: np.ndarray,
+    s0: int,
+    mdp_action: np.ndarray,
+    T_ptr: np.ndarray,
+    T_col: np.ndarray,
+    T_val: np.ndarray,
+    O_ptr: np.ndarray,
+    O_col: np.ndarray,
+    O_val: np.ndarray,
+    class_of: np.ndarray,
+    pair_of: np.ndarray,
+    terminal: np.ndarray,
+    uniforms: np.ndarray,
+    max_depth: int,
+    gamma: float,
+) -> int:  # pragma: no cover - compiled
+    """The path of a sampled trial into ``path_block``/``path_belief``, then lower-bound
+    backups along it, deepest first; returns its length."""
+    path_block, path_belief, scratch, support = m.path_block, m.path_belief, m.scratch, m.support
+    width = b0.shape[0]
+    n_states = mdp_action.shape[0]
+    path_block[0] = x0
+    for t in range(width):
+        path_belief[0, t] = b0[t]
+    length = 1
+    x = x0
+    s = s0
+    for depth in range(max_depth):
+        if terminal[s]:
+            break
+        a = mdp_action[s]
+        s2 = draw_column(T_ptr, T_col, T_val, a * n_states + s, uniforms[2 * depth])
+        o = draw_column(O_ptr, O_col, O_val, a * n_states + s2, uniforms[2 * depth + 1])
+        p = pair_of[x, a, class_of[a, o]]
+        n = _successor(m, p, 0, path_belief[length - 1])
+        total = 0.0
+        for j in range(n):
+            total += scratch[0, support[0, j]]
+        for t in range(width):
+            path_belief[length, t] = scratch[0, t] / total
+        x = m.pair_target[p]
+        path_block[length] = x
+        length += 1
+        s = s2
+    for i in range(length - 1, -1, -1):
+        _backup(m, path_block[i], path_belief[i].copy(), gamma, False)
+    return length
+
+
+@njit(cache=True, nogil=True)
 def _simulate(
     arr: SearchArrays,
     gamma: float,
@@ -922,9 +1024,16 @@ def warm_up() -> float:
     )
     blocks = BlockedModel.from_model(tiny)
     search = CompiledSearch(
-        tiny, blocks, np.zeros((1, 1)), np.zeros((1, 1), dtype=np.int64), np.ones(1), capacity=4
+        tiny,
+        blocks,
+        np.zeros((1, 1)),
+        np.zeros((1, 1), dtype=np.int64),
+        np.ones(1),
+        np.zeros(1, dtype=np.int64),
+        capacity=4,
     )
     search.trial(tiny.b0, 1.0, 2, False)
+    search.sampled_trial(0, np.zeros(4), 2)
     search.sweep(np.zeros(1, dtype=np.int64))
     search.backup(tiny.b0)
     search.bounds(tiny.b0)

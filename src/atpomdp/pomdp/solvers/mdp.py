@@ -316,26 +316,59 @@ def _iterate(
     """Apply a γ-contraction until the iterate is provably within ``tol`` of its fixed point,
     or until ``deadline`` passes (then quietly: the caller asked for that)."""
     _check_tolerance(name, tol)
-    current = np.array(start, dtype=float)
-    if discount == 0.0:
-        return FixedPoint(backup(current), 1, 0.0, True)
-    factor = discount / (1.0 - discount)
-    distance = np.inf
-    for iteration in range(1, max_iter + 1):
-        new = backup(current)
-        distance = factor * float(np.max(np.abs(new - current)))
-        current = new
-        if distance <= tol:
-            return FixedPoint(current, iteration, distance, True)
-        if deadline is not None and time.perf_counter() > deadline:
-            return FixedPoint(current, iteration, distance, False)
-    warnings.warn(
-        f"{name} stopped after {max_iter} iterations {distance:.3g} from its fixed point, "
-        f"above the tolerance {tol:.3g}; the vectors are still a valid bound.",
-        RuntimeWarning,
-        stacklevel=3,
-    )
-    return FixedPoint(current, max_iter, distance, False)
+    iteration = Contraction(backup, start, discount)
+    result = iteration.advance(tol, max_iter, deadline)
+    if not result.converged and (deadline is None or time.perf_counter() <= deadline):
+        warnings.warn(
+            f"{name} stopped after {max_iter} iterations {result.distance_bound:.3g} from its "
+            f"fixed point, above the tolerance {tol:.3g}; the vectors are still a valid bound.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    return result
+
+
+class Contraction:
+    """A γ-contraction's iteration, resumable: :meth:`advance` goes on from the last iterate.
+
+    Every iterate of the bounds here is a valid bound, so a solver can take a loose one early
+    and ask for more precision later (the point-based search refines its FIB corners so)."""
+
+    def __init__(
+        self, backup: Callable[[np.ndarray], np.ndarray], start: np.ndarray, discount: float
+    ) -> None:
+        self.backup, self.discount = backup, discount
+        self.vectors = np.array(start, dtype=float)
+        self.iterations = 0
+        self.distance_bound = np.inf
+
+    def advance(self, tol: float, max_iter: int, deadline: float | None = None) -> FixedPoint:
+        """Iterate until within ``tol`` of the fixed point, ``max_iter`` more iterations or
+        ``deadline``, whichever comes first (at least one iteration unless already within)."""
+        if self.discount == 0.0:
+            if self.iterations == 0:
+                self.vectors, self.iterations, self.distance_bound = (
+                    self.backup(self.vectors),
+                    1,
+                    0.0,
+                )
+            return self.result(tol)
+        factor = self.discount / (1.0 - self.discount)
+        for _ in range(max_iter):
+            if self.distance_bound <= tol:
+                break
+            new = self.backup(self.vectors)
+            self.distance_bound = factor * float(np.max(np.abs(new - self.vectors)))
+            self.vectors = new
+            self.iterations += 1
+            if deadline is not None and time.perf_counter() > deadline:
+                break
+        return self.result(tol)
+
+    def result(self, tol: float) -> FixedPoint:
+        return FixedPoint(
+            self.vectors, self.iterations, self.distance_bound, self.distance_bound <= tol
+        )
 
 
 def _check_tolerance(owner: str, tol: float) -> None:

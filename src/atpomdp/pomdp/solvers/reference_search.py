@@ -8,13 +8,15 @@ is meant for small models and for checking the compiled search.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from atpomdp.pomdp.solvers.belief_set import BeliefSet
 from atpomdp.pomdp.solvers.bounds import LowerBound, UpperBound, supported
+from atpomdp.pomdp.solvers.dynamics import SampledDynamics
 from atpomdp.pomdp.solvers.exact import pointwise_undominated
-from atpomdp.pomdp.solvers.kernels import step_bounds
+from atpomdp.pomdp.solvers.kernels import draw_column, step_bounds
 from atpomdp.pomdp.solvers.structure import BlockedModel, BlockTransitions
 from atpomdp.pomdp.sparse import SparsePOMDP
 
@@ -32,8 +34,10 @@ class ReferenceSearch:
         initial: np.ndarray,
         initial_actions: np.ndarray,
         corner: np.ndarray,
+        mdp_action: np.ndarray,
     ) -> None:
         self.model = model
+        self.mdp_action = np.asarray(mdp_action, dtype=np.int64)  # (S,) the MDP's best actions
         self.gamma = model.discount
         self.blocks = blocks
         self._steps = [[tr.step for tr in row] for row in blocks.transitions]  # dense, per block
@@ -157,6 +161,50 @@ class ReferenceSearch:
         for x, b in path:
             self.beliefs.add(x, b)
         return len(path)
+
+    def lower_corners(self, corner: np.ndarray) -> None:
+        """Lower the upper bound's corners to ``corner`` (S,, valid upper bounds on V* at
+        each state) where those are below them."""
+        for x, xs in enumerate(self.blocks.states):
+            self.upper[x].lower_corners(corner[xs])
+
+    def sampled_trial(self, start_state: int, uniforms: np.ndarray, max_depth: int) -> int:
+        """One sampled trial (FSVI, Shani, Brafman & Shimony 2007): a true state, drawn from
+        b0 as ``start_state``, moves by the model while the agent takes the action the fully
+        observable MDP's policy takes in that state; the belief follows the observations
+        drawn (each step's next state and observation by the next two of ``uniforms``) until
+        a terminal state or ``max_depth`` steps. Then lower-bound backups along the path,
+        deepest first. Without the upper bound it is cheap, and it backs up the beliefs a good
+        policy meets, drawn as often as they occur, where HSVI's trials follow only the one
+        observation of largest excess. The path's beliefs join :attr:`beliefs`; returns its
+        length."""
+        d, n_states = self.dynamics, self.model.n_states
+        x, b = self.blocks.split(self.model.b0)
+        path = [(x, b)]
+        s = int(start_state)
+        for depth in range(max_depth):
+            if d.terminal[s]:
+                break
+            a = int(self.mdp_action[s])
+            s = draw_column(d.T_ptr, d.T_col, d.T_val, a * n_states + s, uniforms[2 * depth])
+            o = draw_column(d.O_ptr, d.O_col, d.O_val, a * n_states + s, uniforms[2 * depth + 1])
+            c = d.class_of[a, o]
+            for tr, step in zip(self.blocks.transitions[x], self._steps[x]):
+                hit = np.flatnonzero((tr.pairs[:, 0] == a) & (tr.pairs[:, 1] == c))
+                if len(hit):
+                    successor = b @ step[hit[0]]
+                    x, b = tr.target, successor / successor.sum()
+                    break
+            path.append((x, b))
+        for x, b in reversed(path):
+            self._backup(x, b, with_upper=False)
+        for x, b in path:
+            self.beliefs.add(x, b)
+        return len(path)
+
+    @cached_property
+    def dynamics(self) -> SampledDynamics:
+        return SampledDynamics.of(self.model, self.blocks)
 
     def sweep(self, order: np.ndarray) -> int:
         """Lower-bound backups at the collected beliefs ``order`` lists (indices into

@@ -23,7 +23,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 from numba import njit
 
 from atpomdp.pomdp.simulate import as_generator
@@ -51,26 +50,14 @@ def simulate_returns(
     generator = as_generator(rng)
     if not dense_widths[0] <= search.width <= dense_widths[1]:
         return search.simulate(episodes, horizon, int(generator.integers(2**31)))
-    model, blocks = search.model, search.blocks
-    n_s, gamma = model.n_states, float(model.discount)
-    T = sp.vstack(model.T, format="csr")  # row a * S + s
-    O = sp.vstack(model.O, format="csr")
-    stays = np.ones(n_s, dtype=bool)
-    for a in range(model.n_actions):
-        stays &= np.isclose(model.T[a].diagonal(), 1.0, rtol=0.0, atol=1e-12)
-    terminal = stays & np.all(model.R_as == 0.0, axis=0)
-    class_of = np.zeros((model.n_actions, model.n_observations), dtype=np.int64)
-    for a, groups in enumerate(blocks.classes):
-        for c, group in enumerate(groups):
-            class_of[a, group] = c
+    model, blocks, d = search.model, search.blocks, search.dynamics
+    gamma = float(model.discount)
+    terminal = d.terminal
     x0, start = blocks.split(model.b0)
     beliefs = np.zeros((episodes, search.width))  # (E, width): belief over the episode's block
     beliefs[:, : len(start)] = start
     block = np.full(episodes, x0, dtype=np.int64)
-    state = np.minimum(
-        np.searchsorted(np.cumsum(model.b0), generator.random(episodes) * model.b0.sum()),
-        n_s - 1,
-    ).astype(np.int64)
+    state = d.start_states(generator.random(episodes))
     returns = np.zeros(episodes)
     live = np.flatnonzero(~terminal[state])
     weight = 1.0
@@ -96,13 +83,13 @@ def simulate_returns(
             state,
             returns,
             model.R_as,
-            T.indptr.astype(np.int64),
-            T.indices.astype(np.int64),
-            T.data,
-            O.indptr.astype(np.int64),
-            O.indices.astype(np.int64),
-            O.data,
-            class_of,
+            d.T_ptr,
+            d.T_col,
+            d.T_val,
+            d.O_ptr,
+            d.O_col,
+            d.O_val,
+            d.class_of,
             search.pair_of,
             search.pair_target,
             search.step_ptr,
