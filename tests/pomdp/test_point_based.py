@@ -150,15 +150,50 @@ def test_policy_never_helps_on_a_first_attempt() -> None:
 def test_bad_settings_are_refused() -> None:
     with pytest.raises(ValueError, match="positive"):
         PointBasedSolver(target_gap=0).solve(load_problem("tiger"))
+    for shares in ({"sampled_share": 0.6, "sweep_share": 0.4}, {"sweep_share": -0.1}):
+        with pytest.raises(ValueError, match="sampled_share and sweep_share"):
+            PointBasedSolver(**shares).solve(load_problem("tiger"))  # type: ignore[arg-type]
 
 
-def _run(search, model, trials: int) -> list[tuple[float, float, int]]:
+@settings(max_examples=50, deadline=None)
+@given(
+    st.lists(st.floats(0.0, 0.45), min_size=2, max_size=2),
+    st.lists(st.floats(1e-4, 1e-2), min_size=200, max_size=200),
+)
+def test_the_schedule_gives_each_kind_of_work_its_share(
+    shares: list[float], durations: list[float]
+) -> None:
+    """Each step runs the work furthest below its share, so after any number of steps no
+    kind's time is more than one step above its share of the total, nor more than one step
+    per other kind below it (and a kind without a share, or sweeps before there is anything
+    to sweep, never runs)."""
+    from atpomdp.pomdp.solvers.point_based import _Schedule
+
+    wanted = {"trial": 1.0 - sum(shares), "sampled": shares[0], "sweep": shares[1]}
+    schedule = _Schedule(wanted)
+    assert schedule.next(sweep_ready=False) == "trial"
+    for duration in durations:
+        work = schedule.next(sweep_ready=True)
+        assert wanted[work] > 0
+        schedule.spent[work] += duration
+    total, step = sum(schedule.spent.values()), max(durations)
+    for work, spent in schedule.spent.items():
+        assert spent - wanted[work] * total <= step + 1e-12
+        assert wanted[work] * total - spent <= (len(schedule.spent) - 1) * step + 1e-12
+
+
+def _run(search, model, trials: int, initial=None) -> list[tuple[float, float, int]]:
     """Bounds at b0 and backups done after each trial and each sweep (every third trial is
     followed by a sweep over the collected beliefs, newest first; every tenth by pruning;
-    every fourth is a sampled trial, with draws seeded alike for every search)."""
+    every fourth is a sampled trial, with draws seeded alike for every search; halfway, the
+    corners of ``initial``, if given, are refined to their tolerance)."""
     out = []
     rng = np.random.default_rng(7)
     for k in range(trials):
+        if initial is not None and k == trials // 2:
+            initial.fib.advance(initial.corner_tolerance, 100_000)
+            search.lower_corners(initial.fib.vectors.max(axis=0))
+            out.append((*search.bounds(model.b0), initial.fib.iterations))
         lower, upper = search.bounds(model.b0)
         if k % 4 == 3:
             start = int(search.dynamics.start_states(rng.random(1))[0])
@@ -178,7 +213,9 @@ def _run(search, model, trials: int) -> list[tuple[float, float, int]]:
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_compiled_search_agrees_with_reference(seed: int) -> None:
-    from atpomdp.pomdp.solvers.point_based import build_search
+    """Both searches, from the same loose FIB corners (refined halfway), make the same
+    trials, sampled trials, sweeps, prunings and corner refinements, to 1e-9."""
+    from atpomdp.pomdp.solvers.point_based import initial_bounds, make_search
     from atpomdp.pomdp.sparse import as_sparse
 
     model = (
@@ -186,11 +223,14 @@ def test_compiled_search_agrees_with_reference(seed: int) -> None:
         if seed
         else build_model(load_params("paper"))
     )
+    starts = [initial_bounds(as_sparse(model)) for _ in range(2)]
+    assert starts[0].fib.distance_bound > starts[0].corner_tolerance  # loose at first
     reference, compiled = (
-        build_search(as_sparse(model), "reference"),
-        build_search(as_sparse(model)),
+        make_search(as_sparse(model), starts[0], "reference"),
+        make_search(as_sparse(model), starts[1]),
     )
-    ref, comp = _run(reference, model, 40), _run(compiled, model, 40)
+    ref = _run(reference, model, 40, starts[0])
+    comp = _run(compiled, model, 40, starts[1])
     np.testing.assert_allclose(np.array(comp), np.array(ref), rtol=0, atol=1e-9)
     assert sum(done for *_, done in ref) > 0  # the sweeps did back up
     assert compiled.beliefs.n == reference.beliefs.n

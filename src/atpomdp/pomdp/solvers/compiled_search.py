@@ -30,9 +30,8 @@ from numba import njit
 
 from atpomdp.pomdp.solvers.belief_set import BeliefSet
 from atpomdp.pomdp.solvers.bounds import supported
-from atpomdp.pomdp.solvers.dynamics import SampledDynamics
+from atpomdp.pomdp.solvers.dynamics import SampledDynamics, draw_step
 from atpomdp.pomdp.solvers.kernels import (
-    draw_column,
     sawtooth,
     step_bounds,
     undominated_rows,
@@ -232,7 +231,6 @@ class CompiledSearch:
         self.reserve(min(max_depth + 2, 64))
         self._path_room(max_depth)
         x, b = self.split(self.model.b0)
-        d = self.dynamics
         length = int(
             _sampled_trial(
                 self.arrays(),
@@ -240,15 +238,8 @@ class CompiledSearch:
                 b,
                 int(start_state),
                 self.mdp_action,
-                d.T_ptr,
-                d.T_col,
-                d.T_val,
-                d.O_ptr,
-                d.O_col,
-                d.O_val,
-                d.class_of,
+                self.dynamics,
                 self.pair_of,
-                d.terminal,
                 np.ascontiguousarray(uniforms, dtype=float),
                 max_depth,
                 self.gamma,
@@ -326,19 +317,11 @@ class CompiledSearch:
         returns: np.ndarray = _simulate(
             self.arrays(),
             self.gamma,
-            d.T_ptr,
-            d.T_col,
-            d.T_val,
-            d.O_ptr,
-            d.O_col,
-            d.O_val,
+            d,
             np.ascontiguousarray(model.R_as),
-            d.b0_cumulative,
             x0,
             start,
-            d.class_of,
             self.pair_of,
-            d.terminal,
             int(episodes),
             int(horizon),
             int(seed),
@@ -857,15 +840,8 @@ def _sampled_trial(
     b0: np.ndarray,
     s0: int,
     mdp_action: np.ndarray,
-    T_ptr: np.ndarray,
-    T_col: np.ndarray,
-    T_val: np.ndarray,
-    O_ptr: np.ndarray,
-    O_col: np.ndarray,
-    O_val: np.ndarray,
-    class_of: np.ndarray,
+    d: SampledDynamics,
     pair_of: np.ndarray,
-    terminal: np.ndarray,
     uniforms: np.ndarray,
     max_depth: int,
     gamma: float,
@@ -874,7 +850,6 @@ def _sampled_trial(
     backups along it, deepest first; returns its length."""
     path_block, path_belief, scratch, support = m.path_block, m.path_belief, m.scratch, m.support
     width = b0.shape[0]
-    n_states = mdp_action.shape[0]
     path_block[0] = x0
     for t in range(width):
         path_belief[0, t] = b0[t]
@@ -882,12 +857,11 @@ def _sampled_trial(
     x = x0
     s = s0
     for depth in range(max_depth):
-        if terminal[s]:
+        if d.terminal[s]:
             break
         a = mdp_action[s]
-        s2 = draw_column(T_ptr, T_col, T_val, a * n_states + s, uniforms[2 * depth])
-        o = draw_column(O_ptr, O_col, O_val, a * n_states + s2, uniforms[2 * depth + 1])
-        p = pair_of[x, a, class_of[a, o]]
+        s2, o = draw_step(d, a, s, uniforms[2 * depth], uniforms[2 * depth + 1])
+        p = pair_of[x, a, d.class_of[a, o]]
         n = _successor(m, p, 0, path_belief[length - 1])
         total = 0.0
         for j in range(n):
@@ -907,19 +881,11 @@ def _sampled_trial(
 def _simulate(
     arr: SearchArrays,
     gamma: float,
-    T_ptr: np.ndarray,
-    T_col: np.ndarray,
-    T_val: np.ndarray,
-    O_ptr: np.ndarray,
-    O_col: np.ndarray,
-    O_val: np.ndarray,
+    d: SampledDynamics,
     R_as: np.ndarray,
-    b0_cum: np.ndarray,
     x0: int,
     start: np.ndarray,
-    class_of: np.ndarray,
     pair_of: np.ndarray,
-    terminal: np.ndarray,
     episodes: int,
     horizon: int,
     seed: int,
@@ -929,6 +895,7 @@ def _simulate(
     T and O (stacked CSR, row a*S + s), the belief by the block steps it was solved with.
     ``used[x, i]`` (bool, n_blocks x capacity) is set for every vector that chose an action."""
     np.random.seed(seed)
+    b0_cum = d.b0_cumulative
     n_states = b0_cum.shape[0]
     width = arr.scratch.shape[1]
     out = np.zeros(episodes)
@@ -950,7 +917,7 @@ def _simulate(
         weight = 1.0
         ret = 0.0
         for step in range(horizon):
-            if terminal[s]:
+            if d.terminal[s]:
                 break
             best = -np.inf
             chosen = 0
@@ -965,9 +932,9 @@ def _simulate(
             a = arr.alpha_action[x, chosen]
             ret += weight * R_as[a, s]
             weight *= gamma
-            s2 = draw_column(T_ptr, T_col, T_val, a * n_states + s, np.random.random())
-            o = draw_column(O_ptr, O_col, O_val, a * n_states + s2, np.random.random())
-            p = pair_of[x, a, class_of[a, o]]
+            u_state = np.random.random()
+            s2, o = draw_step(d, a, s, u_state, np.random.random())
+            p = pair_of[x, a, d.class_of[a, o]]
             # b' = b @ step_p, normalised; the old entries are zeroed as they are read
             m = 0
             stamp = e * horizon + step

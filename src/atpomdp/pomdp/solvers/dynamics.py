@@ -8,19 +8,21 @@ column of a CSR row from one uniform).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 
+from atpomdp.pomdp.solvers.kernels import draw_column
 from atpomdp.pomdp.solvers.structure import BlockedModel
 from atpomdp.pomdp.sparse import SparsePOMDP
 
 
-@dataclass(frozen=True)
-class SampledDynamics:
+class SampledDynamics(NamedTuple):
     """T and O stacked as CSR matrices of A*S rows (row a*S + s is T[a][s, :] or O[a][s, :]),
-    as ``(indptr, indices, data)`` triples of int64, int64 and float arrays.
+    as ``(indptr, indices, data)`` triples of int64, int64 and float arrays. A named tuple of
+    arrays, so compiled code takes it as one argument.
 
     Attributes
     ----------
@@ -72,3 +74,14 @@ class SampledDynamics:
         drawn = np.searchsorted(cumulative, np.asarray(uniforms) * cumulative[-1], side="right")
         states: np.ndarray = np.minimum(drawn, len(cumulative) - 1).astype(np.int64)
         return states
+
+
+@njit(cache=True, nogil=True)
+def draw_step(
+    d: SampledDynamics, a: int, s: int, u_state: float, u_observation: float
+) -> tuple[int, int]:  # pragma: no cover - compiled
+    """(next state, observation) of action ``a`` in state ``s``: the next state by T, then
+    the observation by O at it, each drawn by its own uniform."""
+    n_states = d.terminal.shape[0]
+    s2 = draw_column(d.T_ptr, d.T_col, d.T_val, a * n_states + s, u_state)
+    return s2, draw_column(d.O_ptr, d.O_col, d.O_val, a * n_states + s2, u_observation)

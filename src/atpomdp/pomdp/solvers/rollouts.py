@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from atpomdp.pomdp.simulate import as_generator
-from atpomdp.pomdp.solvers.kernels import draw_column
+from atpomdp.pomdp.solvers.dynamics import SampledDynamics, draw_step
 
 if TYPE_CHECKING:
     from atpomdp.pomdp.solvers.compiled_search import CompiledSearch
@@ -52,14 +52,13 @@ def simulate_returns(
         return search.simulate(episodes, horizon, int(generator.integers(2**31)))
     model, blocks, d = search.model, search.blocks, search.dynamics
     gamma = float(model.discount)
-    terminal = d.terminal
     x0, start = blocks.split(model.b0)
     beliefs = np.zeros((episodes, search.width))  # (E, width): belief over the episode's block
     beliefs[:, : len(start)] = start
     block = np.full(episodes, x0, dtype=np.int64)
     state = d.start_states(generator.random(episodes))
     returns = np.zeros(episodes)
-    live = np.flatnonzero(~terminal[state])
+    live = np.flatnonzero(~d.terminal[state])
     weight = 1.0
     for _ in range(horizon):
         if not len(live):
@@ -83,20 +82,13 @@ def simulate_returns(
             state,
             returns,
             model.R_as,
-            d.T_ptr,
-            d.T_col,
-            d.T_val,
-            d.O_ptr,
-            d.O_col,
-            d.O_val,
-            d.class_of,
+            d,
             search.pair_of,
             search.pair_target,
             search.step_ptr,
             search.step_col,
             search.step_val,
             search.size,
-            terminal,
         )
         weight *= gamma
         live = live[keep]
@@ -114,24 +106,16 @@ def _advance(
     state: np.ndarray,
     returns: np.ndarray,
     R_as: np.ndarray,
-    T_ptr: np.ndarray,
-    T_col: np.ndarray,
-    T_val: np.ndarray,
-    O_ptr: np.ndarray,
-    O_col: np.ndarray,
-    O_val: np.ndarray,
-    class_of: np.ndarray,
+    d: SampledDynamics,
     pair_of: np.ndarray,
     pair_target: np.ndarray,
     step_ptr: np.ndarray,
     step_col: np.ndarray,
     step_val: np.ndarray,
     size: np.ndarray,
-    terminal: np.ndarray,
 ) -> np.ndarray:  # pragma: no cover - compiled
     """One step of every live episode (reward, next state, observation, belief); returns
     which of them go on (not in a terminal state)."""
-    n_s = R_as.shape[1]
     width = beliefs.shape[1]
     nxt = np.zeros(width)
     keep = np.ones(len(live), dtype=np.bool_)
@@ -140,10 +124,9 @@ def _advance(
         a = actions[i]
         s = state[e]
         returns[e] += weight * R_as[a, s]
-        s2 = draw_column(T_ptr, T_col, T_val, a * n_s + s, uniforms[i, 0])
-        o = draw_column(O_ptr, O_col, O_val, a * n_s + s2, uniforms[i, 1])
+        s2, o = draw_step(d, a, s, uniforms[i, 0], uniforms[i, 1])
         x = block[e]
-        p = pair_of[x, a, class_of[a, o]]
+        p = pair_of[x, a, d.class_of[a, o]]
         total = 0.0
         for t in range(width):
             nxt[t] = 0.0
@@ -158,5 +141,5 @@ def _advance(
             beliefs[e, t] = nxt[t] / total
         block[e] = pair_target[p]
         state[e] = s2
-        keep[i] = not terminal[s2]
+        keep[i] = not d.terminal[s2]
     return keep
