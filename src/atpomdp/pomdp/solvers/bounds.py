@@ -169,6 +169,10 @@ class UpperBound:
             setattr(self, name, np.concatenate([array, np.empty_like(array)]))
 
 
+#: Most entries (beliefs x vectors) of one product in :func:`supported` (8 MB of float64).
+SUPPORT_ENTRIES = 2**20
+
+
 def supported(
     alphas: list[np.ndarray], beliefs: list[np.ndarray], n_fixed: int
 ) -> list[np.ndarray]:
@@ -186,7 +190,10 @@ def supported(
     for a, b in zip(alphas, beliefs):
         mask = np.zeros(len(a), dtype=bool)
         mask[: min(n_fixed, len(a))] = True
-        if len(a) and len(b):
-            mask[np.unique((b @ a.T).argmax(axis=1))] = True
+        if len(a):
+            # in chunks of beliefs, so the (beliefs, vectors) products stay small
+            step = max(1, SUPPORT_ENTRIES // len(a))
+            for lo in range(0, len(b), step):
+                mask[(b[lo : lo + step] @ a.T).argmax(axis=1)] = True
         keep.append(mask)
     return keep

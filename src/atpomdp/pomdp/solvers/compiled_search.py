@@ -866,9 +866,14 @@ def _sampled_trial(
         total = 0.0
         for j in range(n):
             total += scratch[0, support[0, j]]
+        y = m.pair_target[p]
+        moved = y != x
         for t in range(width):
             path_belief[length, t] = scratch[0, t] / total
-        x = m.pair_target[p]
+            moved = moved or abs(path_belief[length, t] - path_belief[length - 1, t]) > _TOL
+        if not moved:
+            break  # a belief that stays put (a known absorbing state) has nothing more to learn
+        x = y
         path_block[length] = x
         length += 1
         s = s2

@@ -235,13 +235,22 @@ class MDPOperators:
     def fib(self, alphas: np.ndarray) -> np.ndarray:
         """One FIB backup (A, S) -> (A, S): R + γ Σ_o max_a' TO[a, o] @ alphas[a']."""
         projected = np.asarray(self.stacked_TO @ alphas.T)  # (K*S, A)
-        best = projected.max(axis=1).reshape(len(self.pair_action), self.n_states)
+        best = _row_max(projected).reshape(len(self.pair_action), self.n_states)
         return self.R_as + self.discount * np.asarray(self.by_action @ best)
 
     def blind(self, alphas: np.ndarray) -> np.ndarray:
         """One backup of every blind policy's value (A, S) -> (A, S): R_a + γ T_a alpha_a."""
         future = np.stack([self.model.T[a] @ alphas[a] for a in range(self.n_actions)])
         return self.R_as + self.discount * future
+
+
+def _row_max(values: np.ndarray) -> np.ndarray:
+    """``values.max(axis=1)`` of a tall, narrow array (rows, A), column by column: numpy
+    reduces along a short axis several times slower (TagAvoid's FIB: 5.7 ms against 1.2 ms)."""
+    best = values[:, 0].copy()
+    for k in range(1, values.shape[1]):
+        np.maximum(best, values[:, k], out=best)
+    return best
 
 
 def mdp_backup(model: Model, q: np.ndarray) -> np.ndarray:

@@ -173,11 +173,11 @@ class ReferenceSearch:
         b0 as ``start_state``, moves by the model while the agent takes the action the fully
         observable MDP's policy takes in that state; the belief follows the observations
         drawn (each step's next state and observation by the next two of ``uniforms``) until
-        a terminal state or ``max_depth`` steps. Then lower-bound backups along the path,
-        deepest first. Without the upper bound it is cheap, and it backs up the beliefs a good
-        policy meets, drawn as often as they occur, where HSVI's trials follow only the one
-        observation of largest excess. The path's beliefs join :attr:`beliefs`; returns its
-        length."""
+        a terminal state, a belief its step leaves unchanged, or ``max_depth`` steps. Then
+        lower-bound backups along the path, deepest first. Without the upper bound it is
+        cheap, and it backs up the beliefs a good policy meets, drawn as often as they occur,
+        where HSVI's trials follow only the one observation of largest excess. The path's
+        beliefs join :attr:`beliefs`; returns its length."""
         d, n_states = self.dynamics, self.model.n_states
         x, b = self.blocks.split(self.model.b0)
         path = [(x, b)]
@@ -193,8 +193,11 @@ class ReferenceSearch:
                 hit = np.flatnonzero((tr.pairs[:, 0] == a) & (tr.pairs[:, 1] == c))
                 if len(hit):
                     successor = b @ step[hit[0]]
-                    x, b = tr.target, successor / successor.sum()
+                    y, successor = tr.target, successor / successor.sum()
                     break
+            if y == x and np.abs(successor - b).max() <= 1e-12:
+                break  # a belief that stays put (a known absorbing state) has nothing to learn
+            x, b = y, successor
             path.append((x, b))
         for x, b in reversed(path):
             self._backup(x, b, with_upper=False)
