@@ -465,12 +465,26 @@ COMPACT_CHUNK = 5
 
 
 @njit(cache=True, nogil=True)
+def _support(b: np.ndarray) -> tuple[np.ndarray, int]:  # pragma: no cover - compiled
+    """The indices where b is nonzero, increasing, in the first n entries of an array; n."""
+    held = np.empty(b.shape[0], dtype=np.int64)
+    n = 0
+    for s in range(b.shape[0]):
+        if b[s] != 0.0:
+            held[n] = s
+            n += 1
+    return held, n
+
+
+@njit(cache=True, nogil=True)
 def _lower_value(alpha: np.ndarray, n: int, b: np.ndarray) -> float:  # pragma: no cover - compiled
+    """max over the first n vectors of alpha · b, summed over b's support only."""
+    held, n_held = _support(b)
     best = -np.inf
     for i in range(n):
         v = 0.0
-        for s in range(b.shape[0]):
-            v += alpha[i, s] * b[s]
+        for j in range(n_held):
+            v += alpha[i, held[j]] * b[held[j]]
         best = max(best, v)
     return best
 
@@ -538,9 +552,13 @@ class SearchArrays(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def _successor(m: SearchArrays, p: int, k: int, b: np.ndarray) -> int:  # pragma: no cover
+def _successor(
+    m: SearchArrays, p: int, k: int, b: np.ndarray, held: np.ndarray, n_held: int
+) -> int:  # pragma: no cover
     """b @ step_p, unnormalised, into ``scratch[k]`` (dense) with its support listed in
-    ``support[k, :n]`` (the previous content of that row is cleared first); returns n."""
+    ``support[k, :n]`` (the previous content of that row is cleared first); returns n.
+    ``held[:n_held]`` lists b's support (:func:`_support`), so a wide block's zeros cost
+    nothing."""
     scratch, support, count, mark = m.scratch, m.support, m.n_support, m.mark
     width = b.shape[0]
     for j in range(count[k]):
@@ -548,10 +566,9 @@ def _successor(m: SearchArrays, p: int, k: int, b: np.ndarray) -> int:  # pragma
     n = 0
     mark[width] += 1
     stamp = mark[width]
-    for s in range(width):
+    for i in range(n_held):
+        s = held[i]
         w = b[s]
-        if w == 0.0:
-            continue
         for q in range(m.step_ptr[p, s], m.step_ptr[p, s + 1]):
             t = m.step_col[q]
             if mark[t] != stamp:
@@ -580,12 +597,12 @@ def _expand(
     ``with_upper``) upper value. Without ``with_upper`` the upper Q-values are the linear
     (corner) bounds alone."""
     alpha, n_alpha, corner, scratch, support = m.alpha, m.n_alpha, m.corner, m.scratch, m.support
-    width = b.shape[0]
+    held, n_held = _support(b)
     immediate = np.zeros(m.n_actions)
     for a in range(m.n_actions):
         r = 0.0
-        for s in range(width):
-            r += m.rewards[x, a, s] * b[s]
+        for i in range(n_held):
+            r += m.rewards[x, a, held[i]] * b[held[i]]
         immediate[a] = r
     q_lower = immediate.copy()
     q_base = immediate.copy()
@@ -593,7 +610,7 @@ def _expand(
     for p in range(lo, hi):
         k = p - lo
         y = m.pair_target[p]
-        n = _successor(m, p, k, b)
+        n = _successor(m, p, k, b, held, n_held)
         total = 0.0
         for j in range(n):
             total += scratch[k, support[k, j]]
@@ -862,7 +879,9 @@ def _sampled_trial(
         a = mdp_action[s]
         s2, o = draw_step(d, a, s, uniforms[2 * depth], uniforms[2 * depth + 1])
         p = pair_of[x, a, d.class_of[a, o]]
-        n = _successor(m, p, 0, path_belief[length - 1])
+        here = path_belief[length - 1]
+        held, n_held = _support(here)
+        n = _successor(m, p, 0, here, held, n_held)
         total = 0.0
         for j in range(n):
             total += scratch[0, support[0, j]]

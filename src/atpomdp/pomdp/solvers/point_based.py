@@ -1,11 +1,13 @@
 """A point-based solver of the HSVI family (Smith & Simmons 2004, 2005) with certified bounds.
 
 It keeps a lower bound (alpha vectors, initialised with the values of block-conditioned
-policies) and an upper bound (sawtooth over belief points, with corners initialised by the fast
-informed bound), explores beliefs reachable from b0 where the bounds disagree most, and backs
-both bounds up along each trial. It stops when the gap at b0 reaches the target or the time
-limit passes; the bounds it reports at b0 are proven (each is the value of a Bellman backup of
-a valid bound).
+policies) and an upper bound (sawtooth over belief points, with corners from the fast informed
+bound, refined as the gap narrows). Its time is shared among HSVI trials (beliefs reachable
+from b0 where the bounds disagree most, both bounds backed up along each), sampled trials
+(FSVI: beliefs a good policy meets, the lower bound backed up) and Perseus-style sweeps over
+the beliefs collected. It stops when the gap at b0 reaches the target or the time limit
+passes; the bounds it reports at b0 are proven (each is the value of a Bellman backup of a
+valid bound).
 
 The time limit covers everything after the one-off compilation of the kernels (reported apart
 as ``compile_seconds``): reading the structure, the initial bounds (whose iterations stop at
