@@ -10,7 +10,11 @@ flat arrays so whole trials run without returning to Python:
   ``pair_target`` (the block it leads into) and its step T O from x's states to the target's
   states as a sparse matrix: row s of pair p is ``step_col[q]``, ``step_val[q]`` for q in
   ``step_ptr[p, s]:step_ptr[p, s + 1]`` (so memory follows the model's nonzeros);
-- lower bound of block x: ``alpha[x, :n_alpha[x]]`` with root actions ``alpha_action``;
+- lower bound of block x: ``alpha[x, :n_alpha[x]]`` with root actions ``alpha_action``, and
+  the same vectors transposed in ``alpha_t[x, :, :n_alpha[x]]`` (each state's entries of all
+  vectors side by side, so that a belief's value under every vector is summed over its
+  support with contiguous, vectorised reads; the kernels keep both, Python code re-derives
+  ``alpha_t`` with :meth:`CompiledSearch.sync_transposed` after changing ``alpha``);
 - upper bound of block x: corners ``corner[x]``, points stored sparsely (``support_index``,
   ``support_value``, ``support_size``), their values and deltas, ``n_point[x]`` of them.
 
@@ -113,6 +117,8 @@ class CompiledSearch:
         for x, xs in enumerate(blocks.states):
             self.alpha[x, :k, : len(xs)] = initial_alphas[:, xs]
             self.alpha_action[x, :k] = initial_actions[:, x]
+        self.alpha_t = np.zeros((nb, width, cap))
+        self.sync_transposed()
         self.corner = np.zeros((nb, width))
         for x, xs in enumerate(blocks.states):
             self.corner[x, : len(xs)] = corner[xs]
@@ -137,10 +143,20 @@ class CompiledSearch:
             new = max(2 * self.alpha.shape[1], int(self.n_alpha.max()) + extra)
             self.alpha = _grow(self.alpha, new)
             self.alpha_action = _grow(self.alpha_action, new)
+            self.alpha_t = np.zeros((self.alpha.shape[0], self.width, new))
+            self.sync_transposed()
         if int(self.n_point.max()) + extra > self.support_index.shape[1]:
             new = max(2 * self.support_index.shape[1], int(self.n_point.max()) + extra)
             for name in _POINT_ARRAYS:
                 setattr(self, name, _grow(getattr(self, name), new))
+
+    def sync_transposed(self) -> None:
+        """Copy every block's vectors into :attr:`alpha_t` (after Python code changed them)."""
+        if self.alpha_t.shape[2] != self.alpha.shape[1]:
+            self.alpha_t = np.zeros((self.alpha.shape[0], self.width, self.alpha.shape[1]))
+        for x in range(self.alpha.shape[0]):
+            n = int(self.n_alpha[x])
+            self.alpha_t[x, :, :n] = self.alpha[x, :n].T
 
     # ------------------------------------------------------------------ operations
     def split(self, belief: np.ndarray) -> tuple[int, np.ndarray]:
@@ -152,7 +168,7 @@ class CompiledSearch:
     def bounds(self, belief: np.ndarray) -> tuple[float, float]:
         x, b = self.split(belief)
         return (
-            float(_lower_value(self.alpha[x], self.n_alpha[x], b)),
+            float(_lower_value(self.alpha_t[x], self.n_alpha[x], b)),
             float(
                 _upper_value(
                     self.support_index[x],
@@ -286,6 +302,7 @@ class CompiledSearch:
             self.step_col,
             self.step_val,
             self.alpha,
+            self.alpha_t,
             self.alpha_action,
             self.n_alpha,
             self.corner,
@@ -355,6 +372,7 @@ class CompiledSearch:
             self.alpha_action[x, : len(rows)] = self.alpha_action[x, rows]
             self.n_alpha[x] = len(rows)
         self.pruned = [[] for _ in self.pruned]
+        self.sync_transposed()
 
     def compact(
         self, b0: np.ndarray, episodes: int, horizon: int, seed: int, seconds: float
@@ -383,6 +401,7 @@ class CompiledSearch:
             self.alpha[x, : len(rows)] = self.alpha[x, rows]
             self.alpha_action[x, : len(rows)] = self.alpha_action[x, rows]
             self.n_alpha[x] = len(rows)
+        self.sync_transposed()
         return done
 
     def _supported(self, b0: np.ndarray) -> list[np.ndarray]:
@@ -411,6 +430,7 @@ class CompiledSearch:
             self.alpha[x, : len(rows)] = self.alpha[x, rows]
             self.alpha_action[x, : len(rows)] = self.alpha_action[x, rows]
             self.n_alpha[x] = len(rows)
+        self.sync_transposed()
 
     def prune_upper(self, x: int) -> None:
         """Drop block x's points that the others already imply."""
@@ -477,15 +497,19 @@ def _support(b: np.ndarray) -> tuple[np.ndarray, int]:  # pragma: no cover - com
 
 
 @njit(cache=True, nogil=True)
-def _lower_value(alpha: np.ndarray, n: int, b: np.ndarray) -> float:  # pragma: no cover - compiled
-    """max over the first n vectors of alpha · b, summed over b's support only."""
+def _lower_value(alpha_t: np.ndarray, n: int, b: np.ndarray) -> float:  # pragma: no cover
+    """max over the first n vectors (transposed: ``alpha_t`` is (width, capacity)) of
+    alpha · b, summed over b's support only."""
     held, n_held = _support(b)
+    values = np.zeros(n)
+    for j in range(n_held):
+        w = b[held[j]]
+        row = alpha_t[held[j]]
+        for i in range(n):
+            values[i] += row[i] * w
     best = -np.inf
     for i in range(n):
-        v = 0.0
-        for j in range(n_held):
-            v += alpha[i, held[j]] * b[held[j]]
-        best = max(best, v)
+        best = max(best, values[i])
     return best
 
 
@@ -533,6 +557,7 @@ class SearchArrays(NamedTuple):
     step_col: np.ndarray  # (nonzeros,)
     step_val: np.ndarray  # (nonzeros,)
     alpha: np.ndarray  # (blocks, capacity, width)
+    alpha_t: np.ndarray  # (blocks, width, capacity): alpha, transposed
     alpha_action: np.ndarray  # (blocks, capacity)
     n_alpha: np.ndarray  # (blocks,)
     corner: np.ndarray  # (blocks, width)
@@ -596,7 +621,14 @@ def _expand(
     scratch array), its lower value and best vector, and (for candidate actions, and only
     ``with_upper``) upper value. Without ``with_upper`` the upper Q-values are the linear
     (corner) bounds alone."""
-    alpha, n_alpha, corner, scratch, support = m.alpha, m.n_alpha, m.corner, m.scratch, m.support
+    alpha_t, n_alpha, corner, scratch, support = (
+        m.alpha_t,
+        m.n_alpha,
+        m.corner,
+        m.scratch,
+        m.support,
+    )
+    values = np.empty(alpha_t.shape[2])
     held, n_held = _support(b)
     immediate = np.zeros(m.n_actions)
     for a in range(m.n_actions):
@@ -617,15 +649,20 @@ def _expand(
         prob_out[k] = total
         a = m.pair_action[p]
         if total > 0.0:
+            n_y = n_alpha[y]
+            for i in range(n_y):
+                values[i] = 0.0
+            for j in range(n):
+                t = support[k, j]
+                w = scratch[k, t]
+                row = alpha_t[y, t]
+                for i in range(n_y):
+                    values[i] += row[i] * w
             best = -np.inf
             arg = 0
-            for i in range(n_alpha[y]):
-                v = 0.0
-                for j in range(n):
-                    t = support[k, j]
-                    v += alpha[y, i, t] * scratch[k, t]
-                if v > best:
-                    best = v
+            for i in range(n_y):
+                if values[i] > best:
+                    best = values[i]
                     arg = i
             lin = 0.0
             for j in range(n):
@@ -730,7 +767,7 @@ def _add_lower(
         if q_lower[a] > q_lower[a_best]:
             a_best = a
     i = m.n_alpha[x]
-    if q_lower[a_best] <= _lower_value(alpha[x], i, b) + _TOL or i >= alpha.shape[1]:
+    if q_lower[a_best] <= _lower_value(m.alpha_t[x], i, b) + _TOL or i >= alpha.shape[1]:
         return False
     for s in range(width):
         alpha[x, i, s] = m.rewards[x, a_best, s]
@@ -745,6 +782,8 @@ def _add_lower(
             for q in range(m.step_ptr[p, s], m.step_ptr[p, s + 1]):
                 acc += m.step_val[q] * alpha[y, j, m.step_col[q]]
             alpha[x, i, s] += gamma * acc
+    for s in range(width):
+        m.alpha_t[x, s, i] = alpha[x, i, s]
     m.alpha_action[x, i] = a_best
     m.n_alpha[x] = i + 1
     return True
@@ -782,12 +821,12 @@ def _sweep(
     for k in range(order.shape[0]):
         i = order[k]
         x = belief_block[i]
-        start[k] = _lower_value(m.alpha[x], m.n_alpha[x], belief_point[i])
+        start[k] = _lower_value(m.alpha_t[x], m.n_alpha[x], belief_point[i])
     done = 0
     for k in range(order.shape[0]):
         i = order[k]
         x = belief_block[i]
-        if _lower_value(m.alpha[x], m.n_alpha[x], belief_point[i]) > start[k] + _TOL:
+        if _lower_value(m.alpha_t[x], m.n_alpha[x], belief_point[i]) > start[k] + _TOL:
             continue
         _backup(m, x, belief_point[i], gamma, False)
         done += 1
