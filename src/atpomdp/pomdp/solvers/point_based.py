@@ -51,7 +51,8 @@ CORNER_GAP_RATIO = 100.0
 MAX_CORNER_ITERATIONS = 100_000
 #: Seconds one chunk of lower-bound sweeps aims to last (the time limit is checked between).
 SWEEP_SECONDS = 0.02
-#: Seconds the compacting episodes may take after the time limit (at least one chunk runs).
+#: Seconds the compacting episodes may take, ending no later than this long after the time
+#: limit (at least one chunk runs, so a search that overran its limit compacts with fewer).
 COMPACT_SECONDS = 0.5
 #: A compacting episode or a sampled trial ends once the discount has shrunk the rest to this
 #: share of a step.
@@ -269,7 +270,11 @@ class PointBasedSolver:
         if compacting:
             began = time.perf_counter()
             compact_done = search.compact(  # type: ignore[union-attr]
-                b0, self.compact_episodes, episode_steps, self.seed, COMPACT_SECONDS
+                b0,
+                self.compact_episodes,
+                episode_steps,
+                self.seed,
+                min(COMPACT_SECONDS, max(0.0, start + self.time_limit + COMPACT_SECONDS - began)),
             )
             compact_seconds = time.perf_counter() - began
         snap = snapshot()
