@@ -402,6 +402,8 @@ def make_search(
     initial: InitialBounds,
     implementation: Literal["compiled", "reference"] = "compiled",
 ) -> CompiledSearch | ReferenceSearch:
+    """The compiled or the reference search, started from ``initial``'s bounds as they are
+    (the corners from its FIB iterate so far)."""
     corner = initial.fib.vectors.max(axis=0)
     parts = (initial.blocks, initial.vectors, initial.actions, corner, initial.mdp_action)
     if implementation == "reference":
