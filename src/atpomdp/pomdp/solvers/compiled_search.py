@@ -112,7 +112,6 @@ class CompiledSearch:
         self.alpha = np.zeros((nb, cap, width))
         self.alpha_action = np.zeros((nb, cap), dtype=np.int64)
         self.n_alpha = np.full(nb, k, dtype=np.int64)
-        self.n_kept = self.n_alpha.copy()  # (n_blocks,) the search's own vectors, set by finalize
         self.n_initial = k
         for x, xs in enumerate(blocks.states):
             self.alpha[x, :k, : len(xs)] = initial_alphas[:, xs]
@@ -353,7 +352,6 @@ class CompiledSearch:
         another one dominates entry by entry (which the policy does not need), unless
         ``drop_dominated`` is off (:meth:`compact` follows, which keeps none of them: the
         dominance check costs the kept vectors times all, seconds at 100,000 vectors)."""
-        self.n_kept = self.n_alpha.copy()
         total = self.n_alpha + np.array([sum(len(a) for a, _ in part) for part in self.pruned])
         if int(total.max()) > self.alpha.shape[1]:
             self.alpha = _grow(self.alpha, int(total.max()))
@@ -377,15 +375,17 @@ class CompiledSearch:
     def compact(
         self, b0: np.ndarray, episodes: int, horizon: int, seed: int, seconds: float
     ) -> int:
-        """Keep, of the policy :meth:`finalize` made, the vectors the search kept (best at b0
-        or a collected belief at its last pruning, or made since) and those that chose an
-        action in up to ``episodes`` simulated episodes (drawn in chunks, until ``seconds``
-        have passed; at least one chunk); returns how many episodes ran.
+        """Keep, of the policy :meth:`finalize` made, the initial (block-policy) vectors and
+        those that chose an action in up to ``episodes`` simulated episodes (drawn in chunks,
+        until ``seconds`` have passed; at least one chunk); returns how many episodes ran.
 
         The finalized set holds every vector the search made (each plan's successors, so its
         bound is achieved everywhere) and grows with the search's length; the compacted policy
-        acts as the finalized one at every belief the episodes met, so it achieves the same
-        value up to the episodes that were not drawn (the Monte-Carlo check measures it)."""
+        acts as the finalized one at every belief the episodes met (b0 among them, so the
+        bound there is unchanged), so it achieves the same value up to the episodes that were
+        not drawn (the Monte-Carlo check measures it). Keeping also every vector best at a
+        collected belief kept six times as many on the AT-POMDP (8,312 against 1,349 after
+        20 s) for the same simulated value."""
         deadline = time.perf_counter() + seconds
         used = np.zeros(self.alpha.shape[:2], dtype=np.bool_)
         done = 0
@@ -396,7 +396,7 @@ class CompiledSearch:
         for x in range(self.blocks.n_blocks):
             n = int(self.n_alpha[x])
             keep = used[x, :n].copy()
-            keep[: int(self.n_kept[x])] = True
+            keep[: self.n_initial] = True
             rows = np.flatnonzero(keep)
             self.alpha[x, : len(rows)] = self.alpha[x, rows]
             self.alpha_action[x, : len(rows)] = self.alpha_action[x, rows]

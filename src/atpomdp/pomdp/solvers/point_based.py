@@ -144,9 +144,9 @@ class PointBasedSolver:
         beliefs the trials collected (in random order, a chunk between trials); 0 turns them
         off. HSVI trials, which alone tighten the upper bound, take the rest.
     compact_episodes : int
-        The returned policy keeps, of every vector the search made, those best at a collected
-        belief and those that chose an action in up to this many simulated episodes, as many
-        as :data:`COMPACT_SECONDS` allow (compiled search: :meth:`CompiledSearch.compact`).
+        The returned policy keeps, of every vector the search made, the initial ones and
+        those that chose an action in up to this many simulated episodes, as many as
+        :data:`COMPACT_SECONDS` allow (compiled search: :meth:`CompiledSearch.compact`).
         The whole set grows with the search (about 75,000 vectors after 20 s on the AT-POMDP)
         while the policy acts from a few thousand. 0 returns the whole set.
     seed : int
