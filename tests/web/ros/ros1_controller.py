@@ -7,7 +7,10 @@ original controller did:
 - tablet_msg: START -> robot_speech_msg "INTRO-DONE"; END -> nothing; SHOWING-QUESTION -> the
   stored question is read, then "DONE"; anything else with speech -> the speech, then "DONE";
 - model_decision_msg: QUESTION-NEXT (any QUESTION but -FIRST and -REPEAT) -> the question text
-  is kept for SHOWING-QUESTION; anything else with speech -> the speech, then "DONE";
+  is kept, by question number, for SHOWING-QUESTION; anything else with speech -> the speech,
+  then "DONE". ROS 1 keeps no order between topics (each topic's callbacks run in their own
+  thread), so SHOWING-QUESTION may arrive before its QUESTION-NEXT: it waits for that
+  question's text (up to 10 s);
 - tablet_lesson_msg / tablet_inactivity_msg -> the speech, then "DONE" on robot_lesson_msg /
   robot_inactivity_msg.
 
@@ -48,7 +51,8 @@ def main():
     speech = rospy.Publisher("robot_speech_msg", String, queue_size=50)
     lesson = rospy.Publisher("robot_lesson_msg", String, queue_size=50)
     inactivity = rospy.Publisher("robot_inactivity_msg", String, queue_size=50)
-    question = {"text": ""}
+    questions = {}  # question number -> its text, from QUESTION-NEXT
+    question_arrived = threading.Condition()
     printing = threading.Lock()  # callbacks of different topics run in different threads
 
     def log(topic, message):
@@ -66,8 +70,13 @@ def main():
         if message.msgType == "START":
             say(speech, message.robotSpeech, "INTRO-DONE")
         elif message.msgType == "SHOWING-QUESTION":
-            if question["text"]:
-                say(speech, question["text"])
+            with question_arrived:
+                question_arrived.wait_for(
+                    lambda: message.questionNumOrPart in questions, timeout=10.0
+                )
+                text = questions.get(message.questionNumOrPart, "")
+            if text:
+                say(speech, text)
         elif message.msgType != "END" and message.robotSpeech:
             say(speech, message.robotSpeech)
 
@@ -77,7 +86,9 @@ def main():
             "QUESTION-REPEAT",
             "QUESTION-FIRST",
         ):
-            question["text"] = message.robotSpeech
+            with question_arrived:
+                questions[message.questionNum] = message.robotSpeech
+                question_arrived.notify_all()
         elif message.robotSpeech:
             say(speech, message.robotSpeech)
 
