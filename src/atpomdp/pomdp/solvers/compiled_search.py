@@ -321,13 +321,20 @@ class CompiledSearch:
         )
 
     def simulate(
-        self, episodes: int, horizon: int, seed: int, used: np.ndarray | None = None
+        self,
+        episodes: int,
+        horizon: int,
+        seed: int,
+        used: np.ndarray | None = None,
+        first: int = 0,
     ) -> np.ndarray:
         """Discounted returns (episodes,) of the policy the current vectors define (the action
         of the best vector of the belief's block), each episode at most ``horizon`` steps and
         ended early in a state every action keeps with reward 0. Rewards are the expected
         ``R_as[a, s]``, which leaves the mean unchanged. ``used`` (bool, like ``n_alpha``
-        by capacity), if given, gets every vector that chose an action marked."""
+        by capacity), if given, gets every vector that chose an action marked. Each episode
+        draws from its own stream, so ``simulate(n, h, seed)`` runs the episodes ``first=0``
+        to ``n - 1`` of any chunked calls with the same seed."""
         model, d = self.model, self.dynamics
         x0, start = self.split(model.b0)
         returns: np.ndarray = _simulate(
@@ -339,6 +346,7 @@ class CompiledSearch:
             start,
             self.pair_of,
             int(episodes),
+            int(first),
             int(horizon),
             int(seed),
             np.zeros(self.alpha.shape[:2], dtype=np.bool_) if used is None else used,
@@ -391,7 +399,7 @@ class CompiledSearch:
         done = 0
         while done < episodes and (done == 0 or time.perf_counter() < deadline):
             chunk = min(COMPACT_CHUNK, episodes - done)
-            self.simulate(chunk, horizon, seed + done, used)
+            self.simulate(chunk, horizon, seed, used, first=done)
             done += chunk
         for x in range(self.blocks.n_blocks):
             n = int(self.n_alpha[x])
@@ -834,6 +842,24 @@ def _sweep(
 
 
 @njit(cache=True, nogil=True)
+def _start_path(m: SearchArrays, x0: int, b0: np.ndarray) -> None:  # pragma: no cover
+    """A trial's path, one belief long: (x0, b0)."""
+    m.path_block[0] = x0
+    for s in range(b0.shape[0]):
+        m.path_belief[0, s] = b0[s]
+
+
+@njit(cache=True, nogil=True)
+def _back_up_path(
+    m: SearchArrays, length: int, gamma: float, with_upper: bool
+) -> None:  # pragma: no cover - compiled
+    """Backups along a trial's first ``length`` beliefs, deepest first, so each one sees
+    its successors' new bounds (the lower bound always, the upper one ``with_upper``)."""
+    for i in range(length - 1, -1, -1):
+        _backup(m, m.path_block[i], m.path_belief[i].copy(), gamma, with_upper)
+
+
+@njit(cache=True, nogil=True)
 def _trial(
     m: SearchArrays,
     x0: int,
@@ -845,9 +871,7 @@ def _trial(
 ) -> int:  # pragma: no cover - compiled
     path_block, path_belief, scratch = m.path_block, m.path_belief, m.scratch
     width = b0.shape[0]
-    path_block[0] = x0
-    for s in range(width):
-        path_belief[0, s] = b0[s]
+    _start_path(m, x0, b0)
     length = 1
     x = x0
     n_max = scratch.shape[0]
@@ -884,8 +908,7 @@ def _trial(
             path_belief[length, s] = scratch[best_k, s]
         length += 1
         x = y
-    for i in range(length - 1, -1, -1):
-        _backup(m, path_block[i], path_belief[i].copy(), gamma, True)
+    _back_up_path(m, length, gamma, True)
     return length
 
 
@@ -906,9 +929,7 @@ def _sampled_trial(
     backups along it, deepest first; returns its length."""
     path_block, path_belief, scratch, support = m.path_block, m.path_belief, m.scratch, m.support
     width = b0.shape[0]
-    path_block[0] = x0
-    for t in range(width):
-        path_belief[0, t] = b0[t]
+    _start_path(m, x0, b0)
     length = 1
     x = x0
     s = s0
@@ -935,8 +956,7 @@ def _sampled_trial(
         path_block[length] = x
         length += 1
         s = s2
-    for i in range(length - 1, -1, -1):
-        _backup(m, path_block[i], path_belief[i].copy(), gamma, False)
+    _back_up_path(m, length, gamma, False)
     return length
 
 
@@ -950,14 +970,16 @@ def _simulate(
     start: np.ndarray,
     pair_of: np.ndarray,
     episodes: int,
+    first: int,
     horizon: int,
     seed: int,
     used: np.ndarray,
 ) -> np.ndarray:  # pragma: no cover
     """Discounted returns (E,) of the max-vector policy: the true state moves by the model's
     T and O (stacked CSR, row a*S + s), the belief by the block steps it was solved with.
-    ``used[x, i]`` (bool, n_blocks x capacity) is set for every vector that chose an action."""
-    np.random.seed(seed)
+    Episode ``first + e`` draws from its own stream (from ``seed`` and its number), so
+    episodes drawn in chunks are the episodes drawn at once. ``used[x, i]`` (bool, n_blocks x
+    capacity) is set for every vector that chose an action."""
     b0_cum = d.b0_cumulative
     n_states = b0_cum.shape[0]
     width = arr.scratch.shape[1]
@@ -970,6 +992,7 @@ def _simulate(
     nxt_value = np.zeros(width)
     slot = np.zeros(width, dtype=np.int64)
     for e in range(episodes):
+        np.random.seed((seed * 1_000_003 + first + e) % 2**32)
         s = min(
             np.searchsorted(b0_cum, np.random.random() * b0_cum[-1], side="right"), n_states - 1
         )
