@@ -37,6 +37,7 @@ from atpomdp.tutoring.session import Clock, SessionSettings, SystemClock, TutorE
 from atpomdp.tutoring.store import StudentRecord
 from atpomdp.web.app import create_app
 from atpomdp.web.hub import capability_token
+from atpomdp.web.serving import WebSocketProtocol
 from atpomdp.web.settings import Settings
 
 BACKENDS = ["sqlite", "postgresql"]
@@ -178,8 +179,9 @@ class ThreadServer:
     ``send_buffer_bytes`` sets the kernel's send buffer of the connections it accepts (they
     inherit the listening socket's): a small one makes replies back up after a few kilobytes
     instead of megabytes, so a test of a client that stops reading needs not flood for long.
-    ``ws_ping_interval_s=None`` turns uvicorn's websocket keepalive off, so that only the app
-    closes a socket.
+    ``ws_ping_interval_s`` is the keepalive's interval and timeout; ``None`` turns it off, so
+    that only the app closes a socket. ``ws_protocol`` is the websocket protocol it runs (the
+    server's own by default).
     """
 
     def __init__(
@@ -188,6 +190,7 @@ class ThreadServer:
         port: int = 0,
         send_buffer_bytes: int | None = None,
         ws_ping_interval_s: float | None = 20.0,
+        ws_protocol: type[WebSocketProtocol] = WebSocketProtocol,
     ) -> None:
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -198,8 +201,10 @@ class ThreadServer:
         config = uvicorn.Config(
             app,
             log_level="warning",
+            ws=ws_protocol,
             ws_max_size=1 << 16,
             ws_ping_interval=ws_ping_interval_s,
+            ws_ping_timeout=ws_ping_interval_s,
             lifespan="on",
         )
         self.server = uvicorn.Server(config)

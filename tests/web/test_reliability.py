@@ -30,6 +30,7 @@ from atpomdp.tutoring.content.division import long_division_layout
 from atpomdp.tutoring.events import EventType
 from atpomdp.tutoring.session import ManualClock, TutorEngine
 from atpomdp.tutoring.store import InMemoryStore, StudentRecord
+from atpomdp.web import hub as hub_module
 from atpomdp.web.hub import capability_token, state_position
 
 Rig = Any  # tests/web/conftest.py's Rig
@@ -282,39 +283,85 @@ def test_stopping_the_server_tells_tablets_to_reconnect(
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 1012
 
 
-@pytest.mark.timeout(240)  # if the server never gives up, the tablet's sends block: fail, not hang
-def test_a_tablet_socket_that_stops_reading_is_closed_by_the_server(
-    make_rig, sqlite_db_url: str, thread_server, caplog: pytest.LogCaptureFixture
+@pytest.mark.timeout(240)  # if the server never gives up, the test fails instead of hanging
+def test_a_tablet_socket_that_stops_reading_is_dropped_by_the_server(
+    make_rig,
+    sqlite_db_url: str,
+    thread_server,
+    caplog: pytest.LogCaptureFixture,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """A tablet that no longer reads (its radio asleep, its tab frozen) while its socket stays
-    open: once the server's replies to it back up, the server gives the socket up and really
-    closes it (the tablet's next send fails, so it reconnects) instead of keeping a socket
-    that never answers."""
+    """A tablet that no longer reads (its tab frozen, its radio asleep) while its socket stays
+    open, as the child goes on on a second tablet: once the updates the server owes the frozen
+    tab back up past the kernel's and the transport's buffers and its queue, the server drops
+    that socket (the tab's next send fails, so it reconnects), logs it once, and the child's
+    session goes on on the other tablet.
+
+    The frozen tab sends nothing: a socket that both floods and never reads stalls in the
+    kernel's retransmission backoff on loopback, whatever the server does."""
+    monkeypatch.setattr(hub_module, "MAX_QUEUED_MESSAGES", 8)  # a short queue: fewer rounds
     rig = make_rig(sqlite_db_url)
     token = rig.add_student("s1")
-    closed: ConnectionClosed | None = None
+    rig.policy.force(*[HelpAction.HINT] * 2000)  # help that keeps the child answering
     warning = "closing a stuck tablet socket of student s1"
-    # No keepalive on either side: the server's own give-up is the only way the socket ends.
+    url = f"/ws/tablet/{token}"
     with (
         thread_server(rig.app, send_buffer_bytes=4096, ws_ping_interval_s=None) as server,
         caplog.at_level(logging.WARNING, logger="atpomdp.web.hub"),
     ):
         raw = socket.create_connection(("127.0.0.1", server.port))
-        raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)  # a small window fills quickly
-        with connect(
-            f"{server.ws_url}/ws/tablet/{token}", sock=raw, max_queue=1, ping_interval=None
-        ) as ws:
+        raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a small window fills quickly
+        # max_queue=1: the frozen tab's library stops reading its socket after one message.
+        frozen = connect(
+            f"{server.ws_url}{url}", sock=raw, max_queue=1, ping_interval=None, compression=None
+        )
+        with frozen, connect(f"{server.ws_url}{url}", ping_interval=None) as tablet:
+            latest = next_update(tablet)
+            tablet.send(json.dumps({"type": "start"}))
+            latest = next_update(tablet)
+            rounds = 0
             deadline = time.monotonic() + 120
+            while warning not in caplog.text and time.monotonic() < deadline:
+                problem = latest["view"]["problem"]
+                text = correct_answer(problem) if rounds % 3 == 2 else wrong_answer(problem)
+                latest = Driver().answer(tablet, latest, text, 0.5)
+                assert latest["event"] == "reply", latest
+                rounds += 1
+            assert warning in caplog.text, "the server kept a socket it could not deliver to"
+            dropped: ConnectionClosed | None = None
             try:
-                while (
-                    time.monotonic() < deadline
-                ):  # every ping is answered with a pong nobody reads
-                    for _ in range(200):
-                        ws.send('{"type":"ping"}')
-                    time.sleep(0.001)
+                for _ in range(100):
+                    frozen.send('{"type":"ping"}')
+                    time.sleep(0.05)
             except ConnectionClosed as exc:
-                closed = exc
-        assert closed is not None, "the server kept a socket it could not deliver to"
-        # Given up once: what the session sends it afterwards is dropped, not another close.
+                dropped = exc
+            assert dropped is not None, "the frozen tab's socket stayed open"
+            assert dropped.rcvd is None  # reset, not closed: the close frame could not get out
+            # The child goes on on the other tablet.
+            problem = latest["view"]["problem"]
+            assert Driver().answer(tablet, latest, correct_answer(problem), 0.5)["kind"] == "right"
         time.sleep(0.5)  # time for a second give-up to be logged, were there one
-        assert caplog.text.count(warning) == 1, (closed, caplog.text)
+        assert caplog.text.count(warning) == 1, caplog.text
+        assert rounds > 8  # it took the buffers' worth of updates, not the queue's alone
+
+
+def test_a_burst_of_messages_from_a_tablet_that_reads_is_not_taken_for_a_stuck_socket(
+    make_rig, sqlite_db_url: str, thread_server, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Frames already received are handled without waiting; the server still lets each reply
+    go out before the next frame, so a burst many times the socket's queue is all answered."""
+    monkeypatch.setattr(hub_module, "MAX_QUEUED_MESSAGES", 8)
+    rig = make_rig(sqlite_db_url)
+    token = rig.add_student("s1")
+    burst = 200
+    with (
+        thread_server(rig.app) as server,
+        connect(f"{server.ws_url}/ws/tablet/{token}", ping_interval=None) as tablet,
+    ):
+        assert next_update(tablet)["event"] == "connected"
+        with tablet.protocol_mutex:  # the frames of the whole burst, in one write
+            for _ in range(burst):
+                tablet.protocol.send_text(b'{"type":"ping"}')
+            tablet.socket.sendall(b"".join(tablet.protocol.data_to_send()))
+        pongs = [json.loads(tablet.recv(timeout=20))["type"] for _ in range(burst)]
+    assert pongs == ["pong"] * burst

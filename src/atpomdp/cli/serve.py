@@ -84,6 +84,7 @@ def serve(
     from atpomdp.domain import ParamsError
     from atpomdp.service import accounts
     from atpomdp.web.app import create_app
+    from atpomdp.web.serving import WebSocketProtocol
     from atpomdp.web.settings import Settings
 
     given: dict[str, Any] = {
@@ -126,6 +127,7 @@ def serve(
         app,
         host=settings.host,
         port=settings.port,
+        ws=WebSocketProtocol,
         ws_max_size=settings.max_message_bytes * WS_FRAME_HEADROOM,
         timeout_graceful_shutdown=5,
         # the app reads forwarded headers itself (settings.forwarded_allow_ips)

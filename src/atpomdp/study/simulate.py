@@ -493,6 +493,11 @@ class ArmSummary:
     actions_per_session: float
 
 
+def _mean(values: Sequence[float | None]) -> float:
+    """The mean, NaN for no values; an undefined value (None) makes it NaN."""
+    return float(np.mean(np.asarray(values, dtype=float))) if values else math.nan
+
+
 def summarize(students: Sequence[StudentOutcome], conditions: Sequence[str]) -> list[ArmSummary]:
     """n, mean pre, mean post, mean nlg and help actions per student-session, for each arm,
     over the analysis sample (the report's numbers)."""
@@ -507,9 +512,9 @@ def summarize(students: Sequence[StudentOutcome], conditions: Sequence[str]) -> 
                 condition=condition,
                 n=len(arm),
                 excluded=len(everyone) - len(arm),
-                mean_pretest=float(np.mean([s.pretest_score for s in arm])) if arm else math.nan,
-                mean_posttest=float(np.mean([s.posttest_score for s in arm])) if arm else math.nan,
-                mean_nlg=float(np.mean([s.nlg for s in arm])) if arm else math.nan,
+                mean_pretest=_mean([s.pretest_score for s in arm]),
+                mean_posttest=_mean([s.posttest_score for s in arm]),
+                mean_nlg=_mean([s.nlg for s in arm]),
                 actions_per_session=sum(s.help_actions for s in arm) / sessions
                 if sessions
                 else math.nan,

@@ -140,10 +140,11 @@ class POMDPTutorPolicy:
 
     def observe(self, action: HelpAction, observation: str) -> np.ndarray:
         o = self.model.index("observation", observation)
-        self.belief = rules.update_beliefs(
+        updated: np.ndarray = rules.update_beliefs(
             self.model, self.belief[None, :], np.array([int(action)]), np.array([o])
         )[0]
-        return self.belief
+        self.belief = updated
+        return updated
 
 
 __all__ = [

@@ -162,7 +162,8 @@ def attempt_kinds(beliefs: np.ndarray, layout: StateLayout) -> np.ndarray:
 
 def observation_indices(correct: np.ndarray, speeds: np.ndarray, n_speeds: int) -> np.ndarray:
     """The model's observation index of each attempt (n,): correctness-major (R-slow ... W-fast)."""
-    return np.where(correct, 0, 1) * n_speeds + np.asarray(speeds, dtype=np.int64)
+    indices: np.ndarray = np.where(correct, 0, 1) * n_speeds + np.asarray(speeds, dtype=np.int64)
+    return indices
 
 
 def update_beliefs(
@@ -354,7 +355,8 @@ def needs_help(attempt: npt.ArrayLike) -> np.ndarray:
 
 def problem_done(correct: npt.ArrayLike, attempt: npt.ArrayLike) -> np.ndarray:
     """A right answer, or a wrong one on the last attempt, moves on to the next problem."""
-    return np.asarray(correct, dtype=bool) | (np.asarray(attempt) >= MAX_ATTEMPTS)
+    done: np.ndarray = np.asarray(correct, dtype=bool) | (np.asarray(attempt) >= MAX_ATTEMPTS)
+    return done
 
 
 def time_up(elapsed_ms: npt.ArrayLike, session_ms: int) -> np.ndarray:

@@ -15,7 +15,7 @@ import json
 from typing import Annotated, Any, Final, Literal
 
 import numpy as np
-from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Request, WebSocket
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
@@ -28,6 +28,7 @@ from atpomdp.tutoring.session import Phase
 from atpomdp.web import secure_page_headers, templates
 from atpomdp.web.auth import FormFields
 from atpomdp.web.joining import JOIN_CODE_MAX, join_code_refusal, try_join_code
+from atpomdp.web.serving import receive_frames
 
 PROTOCOL: Final = "atpomdp-robot"
 PROTOCOL_VERSION = 2
@@ -372,13 +373,9 @@ async def robot_socket(websocket: WebSocket, session: str) -> None:
         return
     connection = await hub.attach_robot(websocket, student_id)
     try:
-        while True:
-            message = await websocket.receive()
-            if message["type"] == "websocket.disconnect":
-                break
-            await hub.robot_message(connection, message.get("text"))
-    except WebSocketDisconnect:
-        pass
+        await receive_frames(
+            websocket, lambda frame: hub.robot_message(connection, frame.get("text"))
+        )
     finally:
         await hub.detach(connection)
 

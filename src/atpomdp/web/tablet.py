@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Request, WebSocket
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 
@@ -23,6 +23,7 @@ from atpomdp.web.deps import HubDep, SettingsDep, StudyDep
 from atpomdp.web.hub import CLOSE_UNKNOWN_TOKEN
 from atpomdp.web.joining import JOIN_CODE_MAX, join_code_refusal, try_join_code
 from atpomdp.web.limits import SlidingWindowLimiter
+from atpomdp.web.serving import receive_frames
 
 router = APIRouter()
 
@@ -127,12 +128,9 @@ async def tablet_socket(websocket: WebSocket, token: str) -> None:
         return
     connection = await hub.attach_tablet(websocket, student_id)
     try:
-        while True:
-            message = await websocket.receive()
-            if message["type"] == "websocket.disconnect":
-                break
-            await hub.tablet_message(connection, message.get("text"), message.get("bytes"))
-    except WebSocketDisconnect:
-        pass
+        await receive_frames(
+            websocket,
+            lambda frame: hub.tablet_message(connection, frame.get("text"), frame.get("bytes")),
+        )
     finally:
         await hub.detach(connection)

@@ -304,7 +304,8 @@ def simplex_grid(n_states: int, max_points: int) -> np.ndarray:
     for bars in combinations(range(resolution + n_states - 1), n_states - 1):
         edges = (-1, *bars, resolution + n_states - 1)
         points.append([edges[k + 1] - edges[k] - 1 for k in range(n_states)])
-    return np.array(points, dtype=float) / resolution
+    grid: np.ndarray = np.array(points, dtype=float) / resolution
+    return grid
 
 
 def point_based_lower_bound(

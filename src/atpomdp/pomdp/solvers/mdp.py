@@ -236,12 +236,14 @@ class MDPOperators:
         """One FIB backup (A, S) -> (A, S): R + γ Σ_o max_a' TO[a, o] @ alphas[a']."""
         projected = np.asarray(self.stacked_TO @ alphas.T)  # (K*S, A)
         best = _row_max(projected).reshape(len(self.pair_action), self.n_states)
-        return self.R_as + self.discount * np.asarray(self.by_action @ best)
+        backed_up: np.ndarray = self.R_as + self.discount * np.asarray(self.by_action @ best)
+        return backed_up
 
     def blind(self, alphas: np.ndarray) -> np.ndarray:
         """One backup of every blind policy's value (A, S) -> (A, S): R_a + γ T_a alpha_a."""
         future = np.stack([self.model.T[a] @ alphas[a] for a in range(self.n_actions)])
-        return self.R_as + self.discount * future
+        backed_up: np.ndarray = self.R_as + self.discount * future
+        return backed_up
 
 
 def _row_max(values: np.ndarray) -> np.ndarray:
