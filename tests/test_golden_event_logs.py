@@ -8,10 +8,11 @@ are compared line by line with the files in ``tests/golden/``:
 - ``terminal``: a scripted ``atpomdp tutor`` over two sessions on SQLite (both conditions);
 - ``demo``: what ``atpomdp demo`` prints for a scripted run of observations.
 
-A golden line is the event's canonical JSON (sorted keys, floats as Python writes them, which
-round-trips exactly) with each bulky value (a belief, the action values, a help view) replaced
-by the SHA-256 of its canonical JSON: small files, still bit-exact. A change in behaviour that
-is meant must regenerate them: ``ATPOMDP_UPDATE_GOLDEN=1 python -m pytest
+A golden line is the event's canonical JSON (sorted keys, floats to 12 significant digits) with
+each bulky value (a belief, the action values, a help view) replaced by the SHA-256 of its
+canonical JSON: small files, exact to 12 digits. Not to the bit: the last bits of a float move
+with the numpy build (its vectorised transcendental functions), behaviour does not. A change in
+behaviour that is meant must regenerate them: ``ATPOMDP_UPDATE_GOLDEN=1 python -m pytest
 tests/test_golden_event_logs.py`` (and the diff of the files goes with the change).
 """
 
@@ -38,10 +39,23 @@ POLICY_FILE = Path(__file__).parent / "data" / "paper-policy.json"
 UPDATE = os.environ.get("ATPOMDP_UPDATE_GOLDEN") == "1"
 #: A value whose canonical JSON is longer than this is kept as its hash.
 BULKY_CHARS = 80
+#: Significant digits a float is compared to.
+FLOAT_DIGITS = 12
+
+
+def _rounded(value: object) -> object:
+    """``value`` with every float rounded to ``FLOAT_DIGITS`` significant digits."""
+    if isinstance(value, float):
+        return float(f"{value:.{FLOAT_DIGITS}g}")
+    if isinstance(value, list | tuple):
+        return [_rounded(item) for item in value]
+    if isinstance(value, dict):
+        return {key: _rounded(item) for key, item in value.items()}
+    return value
 
 
 def _canonical(value: object) -> str:
-    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+    return json.dumps(_rounded(value), sort_keys=True, separators=(",", ":"))
 
 
 def golden_line(event: Event, timestamp_ms: int | None = None) -> str:
