@@ -180,8 +180,7 @@ class ThreadServer:
     inherit the listening socket's): a small one makes replies back up after a few kilobytes
     instead of megabytes, so a test of a client that stops reading needs not flood for long.
     ``ws_ping_interval_s`` is the keepalive's interval and timeout; ``None`` turns it off, so
-    that only the app closes a socket. ``ws_protocol`` is the websocket protocol it runs (the
-    server's own by default).
+    that only the app closes a socket. It runs the server's own websocket protocol.
     """
 
     def __init__(
@@ -190,7 +189,6 @@ class ThreadServer:
         port: int = 0,
         send_buffer_bytes: int | None = None,
         ws_ping_interval_s: float | None = 20.0,
-        ws_protocol: type[WebSocketProtocol] = WebSocketProtocol,
     ) -> None:
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -201,7 +199,7 @@ class ThreadServer:
         config = uvicorn.Config(
             app,
             log_level="warning",
-            ws=ws_protocol,
+            ws=WebSocketProtocol,
             ws_max_size=1 << 16,
             ws_ping_interval=ws_ping_interval_s,
             ws_ping_timeout=ws_ping_interval_s,
